@@ -1,0 +1,6 @@
+"""Errors that the CLI reports as one line (no traceback)."""
+
+
+class InputError(Exception):
+    """Bad input from the user: a file, an argument or a workspace. The message
+    names the file or argument and the problem in one line."""

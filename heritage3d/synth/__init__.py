@@ -1,0 +1,234 @@
+"""``heritage3d synth``: procedural statue scenes with exact ground truth.
+
+Modes
+- ``scene``: one statue seen from V views on rings around it (SfM/MVS/fusion GT).
+- ``photos``: many statues, a few random views each, COCO train/val split
+  ("museum photos" for training the segmenter).
+
+Output layout (``OUT``)::
+
+    images/<name>.jpg
+    gt/sparse/                 COLMAP binary model of the exact cameras (PINHOLE)
+    gt/depth/<stem>.npy        float32 z-depth in metres, inf where nothing is hit
+    gt/labels/<stem>.png       uint8 label map: part id, 0 body, 255 not statue
+    gt/annotations.json        COCO instances (RLE), one per visible part per image + statue
+    gt/points.ply              visible statue surface: x y z, red green blue, scalar_label
+    gt/scene.json              the random parameters, for the record
+    train.json, val.json       (photos mode) COCO split by statue
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from .. import logger
+from ..colmap_io import View, write_model
+from ..errors import InputError
+from ..geometry import intrinsics, look_at
+from ..io import atomic_dir, write_json, write_ply
+from ..labels import LabelSchema, load_schema
+from ..coco import coco_dataset, image_annotations
+from .render import Scene, random_lighting
+from .statue import build_statue, random_statue, room
+
+MODES = ("scene", "photos")
+
+
+@dataclass
+class SynthConfig:
+    mode: str = "scene"
+    """scene: one statue, many views; photos: many statues, few views each."""
+    views: int = 36
+    """Views of the statue (scene), or views per statue (photos)."""
+    statues: int = 1
+    """Number of statues (photos mode)."""
+    width: int = 800
+    height: int = 600
+    seed: int = 0
+    """Everything random derives from this seed; the same seed gives the same output."""
+    handheld: bool = False
+    """Scene mode: add hand-held jitter (roll, pointing, distance) to the ring cameras."""
+    val_fraction: float = 0.2
+    """Photos mode: share of statues held out for validation."""
+    surface_points: int = 200_000
+    """Statue surface samples tested for visibility to build gt/points.ply."""
+    labels: str | None = None
+    """Label schema file (default: the bundled annotations/labels.yaml)."""
+
+
+def check_config(conf: SynthConfig) -> None:
+    if conf.mode not in MODES:
+        raise InputError(f"--mode must be one of {', '.join(MODES)}, got {conf.mode!r}")
+    if conf.mode == "scene" and conf.views < 2:
+        raise InputError(f"--views must be at least 2 for a scene, got {conf.views}")
+    if conf.views < 1 or conf.statues < 1:
+        raise InputError("--views and --statues must be positive")
+    if not (16 <= conf.width <= 8192 and 16 <= conf.height <= 8192):
+        raise InputError(f"--size must be between 16x16 and 8192x8192, got {conf.width}x{conf.height}")
+
+
+def gt_depth_path(gt: Path, image_name: str) -> Path:
+    return Path(gt) / "depth" / (Path(image_name).stem + ".npy")
+
+
+def gt_labels_path(gt: Path, image_name: str) -> Path:
+    return Path(gt) / "labels" / (Path(image_name).stem + ".png")
+
+
+def _room_palette(rng) -> np.ndarray:
+    base = rng.uniform(0.25, 0.75, size=3)
+    return np.stack([base * rng.uniform(0.5, 0.8), np.clip(base * rng.uniform(1.0, 1.3), 0, 1),
+                     rng.uniform(0.45, 0.85, size=3)])
+
+
+def make_scene(rng: np.random.Generator, schema: LabelSchema) -> tuple[Scene, dict]:
+    params = random_statue(rng)
+    statue = build_statue(params, schema)
+    room_mesh, kind = room(rng)
+    lighting = random_lighting(rng)
+    scene = Scene(statue, params.material, room_mesh, kind, lighting, params.texture_seed,
+                  _room_palette(rng))
+    record = {"statue": asdict(params),
+              "lighting": {k: np.asarray(v).tolist() for k, v in asdict(lighting).items()},
+              "top": float(statue.vertices[:, 2].max())}
+    return scene, record
+
+
+def ring_views(rng, conf: SynthConfig, top: float) -> list[View]:
+    """Views on 1-3 rings of elevations 5..40 degrees around the statue, all with one camera."""
+    n = conf.views
+    rings = [8.0, 24.0, 40.0][: 1 if n < 8 else 2 if n < 20 else 3]
+    vfov = np.radians(rng.uniform(42, 48))
+    f = 0.5 * conf.height / np.tan(vfov / 2)
+    K = intrinsics(f, f, conf.width / 2, conf.height / 2)
+    target0 = np.array([0.0, 0.0, top * 0.5])
+    views = []
+    for i in range(n):
+        ring = i % len(rings)
+        k = i // len(rings)
+        per_ring = int(np.ceil(n / len(rings)))
+        az = 2 * np.pi * (k + 0.5 * ring / len(rings)) / per_ring + rng.normal(0, 0.03)
+        el = np.radians(rings[ring] + rng.uniform(-3, 3))
+        r = top * 1.4 * rng.uniform(0.94, 1.06)
+        target = target0 + rng.normal(0, 0.03, 3)
+        roll = 0.0
+        if conf.handheld:
+            r *= rng.uniform(0.93, 1.07)
+            target += rng.normal(0, 0.08, 3)
+            roll = rng.normal(0, 3.0)
+        center = target0 + r * np.array([np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), np.sin(el)])
+        R, t = look_at(center, target)
+        if roll:
+            c, s = np.cos(np.radians(roll)), np.sin(np.radians(roll))
+            Rr = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+            R, t = Rr @ R, Rr @ t
+        views.append(View(f"view_{i:03d}.jpg", K, R, t, conf.width, conf.height))
+    return views
+
+
+def photo_views(rng, conf: SynthConfig, top: float, prefix: str) -> list[View]:
+    """Museum-photo-like views: any azimuth, varied distance, framing and focal length."""
+    views = []
+    for i in range(conf.views):
+        vfov = np.radians(rng.uniform(35, 60))
+        f = 0.5 * conf.height / np.tan(vfov / 2)
+        K = intrinsics(f, f, conf.width / 2, conf.height / 2)
+        az, el = rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(-5, 35))
+        close = rng.random() < 0.3  # a close-up of the upper or lower half
+        target = np.array([0, 0, top * (rng.uniform(0.35, 0.85) if close else 0.55)]) + rng.normal(0, 0.05, 3)
+        need = (0.35 if close else 0.6) * top
+        r = need / np.tan(vfov / 2) * rng.uniform(0.9, 1.4)
+        center = target + r * np.array([np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), np.sin(el)])
+        R, t = look_at(center, target)
+        views.append(View(f"{prefix}_{i:02d}.jpg", K, R, t, conf.width, conf.height))
+    return views
+
+
+def _surface_samples(scene: Scene, n: int, rng) -> tuple[np.ndarray, np.ndarray]:
+    """Area-weighted random points on the statue's triangles -> points (n, 3), triangle ids (n,)."""
+    V, T = scene.statue.vertices, scene.statue.triangles
+    a, b, c = V[T[:, 0]], V[T[:, 1]], V[T[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    tri = rng.choice(len(T), size=n, p=area / area.sum())
+    u, v = rng.random(n), rng.random(n)
+    swap = u + v > 1
+    u[swap], v[swap] = 1 - u[swap], 1 - v[swap]
+    pts = a[tri] + u[:, None] * (b[tri] - a[tri]) + v[:, None] * (c[tri] - a[tri])
+    return pts, tri
+
+
+def _render_views(scene: Scene, views: list[View], out: Path, schema: LabelSchema,
+                  coco_images: list, coco_anns: list, desc: str) -> None:
+    for v in tqdm(views, desc=desc, unit="view", leave=False):
+        image, depth, labels = scene.render(v)
+        cv2.imwrite(str(out / "images" / v.name), image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])
+        np.save(gt_depth_path(out / "gt", v.name), depth)
+        cv2.imwrite(str(gt_labels_path(out / "gt", v.name)), labels)
+        image_id = len(coco_images) + 1
+        coco_images.append({"id": image_id, "file_name": v.name, "width": v.width, "height": v.height})
+        coco_anns += image_annotations(labels, image_id, schema, first_id=len(coco_anns) + 1)
+
+
+def _visible_surface(scene: Scene, views: list[View], n: int, rng, schema) -> dict:
+    pts, tri = _surface_samples(scene, n, rng)
+    seen = np.zeros(len(pts), bool)
+    for v in views:
+        seen |= scene.statue_visible(pts, v.center)
+    pts, tri = pts[seen], tri[seen]
+    geom = np.zeros(len(pts), np.int64)  # all statue
+    rgb = (np.clip(scene.albedo(pts, geom, tri), 0, 1) * 255 + 0.5).astype(np.uint8)
+    return {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2], "red": rgb[:, 0], "green": rgb[:, 1],
+            "blue": rgb[:, 2], "scalar_label": scene.statue.labels[tri].astype(np.uint8)}
+
+
+def main(conf: SynthConfig, out: Path, overwrite: bool = False) -> Path:
+    """Synthesize a dataset into ``out`` (see the module doc for the layout); returns ``out``."""
+    check_config(conf)
+    schema = load_schema(conf.labels)
+    out = Path(out)
+    logger.info("synth %s -> %s", conf, out)
+    t0 = time.perf_counter()
+    with atomic_dir(out, overwrite) as tmp:
+        for d in ("images", "gt/depth", "gt/labels"):
+            (tmp / d).mkdir(parents=True)
+        images, anns = [], []
+        if conf.mode == "scene":
+            rng = np.random.default_rng([conf.seed, 0])
+            scene, record = make_scene(rng, schema)
+            views = ring_views(rng, conf, record["top"])
+            _render_views(scene, views, tmp, schema, images, anns, "render")
+            write_model(tmp / "gt" / "sparse", views)
+            write_ply(tmp / "gt" / "points.ply",
+                      _visible_surface(scene, views, conf.surface_points, rng, schema))
+            records = [record]
+        else:
+            records, split = [], {"train": [], "val": []}
+            n_val = max(1, round(conf.statues * conf.val_fraction)) if conf.statues > 1 else 0
+            for s in tqdm(range(conf.statues), desc="statues", unit="statue"):
+                rng = np.random.default_rng([conf.seed, s])
+                scene, record = make_scene(rng, schema)
+                first = len(images)
+                _render_views(scene, photo_views(rng, conf, record["top"], f"statue{s:04d}"),
+                              tmp, schema, images, anns, f"statue {s}")
+                # the last statues are validation, so the split is fixed for a seed
+                split["val" if s >= conf.statues - n_val else "train"] += [im["id"] for im in images[first:]]
+                records.append(record)
+            for name, ids in split.items():
+                keep = set(ids)
+                write_json(tmp / f"{name}.json", coco_dataset(
+                    [im for im in images if im["id"] in keep],
+                    [a for a in anns if a["image_id"] in keep], schema))
+        write_json(tmp / "gt" / "annotations.json", coco_dataset(images, anns, schema))
+        write_json(tmp / "gt" / "scene.json", {"config": asdict(conf), "scenes": records,
+                                               "labels": schema.to_dict()})
+    logger.info("synth: %d images in %.1f s", len(images), time.perf_counter() - t0)
+    return out
+
+
+__all__ = ["SynthConfig", "main", "gt_depth_path", "gt_labels_path"]

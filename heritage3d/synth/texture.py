@@ -1,0 +1,88 @@
+"""Solid (3D) procedural textures: the colour is a function of the surface point,
+so every view of a point sees the same albedo, as on a real carved stone.
+
+Octaves finer than about two pixels are faded out per point (band-limited
+fractal noise), so renders do not alias into texture that differs per view.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+_LATTICE = 64  # periodic value-noise lattice; octaves are rotated so the period never shows
+_CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+
+
+class SolidNoise:
+    def __init__(self, seed: int):
+        rng = np.random.default_rng(seed)
+        self.table = rng.random(_LATTICE ** 3).astype(np.float32)
+        q, _ = np.linalg.qr(rng.normal(size=(8, 3, 3)))
+        self.rots = q  # one random rotation per octave
+        self.offsets = rng.uniform(0, _LATTICE, size=(8, 3))
+
+    def value(self, p: np.ndarray) -> np.ndarray:
+        """Smooth value noise in [0, 1] at points p (N, 3) in lattice units."""
+        i = np.floor(p).astype(np.int64)
+        f = (p - i).astype(np.float32)
+        f = f * f * (3 - 2 * f)
+        out = np.zeros(len(p), np.float32)
+        m = _LATTICE - 1
+        for c in _CORNERS:
+            idx = (((i[:, 0] + c[0]) & m) * _LATTICE + ((i[:, 1] + c[1]) & m)) * _LATTICE + ((i[:, 2] + c[2]) & m)
+            w = np.where(c[0], f[:, 0], 1 - f[:, 0]) * np.where(c[1], f[:, 1], 1 - f[:, 1]) \
+                * np.where(c[2], f[:, 2], 1 - f[:, 2])
+            out += w * self.table[idx]
+        return out
+
+    def fbm(self, p: np.ndarray, base_scale: float, octaves: int, footprint: np.ndarray | None = None,
+            gain: float = 0.55) -> np.ndarray:
+        """Fractal noise, roughly zero-mean, at points p (N, 3) in metres. ``base_scale`` is the
+        coarsest wavelength in metres; ``footprint`` (N,) the pixel size in metres at each point."""
+        total = np.zeros(len(p), np.float32)
+        amp, wavelength = 1.0, base_scale
+        for o in range(octaves):
+            q = (p @ self.rots[o].T) / wavelength + self.offsets[o]
+            w = amp
+            if footprint is not None:  # fade octaves whose wavelength is under ~3 pixels
+                w = amp * np.clip(wavelength / (3.0 * footprint) - 1.0, 0.0, 1.0)
+            total += w * (self.value(q) - 0.5)
+            amp *= gain
+            wavelength /= 2.0
+        return total
+
+
+def _mix(a, b, t):
+    return a + (b - a) * t[:, None]
+
+
+def statue_albedo(material: str, noise: SolidNoise, p: np.ndarray, footprint=None) -> np.ndarray:
+    """(N, 3) float albedo in [0, 1] of a statue material at points p (N, 3)."""
+    n = noise.fbm(p, 0.25, 8, footprint)            # 25 cm down to 2 mm
+    fine = noise.fbm(p * 1.7 + 11.0, 0.02, 4, footprint)
+    if material == "marble":
+        veins = np.abs(np.sin(12.0 * (p[:, 0] + 0.6 * p[:, 2]) + 9.0 * n))
+        v = 0.8 + 0.3 * n + 0.9 * fine - 0.4 * (1 - veins) ** 8
+        col = np.stack([v, v * 0.98, v * 0.94], 1)
+    elif material == "bronze":
+        patina = np.clip(0.5 + 2.2 * noise.fbm(p + 5.0, 0.15, 4, footprint), 0, 1)
+        base = _mix(np.array([0.42, 0.28, 0.15]), np.array([0.28, 0.48, 0.40]), patina)
+        col = base * (0.8 + 1.2 * n + 1.6 * fine)[:, None]
+    elif material == "terracotta":
+        col = np.array([0.72, 0.40, 0.26]) * (0.78 + 1.2 * n + 1.6 * fine)[:, None]
+    else:  # stone: grey sandstone with dark and light grains
+        grain = noise.fbm(p * 3.1 - 7.0, 0.01, 3, footprint)
+        col = np.array([0.56, 0.54, 0.50]) * (0.72 + 1.2 * n + 1.4 * fine + 1.6 * grain)[:, None]
+    return np.clip(col, 0, 1)
+
+
+def room_albedo(kind: np.ndarray, noise: SolidNoise, p: np.ndarray, palette: np.ndarray,
+                footprint=None) -> np.ndarray:
+    """(N, 3) albedo of room surfaces: a tiled floor (kind 0), plastered walls (1), ceiling (2)."""
+    n = noise.fbm(p, 1.0, 8, footprint)
+    out = np.empty((len(p), 3))
+    floor = kind == 0
+    tile = (np.floor(p[floor, 0] / 0.6) + np.floor(p[floor, 1] / 0.6)) % 2
+    out[floor] = _mix(palette[0], palette[1], tile) * (0.8 + 0.8 * n[floor])[:, None]
+    wall = ~floor
+    out[wall] = palette[2] * (0.75 + 0.9 * n[wall])[:, None]
+    return np.clip(out, 0, 1)
