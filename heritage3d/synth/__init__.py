@@ -37,7 +37,7 @@ from ..coco import coco_dataset, image_annotations
 from .render import Scene, random_lighting
 from .statue import build_statue, random_statue, room
 
-MODES = ("scene", "photos")
+MODES = ("scene", "photos", "video")
 
 
 @dataclass
@@ -60,6 +60,10 @@ class SynthConfig:
     """Statue surface samples tested for visibility to build gt/points.ply."""
     labels: str | None = None
     """Label schema file (default: the bundled annotations/labels.yaml)."""
+    blur_fraction: float = 0.2
+    """Video mode: share of frames with motion blur."""
+    moving_object: bool = False
+    """Video mode: a visitor walking through the background."""
 
 
 def check_config(conf: SynthConfig) -> None:
@@ -207,6 +211,9 @@ def main(conf: SynthConfig, out: Path, overwrite: bool = False) -> Path:
             write_ply(tmp / "gt" / "points.ply",
                       _visible_surface(scene, views, conf.surface_points, rng, schema))
             records = [record]
+        elif conf.mode == "video":
+            from .video import render_video  # hand-held trajectory with blur, see synth/video.py
+            records = [render_video(conf, tmp, schema, images, anns)]
         else:
             records, split = [], {"train": [], "val": []}
             n_val = max(1, round(conf.statues * conf.val_fraction)) if conf.statues > 1 else 0
