@@ -2,7 +2,9 @@
 
 Models go through pycolmap; dense arrays (depth/normal maps) use COLMAP's own
 binary format: an ASCII header ``width&height&channels&`` followed by float32
-values stored channel by channel, each channel row by row.
+values row by row, the channels of a pixel interleaved — byte-for-byte what
+pycolmap's ``DepthMap.write``/``NormalMap.write`` produce (checked by a test).
+(Single-channel depth maps are identical in COLMAP 3.x's planar layout.)
 """
 from __future__ import annotations
 
@@ -88,7 +90,7 @@ def write_array(array: np.ndarray, path: Path) -> Path:
     h, w, c = a.shape
     with open(path, "wb") as f:
         f.write(f"{w}&{h}&{c}&".encode())
-        f.write(np.ascontiguousarray(a.transpose(2, 0, 1)).tobytes())
+        f.write(np.ascontiguousarray(a).tobytes())
     return path
 
 
@@ -101,6 +103,5 @@ def read_array(path: Path) -> np.ndarray:
         fields.append(int(data[pos:end]))
         pos = end + 1
     w, h, c = fields
-    a = np.frombuffer(data, np.float32, count=w * h * c, offset=pos).reshape(c, h, w)
-    a = a.transpose(1, 2, 0)
+    a = np.frombuffer(data, np.float32, count=w * h * c, offset=pos).reshape(h, w, c)
     return a[..., 0].copy() if c == 1 else a.copy()

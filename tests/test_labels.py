@@ -1,0 +1,47 @@
+import numpy as np
+import pytest
+
+from heritage3d.errors import InputError
+from heritage3d.labels import BACKGROUND, BODY, load_schema
+
+
+def test_default_schema():
+    s = load_schema()
+    assert [(p.id, p.name) for p in s.parts] == [(1, "face"), (2, "left_hand"), (3, "right_hand"),
+                                                 (4, "left_leg"), (5, "right_leg")]
+    assert s.body.id == BODY and s.statue.name == "statue" and s.statue.id not in s.part_ids
+    m = s.mirror_map()
+    assert m[2] == 3 and m[3] == 2 and m[4] == 5 and m[5] == 4 and m[1] == 1 and m[BODY] == BODY
+    pal = s.palette()
+    assert pal.shape == (256, 3) and tuple(pal[1]) == s["face"].color and tuple(pal[BACKGROUND]) == (0, 0, 0)
+    assert [c["name"] for c in s.categories()][-1] == "statue"
+
+
+def test_custom_schema(tmp_path):
+    f = tmp_path / "mine.yaml"
+    f.write_text("parts:\n  - {id: 1, name: head}\n  - {id: 7, name: left_arm, mirror: right_arm}\n"
+                 "  - {id: 8, name: right_arm, mirror: left_arm}\n  - {id: 9, name: attribute}\n")
+    s = load_schema(f)
+    assert s.part_names == ["head", "left_arm", "right_arm", "attribute"]
+    assert s.mirror_map()[7] == 8 and s.statue.id == 10 and s.body.id == 0
+
+
+@pytest.mark.parametrize("text, msg", [
+    ("parts: [{id: 1, name: a}, {id: 1, name: b}]", "unique"),
+    ("parts: [{id: 255, name: a}]", "1..254"),
+    ("parts: [{id: 1, name: a, mirror: zz}]", "unknown label"),
+    ("parts: [{name: a}]", "bad label entry"),
+    ("nothing: 1", "parts"),
+    ("parts: [", "not valid"),
+])
+def test_bad_schema_is_one_line_error(tmp_path, text, msg):
+    f = tmp_path / "bad.yaml"
+    f.write_text(text)
+    with pytest.raises(InputError, match=msg) as e:
+        load_schema(f)
+    assert str(f) in str(e.value) and "\n" not in str(e.value)
+
+
+def test_unknown_label_name():
+    with pytest.raises(InputError, match="no label named 'tail'"):
+        load_schema()["tail"]
