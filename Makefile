@@ -19,7 +19,6 @@ $(STAMP): pyproject.toml
 	  echo "installing libusb-1.0-0 (needed by open3d)"; \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 >/dev/null; }
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
 	# torch/torchvision pinned to the builds on this machine's disk (others download GBs)
 	$(BIN)/pip install -q "torch==2.14.1" "torchvision==0.29.1" -e ".[dev]"
 	@touch $@
