@@ -1,0 +1,129 @@
+"""``heritage3d frames``: choose the frames of a statue video (or an oversized photo set)
+worth reconstructing, following seed paper 002.
+
+Strategies: ``nth`` (every n-th frame, the baseline), ``best-of-n`` (the sharpest of
+each run of n consecutive frames), ``diverse`` (a grid over a 2-3 D embedding of the
+frames, the sharpest frame per cell; for unordered photos too). With statue masks
+(``masks=``: a segment folder or a mask folder, see ``masks.py``) sharpness and
+descriptors are taken on the statue's region of interest, and ``best-of-n`` and
+``diverse`` reject frames where the statue leaves the frame; both also reject
+near-duplicates. ``nth`` is left plain on purpose: it is the baseline.
+
+Output: ``out/<frame name>`` (video frames as ``frame_0000.jpg``... by decode index,
+photos under their own names), and with ``report=`` a JSON file with the
+configuration, every frame's scores and the selection.
+"""
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from .. import logger
+from ..errors import InputError
+from ..io import atomic_dir, write_json
+from .masks import MaskSource, statue_masks
+from .select import (STRATEGIES, FrameScore, score_frame, select_best_of_n, select_diverse,
+                     select_nth, usable)
+from .sharpness import sharpness
+from .video import FrameSource
+
+default_conf = {
+    "count": 100,                    # frames to select
+    "strategy": "diverse",           # nth | best-of-n | diverse
+    "embedding": "tsne",             # diverse: tsne | pca
+    "dims": 2,                       # diverse: embedding dimensions (2 or 3)
+    "min_relative_sharpness": 0.5,   # diverse: eligible when >= this x its sharp neighbours (75th pct)
+    "duplicate_ratio": 0.3,          # best-of-n: near-duplicate when closer than this x the median gap
+    "max_border_contact": 0.15,      # reject when the border cuts more of the statue box side
+    "min_area_ratio": 0.4,           # reject when the statue is smaller than this x the median area
+    "mask_kind": "auto",             # auto | seg | labels | binary
+    "jpeg_quality": 95,              # video frames are written as JPEG
+}
+
+
+def check_conf(conf: dict) -> dict:
+    conf = {**default_conf, **(conf or {})}
+    unknown = set(conf) - set(default_conf)
+    if unknown:
+        raise InputError(f"capture: unknown option(s) {', '.join(sorted(unknown))}")
+    if conf["strategy"] not in STRATEGIES:
+        raise InputError(f"--strategy must be one of {', '.join(STRATEGIES)}, got {conf['strategy']!r}")
+    if int(conf["count"]) < 1:
+        raise InputError(f"--count must be positive, got {conf['count']}")
+    if conf["embedding"] not in ("tsne", "pca") or conf["dims"] not in (2, 3):
+        raise InputError("capture: embedding must be tsne|pca and dims 2|3")
+    return conf
+
+
+def score_frames(source: FrameSource, masks: MaskSource | None) -> list[FrameScore]:
+    """One pass over the source: a FrameScore per readable frame, in order."""
+    scores, missing = [], 0
+    for i, name, frame in tqdm(source.frames(), desc="score frames", unit="frame", leave=False):
+        mask = masks.get(name, frame.shape[:2]) if masks else None
+        missing += masks is not None and mask is None
+        scores.append(score_frame(i, name, frame, mask))
+    if not scores:
+        raise InputError(f"{source.path}: no readable frames")
+    if missing:
+        logger.warning("capture: %d of %d frames have no statue mask in %s", missing, len(scores), masks.path)
+    return scores
+
+
+def choose(scores: list[FrameScore], conf: dict) -> tuple[list[int], dict]:
+    """Positions (into ``scores``) of the selected frames and facts about the choice."""
+    conf = check_conf(conf)
+    n, count = len(scores), int(conf["count"])
+    ok = usable(scores, conf["max_border_contact"], conf["min_area_ratio"])
+    info = {"frames": n, "rejected_out_of_frame": int((~ok).sum())}
+    if conf["strategy"] == "nth":
+        chosen = select_nth(n, count)
+    elif conf["strategy"] == "best-of-n":
+        chosen = select_best_of_n(scores, count, ok, conf["duplicate_ratio"])
+    else:
+        chosen, Y = select_diverse(scores, count, ok, conf["embedding"], conf["dims"],
+                                   conf["min_relative_sharpness"])
+        info["embedding"] = np.round(Y, 4).tolist()
+    return chosen, info
+
+
+def main(conf: dict | None, source: Path, out: Path, masks: Path | None = None,
+         overwrite: bool = False, report: Path | None = None) -> Path:
+    """Select frames of ``source`` (video file or image folder) into ``out``; returns ``out``."""
+    conf = check_conf(conf)
+    logger.info("capture %s -> %s masks=%s conf=%s", source, out, masks, conf)
+    t0 = time.perf_counter()
+    src = FrameSource(source)
+    mask_src = MaskSource(masks, conf["mask_kind"]) if masks is not None else None
+    if mask_src is None:
+        logger.info("capture: no statue masks: sharpness on the whole frame, out-of-frame frames not detected")
+    out = Path(out)
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise InputError(f"{out}: exists and is not empty (use --overwrite)")
+    scores = score_frames(src, mask_src)
+    chosen, info = choose(scores, conf)
+    wanted = {scores[k].index for k in chosen}
+    with atomic_dir(out, overwrite) as tmp:
+        if src.is_video:
+            for _, name, frame in tqdm(src.frames(wanted), desc="write frames", total=len(wanted), leave=False):
+                cv2.imwrite(str(tmp / name), frame, [cv2.IMWRITE_JPEG_QUALITY, int(conf["jpeg_quality"])])
+        else:
+            for k in chosen:
+                shutil.copy2(src.path / scores[k].name, tmp / scores[k].name)
+    names = [scores[k].name for k in chosen]
+    logger.info("capture: %d of %d frames selected (%s), %d rejected out of frame, %.1f s",
+                len(names), len(scores), conf["strategy"], info["rejected_out_of_frame"],
+                time.perf_counter() - t0)
+    if report is not None:
+        write_json(Path(report), {"source": str(source), "masks": None if masks is None else str(masks),
+                                  "conf": conf, "selected": names, **info,
+                                  "scores": [s.to_dict() for s in scores]})
+    return out
+
+
+__all__ = ["default_conf", "main", "score_frames", "choose", "sharpness", "statue_masks",
+           "FrameSource", "MaskSource"]

@@ -1,0 +1,79 @@
+import cv2
+import numpy as np
+import pytest
+
+from heritage3d.capture.masks import MaskSource, border_contact, dilate, mask_box, statue_masks
+from heritage3d.errors import InputError
+
+
+def _square(h=60, w=80):
+    m = np.zeros((h, w), bool)
+    m[20:30, 30:40] = True
+    return m
+
+
+def test_mask_box_and_border_contact():
+    m = _square()
+    assert mask_box(m) == (30, 20, 40, 30)
+    assert border_contact(m) == 0.0
+    m2 = np.zeros((60, 80), bool)
+    m2[10:50, 70:80] = True  # cut by the right border over its full height
+    assert border_contact(m2) == pytest.approx(1.0)
+    assert mask_box(np.zeros((5, 5), bool)) is None
+
+
+def test_dilate_grows_by_the_margin():
+    grown = dilate(_square(), 3)
+    assert mask_box(grown) == (27, 17, 43, 33)
+    assert dilate(_square(), 0).sum() == 100
+
+
+def _write_images(folder, names, shape=(60, 80)):
+    folder.mkdir()
+    for n in names:
+        cv2.imwrite(str(folder / n), np.full(shape + (3,), 100, np.uint8))
+
+
+@pytest.mark.parametrize("kind", ["labels", "binary", "seg"])
+def test_statue_masks_from_each_source_kind(tmp_path, kind):
+    names = ["a.jpg", "b.jpg"]
+    _write_images(tmp_path / "images", names)
+    src = tmp_path / "src"
+    src.mkdir()
+    m = _square()
+    for n in names:
+        stem = n[:-4]
+        if kind == "labels":  # synth convention: part ids, 255 not statue
+            lab = np.full(m.shape, 255, np.uint8)
+            lab[m] = 0
+            lab[20:22, 30:32] = 1
+            cv2.imwrite(str(src / f"{stem}.png"), lab)
+        elif kind == "binary":
+            cv2.imwrite(str(src / f"{stem}.png"), m.astype(np.uint8) * 255)
+        else:
+            (src / "probs").mkdir(exist_ok=True)
+            bg = np.where(m, 10, 240).astype(np.uint8)  # background probability x 255
+            np.savez(src / "probs" / f"{stem}.npz", probs=np.stack([bg, 255 - bg]), label_ids=[255, 0])
+    assert MaskSource(src).kind == kind
+    out = statue_masks(src, tmp_path / "masks", dilate_px=2, images=tmp_path / "images")
+    files = sorted(p.name for p in out.iterdir())
+    assert files == ["a.jpg.png", "b.jpg.png"]  # COLMAP: <image name>.png
+    colmap_mask = cv2.imread(str(out / "a.jpg.png"), cv2.IMREAD_GRAYSCALE)
+    assert set(np.unique(colmap_mask)) == {0, 255}
+    assert mask_box(colmap_mask > 0) == (28, 18, 42, 32)
+
+
+def test_mask_resized_to_the_image(tmp_path):
+    src = tmp_path / "src"
+    src.mkdir()
+    cv2.imwrite(str(src / "a.png"), _square().astype(np.uint8) * 255)
+    m = MaskSource(src).get("a.jpg", (120, 160))
+    assert m.shape == (120, 160) and mask_box(m) == (60, 40, 80, 60)
+
+
+def test_missing_mask_folder_is_a_one_line_error(tmp_path):
+    with pytest.raises(InputError, match="mask folder not found"):
+        MaskSource(tmp_path / "nope")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="no .png masks"):
+        MaskSource(tmp_path / "empty")
