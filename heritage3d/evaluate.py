@@ -1,0 +1,177 @@
+"""``heritage3d evaluate WS --gt GT``: the indexed model against ``heritage3d synth`` ground truth.
+
+The reconstruction frame is an arbitrary similarity of the GT frame, so the
+workspace cameras are first aligned to the GT cameras (Umeyama Sim3 on the
+camera centres matched by image name); then
+
+- cameras: rotation and centre errors after alignment, relative rotation errors;
+- cloud: accuracy (share of model points within tau of the GT surface), completeness
+  (share of GT points within tau of the model) and their F-score, tau = 1 % of the
+  GT bounding-box diagonal (``threshold``);
+- 3D labels: every GT surface point (``gt/points.ply``) takes the label of the nearest
+  model point within tau (none if there is none); IoU per label over GT points. The
+  part mIoU averages the named parts; the body IoU is reported separately;
+- 2D masks: the hard masks fusion used (argmax of its class probabilities) against the
+  GT label maps, IoU per label summed over views, and the per-view part mIoU.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import logger
+from .colmap_io import read_views
+from .errors import InputError
+from .geometry import relative_rotation_errors, rotation_angle_deg
+from .io import read_json, read_ply, write_json
+from .labels import BACKGROUND, BODY, load_schema
+from .workspace import Workspace
+
+default_conf = {"threshold": 0.01,  # F-score distance, share of the GT bounding-box diagonal
+                "labels": None}
+
+
+def umeyama(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Similarity (s, R (3,3), t (3,)) minimising |dst - (s R src + t)|^2 over (N, 3) pairs."""
+    if len(src) < 3:
+        raise InputError(f"need at least 3 cameras shared with the GT to align, got {len(src)}")
+    mu_s, mu_d = src.mean(0), dst.mean(0)
+    a, b = src - mu_s, dst - mu_d
+    U, S, Vt = np.linalg.svd(b.T @ a / len(src))
+    D = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        D[2, 2] = -1
+    R = U @ D @ Vt
+    var = (a ** 2).sum() / len(src)
+    if var <= 0:
+        raise InputError("cannot align: the workspace cameras all share one centre")
+    s = float(np.trace(np.diag(S) @ D) / var)
+    return s, R, mu_d - s * R @ mu_s
+
+
+def camera_errors(est: dict, gt: dict) -> tuple[dict, tuple[float, np.ndarray, np.ndarray]]:
+    """Camera metrics and the Sim3 (est -> gt) from views matched by name."""
+    names = sorted(set(est) & set(gt))
+    s, R, t = umeyama(np.array([est[n].center for n in names]), np.array([gt[n].center for n in names]))
+    rot = [rotation_angle_deg(est[n].R @ R.T, gt[n].R) for n in names]
+    pos = [float(np.linalg.norm(s * R @ est[n].center + t - gt[n].center)) for n in names]
+    rel = relative_rotation_errors({n: est[n].R for n in names}, {n: gt[n].R for n in names})
+    return ({"registered": len(names), "gt_views": len(gt), "sim3_scale": s,
+             "rotation_deg_median": float(np.median(rot)), "rotation_deg_max": float(np.max(rot)),
+             "center_median": float(np.median(pos)), "center_max": float(np.max(pos)),
+             "relative_rotation_deg_median": float(np.median(rel)) if len(rel) else 0.0},
+            (s, R, t))
+
+
+def cloud_metrics(pred: np.ndarray, gt: np.ndarray, tau: float):
+    """Accuracy/completeness/F at tau of clouds pred (N, 3) and gt (M, 3); also returns the
+    distance and index of each GT point's nearest predicted point."""
+    d_pg, _ = cKDTree(gt).query(pred, k=1)
+    d_gp, nn = cKDTree(pred).query(gt, k=1)
+    p, r = float((d_pg < tau).mean()), float((d_gp < tau).mean())
+    f = 2 * p * r / (p + r) if p + r > 0 else 0.0
+    return ({"threshold": tau, "accuracy": p, "completeness": r, "fscore": f,
+             "accuracy_mean_dist": float(d_pg.mean()), "completeness_mean_dist": float(d_gp.mean())},
+            d_gp, nn)
+
+
+def iou_table(gt_label: np.ndarray, pred_label: np.ndarray, ids: list[int]) -> dict[int, float]:
+    """IoU per label id over aligned label arrays (NaN for labels absent from both)."""
+    out = {}
+    for i in ids:
+        g, p = gt_label == i, pred_label == i
+        u = (g | p).sum()
+        out[i] = float((g & p).sum() / u) if u else float("nan")
+    return out
+
+
+def masks_2d(manifest: dict, ws: Workspace, gt_dir: Path, schema) -> dict | None:
+    """IoU of the hard masks fusion used against the GT label maps (None if unavailable)."""
+    import cv2
+
+    from .fuse import AnnotationSource, SegmentSource, classes_of
+    from .synth import gt_labels_path
+
+    m = manifest.get("inputs", {}).get("masks", {})
+    if not m.get("path") or not Path(m["path"]).exists():
+        logger.warning("evaluate: the masks used by fuse (%s) are gone; no 2D figures", m.get("path"))
+        return None
+    source = (SegmentSource if m["kind"] == "segments" else AnnotationSource)(Path(m["path"]), schema)
+    classes = classes_of(schema)
+    ids = [BODY, *schema.part_ids]
+    inter, union = {i: 0 for i in ids}, {i: 0 for i in ids}
+    per_view = {}
+    for name, view in sorted(read_views(ws.sparse).items()):
+        gpath = gt_labels_path(gt_dir, name)
+        probs = source.probs(view)
+        if probs is None or not gpath.exists():
+            continue
+        gl = cv2.imread(str(gpath), cv2.IMREAD_UNCHANGED)
+        pl = classes[probs.argmax(0)].astype(np.uint8)
+        if pl.shape != gl.shape:
+            pl = cv2.resize(pl, gl.shape[::-1], interpolation=cv2.INTER_NEAREST)
+        ious = []
+        for i in ids:
+            g, p = gl == i, pl == i
+            inter[i] += int((g & p).sum())
+            union[i] += int((g | p).sum())
+            if i != BODY and (g | p).any():
+                ious.append((g & p).sum() / (g | p).sum())
+        per_view[name] = float(np.mean(ious)) if ious else float("nan")
+    iou = {schema.by_id[i].name: (inter[i] / union[i] if union[i] else float("nan")) for i in ids}
+    parts = [iou[n] for n in schema.part_names if not np.isnan(iou[n])]
+    return {"iou": iou, "miou_parts": float(np.mean(parts)) if parts else float("nan"),
+            "per_view_miou": per_view, "views": len(per_view)}
+
+
+def main(conf: dict | None, workspace: Path, gt: Path, out: Path | None = None) -> dict:
+    """Evaluate ``WS/model`` against synth GT folder ``gt`` (the synth OUT, or its gt/);
+    writes the report JSON to ``out`` (default ``WS/report/evaluate.json``) and returns it."""
+    from .index import read_model
+
+    conf = {**default_conf, **(conf or {})}
+    ws = Workspace(workspace)
+    gt = Path(gt)
+    gt_dir = gt / "gt" if (gt / "gt").is_dir() else gt
+    if not (gt_dir / "points.ply").exists() or not (gt_dir / "sparse").is_dir():
+        raise InputError(f"{gt}: not a heritage3d synth ground truth (no gt/points.ply or gt/sparse)")
+    logger.info("evaluate %s against %s: %s", ws.root, gt_dir, conf)
+    schema = load_schema(conf["labels"])
+    model = read_model(ws.model)
+    cams, (s, R, t) = camera_errors(read_views(ws.sparse), read_views(gt_dir / "sparse"))
+    pts = model["points"]
+    pred = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64) @ (s * R).T + t
+    g = read_ply(gt_dir / "points.ply")
+    gxyz = np.stack([g["x"], g["y"], g["z"]], 1).astype(np.float64)
+    tau = conf["threshold"] * float(np.linalg.norm(gxyz.max(0) - gxyz.min(0)))
+    cloud, d_gp, nn = cloud_metrics(pred, gxyz, tau)
+    pred_label = np.where(d_gp < tau, pts["scalar_label"][nn].astype(np.int64), -1)
+    ids = [BODY, *schema.part_ids]
+    iou = iou_table(g["scalar_label"].astype(np.int64), pred_label, ids)
+    parts = [iou[i] for i in schema.part_ids if not np.isnan(iou[i])]
+    report = {"workspace": str(ws.root), "gt": str(gt_dir), "method": model["manifest"]["parameters"].get("method"),
+              "cameras": cams, "cloud": cloud,
+              "labels_3d": {"iou": {schema.by_id[i].name: iou[i] for i in ids},
+                            "miou_parts": float(np.mean(parts)) if parts else float("nan"),
+                            "body_iou": iou[BODY]},
+              "masks_2d": masks_2d(model["manifest"], ws, gt_dir, schema),
+              "points": int(len(pred)), "gt_points": int(len(gxyz))}
+    write_json(Path(out) if out else ws.report / "evaluate.json", report)
+    return report
+
+
+def format_report(rep: dict) -> str:
+    """The report as a printed table: per label, 3D IoU beside the 2D mask IoU."""
+    c, cl, l3 = rep["cameras"], rep["cloud"], rep["labels_3d"]
+    m2 = rep.get("masks_2d") or {"iou": {}, "miou_parts": float("nan")}
+    lines = [f"cameras: {c['registered']}/{c['gt_views']} registered, rotation median "
+             f"{c['rotation_deg_median']:.3f} deg, centre median {c['center_median']:.4g}",
+             f"cloud ({rep['points']} points, tau {cl['threshold']:.4g}): accuracy {cl['accuracy']:.3f}  "
+             f"completeness {cl['completeness']:.3f}  F-score {cl['fscore']:.3f}",
+             f"{'label':<14}{'3D IoU':>8}{'2D IoU':>8}"]
+    for name, v in l3["iou"].items():
+        lines.append(f"{name:<14}{v:>8.3f}{m2['iou'].get(name, float('nan')):>8.3f}")
+    lines.append(f"{'parts mIoU':<14}{l3['miou_parts']:>8.3f}{m2['miou_parts']:>8.3f}")
+    return "\n".join(lines)

@@ -1,0 +1,219 @@
+"""The indexed model ``WS/model/``: labelled points, part instances and the part table.
+
+Fixed names::
+
+    points.ply          binary PLY: x y z, red green blue, nx ny nz, scalar_label,
+                        scalar_confidence, scalar_views, scalar_part
+    labels.json         {"<id>": {"name", "color"}} for body and the parts
+    parts.csv/.parquet  one row per part instance (columns: PART_COLUMNS)
+    clouds/<label>.ply  the points of one label (the seed's per-label clouds)
+    meshes/<part>.ply   watertight Poisson mesh of each part instance (when built)
+    manifest.json       inputs with checksums, software versions, parameters, timings
+
+Part ids: 0 is the body (every point no named part won), 1.. the instances of the
+named parts, numbered by label id, then by size. ``scalar_views`` = the views whose
+own best class at the point is the point's label.
+"""
+from __future__ import annotations
+
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from . import __version__, logger
+from .fuse import popcount
+from .io import atomic_dir, write_json, write_ply
+from .labels import BODY, LabelSchema
+
+default_conf = {
+    "sor_neighbors": 16,        # statistical outlier removal: neighbours considered
+    "sor_std": 2.0,             # ... and the mean-distance threshold in std devs (0 = off)
+    "instance_radius": 3.0,     # connectivity radius of part instances, in voxels
+    "min_part_points": 30,      # smaller components of a part label become body
+    "meshes": True,             # build a watertight mesh per part instance
+    "mesh_body": False,         # ... and for the body (slow on large models)
+}
+
+PART_COLUMNS = ["part_id", "label_id", "name", "label", "points", "centroid_x", "centroid_y", "centroid_z",
+                "aabb_x", "aabb_y", "aabb_z", "obb_x", "obb_y", "obb_z", "mesh_area", "mesh_volume",
+                "watertight", "mean_confidence", "views"]
+
+
+def statistical_outliers(xyz: np.ndarray, k: int, std: float) -> np.ndarray:
+    """(N,) bool: points whose mean distance to their k neighbours exceeds
+    mean + std x sd of that quantity over the cloud (N, 3)."""
+    if std <= 0 or len(xyz) <= k:
+        return np.zeros(len(xyz), bool)
+    d, _ = cKDTree(xyz).query(xyz, k=k + 1)
+    m = d[:, 1:].mean(1)
+    return m > m.mean() + std * m.std()
+
+
+def components(xyz: np.ndarray, radius: float) -> np.ndarray:
+    """(N,) component index of points (N, 3) linked when closer than `radius`,
+    numbered by decreasing size."""
+    if len(xyz) == 0:
+        return np.zeros(0, np.int64)
+    pairs = cKDTree(xyz).query_pairs(radius, output_type="ndarray")
+    g = sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(xyz),) * 2)
+    _, comp = connected_components(g, directed=False)
+    order = np.argsort(-np.bincount(comp), kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return rank[comp]
+
+
+def oriented_extents(xyz: np.ndarray) -> np.ndarray:
+    """Extents (3,) of the PCA-oriented bounding box of points (N, 3), largest first."""
+    if len(xyz) < 3:
+        return np.zeros(3)
+    c = xyz - xyz.mean(0)
+    _, _, vt = np.linalg.svd(c, full_matrices=False)
+    proj = c @ vt.T
+    return np.sort(proj.max(0) - proj.min(0))[::-1]
+
+
+def assign_parts(xyz: np.ndarray, label: np.ndarray, schema: LabelSchema, conf: dict, voxel: float):
+    """Split each named part label into 3D instances. Returns (label (N,) with tiny
+    components turned into body, part (N,) int32 part ids, [(part_id, label_id, name)])."""
+    label = label.copy()
+    part = np.zeros(len(label), np.int32)
+    rows = [(0, BODY, schema.body.name)]
+    for lab in schema.parts:
+        idx = np.flatnonzero(label == lab.id)
+        if len(idx) == 0:
+            continue
+        comp = components(xyz[idx], conf["instance_radius"] * voxel)
+        k = 0
+        for c in range(comp.max() + 1):
+            members = idx[comp == c]
+            if len(members) < conf["min_part_points"]:
+                label[members] = BODY
+                continue
+            k += 1
+            pid = len(rows)
+            part[members] = pid
+            rows.append((pid, lab.id, lab.name if k == 1 else f"{lab.name}_{k}"))
+    return label, part, rows
+
+
+def part_table(fused: dict, part: np.ndarray, rows: list, schema: LabelSchema, meshes: dict) -> list[dict]:
+    """One dict per part instance (keys PART_COLUMNS); meshes: part id -> (area, volume, watertight)."""
+    table = []
+    for pid, lab, name in rows:
+        sel = part == pid
+        xyz = fused["xyz"][sel]
+        n = int(sel.sum())
+        if n == 0:
+            continue
+        lo, hi = xyz.min(0), xyz.max(0)
+        obb = oriented_extents(xyz)
+        area, volume, tight = meshes.get(pid, (np.nan, np.nan, None))
+        views = int(popcount(np.bitwise_or.reduce(fused["support"][sel], axis=0)[None])[0])
+        c = xyz.mean(0)
+        table.append({"part_id": pid, "label_id": lab, "name": name, "label": schema.by_id[lab].name,
+                      "points": n, "centroid_x": c[0], "centroid_y": c[1], "centroid_z": c[2],
+                      "aabb_x": hi[0] - lo[0], "aabb_y": hi[1] - lo[1], "aabb_z": hi[2] - lo[2],
+                      "obb_x": obb[0], "obb_y": obb[1], "obb_z": obb[2], "mesh_area": area,
+                      "mesh_volume": volume, "watertight": tight,
+                      "mean_confidence": float(fused["confidence"][sel].mean()), "views": views})
+    return table
+
+
+def point_fields(fused: dict, sel=slice(None)) -> dict[str, np.ndarray]:
+    """PLY vertex fields of the model points (CloudCompare reads `scalar_` fields)."""
+    xyz, rgb, nrm = fused["xyz"][sel], fused["rgb"][sel], fused["normal"][sel]
+    return {"x": xyz[:, 0].astype(np.float32), "y": xyz[:, 1].astype(np.float32),
+            "z": xyz[:, 2].astype(np.float32), "red": rgb[:, 0], "green": rgb[:, 1], "blue": rgb[:, 2],
+            "nx": nrm[:, 0], "ny": nrm[:, 1], "nz": nrm[:, 2],
+            "scalar_label": fused["label"][sel].astype(np.uint8),
+            "scalar_confidence": fused["confidence"][sel].astype(np.float32),
+            "scalar_views": fused["views"][sel].astype(np.uint16),
+            "scalar_part": fused["part"][sel].astype(np.int32)}
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+    out = {"heritage3d": __version__, "python": platform.python_version()}
+    for pkg in ("numpy", "scipy", "open3d", "trimesh", "pycolmap", "opencv-python-headless", "pycocotools"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+def build_model(conf: dict, fused: dict, schema: LabelSchema, out: Path, inputs: dict,
+                overwrite: bool = False) -> Path:
+    """Outlier removal, part instances, meshes, and the model folder ``out`` (see the
+    module doc) from :func:`heritage3d.fuse.fuse_cloud`'s result; returns ``out``."""
+    from .export import mesh_stats, part_mesh
+
+    conf = {**default_conf, **conf}
+    timings = dict(fused["timings"])
+    t = time.perf_counter()
+    per_point = [k for k, v in fused.items() if isinstance(v, np.ndarray) and len(v) == len(fused["xyz"])]
+    bad = statistical_outliers(fused["xyz"], conf["sor_neighbors"], conf["sor_std"])
+    fused = {**fused, **{k: fused[k][~bad] for k in per_point}}
+    label, part, rows = assign_parts(fused["xyz"], fused["label"], schema, conf, fused["voxel_size"])
+    fused["label"], fused["part"] = label, part
+    timings["index"] = time.perf_counter() - t
+    logger.info("index: %d outliers removed, %d part instances", int(bad.sum()), len(rows) - 1)
+
+    with atomic_dir(out, overwrite) as tmp:
+        t = time.perf_counter()
+        meshes = {}
+        if conf["meshes"]:
+            (tmp / "meshes").mkdir()
+            for pid, lab, name in rows:
+                sel = part == pid
+                if (pid == 0 and not conf["mesh_body"]) or sel.sum() < 10:
+                    continue
+                mesh = part_mesh(fused["xyz"][sel], fused["normal"][sel], fused["voxel_size"])
+                if mesh is None:
+                    continue
+                colour = np.array([*schema.by_id[lab].color, 255], np.uint8)
+                mesh.visual.vertex_colors = np.tile(colour, (len(mesh.vertices), 1))
+                mesh.export(tmp / "meshes" / f"{name}.ply")
+                meshes[pid] = mesh_stats(mesh)
+        timings["meshes"] = time.perf_counter() - t
+        write_ply(tmp / "points.ply", point_fields(fused))
+        (tmp / "clouds").mkdir()
+        for lab in (schema.body, *schema.parts):
+            sel = label == lab.id
+            if sel.any():
+                write_ply(tmp / "clouds" / f"{lab.name}.ply", point_fields(fused, sel))
+        write_json(tmp / "labels.json", {str(lab.id): {"name": lab.name, "color": list(lab.color)}
+                                         for lab in (schema.body, *schema.parts)})
+        import pandas as pd
+        table = pd.DataFrame(part_table(fused, part, rows, schema, meshes), columns=PART_COLUMNS)
+        table.to_csv(tmp / "parts.csv", index=False, float_format="%.6g")
+        table.to_parquet(tmp / "parts.parquet", index=False)
+        write_json(tmp / "manifest.json", {
+            "inputs": inputs, "software": _versions(), "parameters": conf,
+            "voxel_size": fused["voxel_size"], "views": fused["view_names"],
+            "views_without_masks": fused["missing"], "depth_pixels": fused["depth_pixels"],
+            "points": int(len(label)), "outliers_removed": int(bad.sum()),
+            "timings_s": {k: round(v, 3) for k, v in timings.items()}})
+    return Path(out)
+
+
+def read_model(model: Path) -> dict:
+    """The model's points (dict of PLY fields), labels ({id: {name, color}}), parts
+    (DataFrame) and manifest."""
+    import pandas as pd
+
+    from .errors import InputError
+    from .io import read_json, read_ply
+
+    model = Path(model)
+    if not (model / "manifest.json").exists():
+        raise InputError(f"{model}: no indexed model (run fuse first)")
+    return {"points": read_ply(model / "points.ply"),
+            "labels": {int(k): v for k, v in read_json(model / "labels.json").items()},
+            "parts": pd.read_csv(model / "parts.csv"), "manifest": read_json(model / "manifest.json")}

@@ -1,0 +1,65 @@
+"""``heritage3d run``: reconstruct -> segment -> fuse (+ index) -> export, one stage call each.
+
+Resumable: a stage whose outputs are already in the workspace is skipped (the
+stages themselves check), unless ``overwrite``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from . import logger
+from .errors import InputError
+from .workspace import Workspace
+
+DEFAULT_FORMATS = ("ply", "las", "stl", "glb")
+
+
+def run(images: Path, workspace: Path, model: Path | None = None, annotations: Path | None = None,
+        conf: dict | None = None, formats=DEFAULT_FORMATS, overwrite: bool = False):
+    """Photos in ``images`` -> indexed model and exports in ``workspace``.
+
+    Masks come from the segmenter checkpoint ``model`` (its predictions go to
+    ``WS/segments``) or from COCO ``annotations`` of the images (exactly one).
+    ``conf`` may hold per-stage dicts under ``reconstruct``, ``segment``, ``fuse``
+    (fuse + index parameters) and ``export``. Returns the part table (pandas
+    DataFrame, one row per part instance, as in ``WS/model/parts.csv``)."""
+    from . import export, fuse
+    from .index import read_model
+
+    if (model is None) == (annotations is None):
+        raise InputError("give exactly one of --model or --annotations")
+    images, conf = Path(images), conf or {}
+    if not images.is_dir():
+        raise InputError(f"{images}: not a folder of images")
+    ws = Workspace(workspace)
+    ws.root.mkdir(parents=True, exist_ok=True)
+    logger.info("run %s -> %s (model=%s, annotations=%s)", images, ws.root, model, annotations)
+
+    try:
+        from .reconstruct import main as reconstruct
+    except ImportError:
+        raise InputError("the reconstruct stage is not installed in this heritage3d") from None
+    reconstruct(conf.get("reconstruct"), images, ws.root, overwrite=overwrite)
+
+    segments = None
+    if model is not None:
+        from .segment.predict import main as segment
+        if overwrite or not (ws.segments / "probs").is_dir():
+            segment({**conf.get("segment", {}), "overwrite": overwrite}, Path(model), ws.images, ws.segments)
+        else:
+            logger.info("run: %s exists, segment skipped", ws.segments)
+        segments = ws.segments
+
+    fuse.main(conf.get("fuse"), ws.root, segments=segments, annotations=annotations, overwrite=overwrite)
+    if overwrite or not ws.exports.is_dir() or not any(ws.exports.iterdir()):
+        export.main(conf.get("export"), ws.root, formats=formats)
+    else:
+        logger.info("run: %s exists, export skipped", ws.exports)
+    return read_model(ws.model)["parts"]
+
+
+def summary(parts) -> str:
+    """Printable table of the part instances."""
+    cols = ["part_id", "name", "points", "mean_confidence", "views", "aabb_x", "aabb_y", "aabb_z",
+            "mesh_area", "mesh_volume", "watertight"]
+    return parts[cols].to_string(index=False, float_format=lambda v: f"{v:.3g}")
