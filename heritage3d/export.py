@@ -110,7 +110,7 @@ def write_las(path: Path, fields: dict, labels: dict, factor: float) -> Path:
     xyz = np.stack([fields["x"], fields["y"], fields["z"]], 1).astype(np.float64) * factor
     header = laspy.LasHeader(point_format=7, version="1.4")
     header.offsets = xyz.min(0) if len(xyz) else np.zeros(3)
-    header.scales = np.full(3, 1e-4 if factor == 1 else 1e-4 * factor)
+    header.scales = np.full(3, 1e-5 * factor)  # 0.01 mm resolution whatever the units
     lookup = ClassificationLookupVlr()
     for i, lab in sorted(labels.items()):
         lookup[int(i)] = lab["name"].replace("_", " ")[:15]

@@ -32,7 +32,7 @@ from .labels import BODY, LabelSchema
 
 default_conf = {
     "sor_neighbors": 16,        # statistical outlier removal: neighbours considered
-    "sor_std": 2.0,             # ... and the mean-distance threshold in std devs (0 = off)
+    "sor_std": 3.0,             # ... and the mean-distance threshold in std devs (0 = off)
     "instance_radius": 3.0,     # connectivity radius of part instances, in voxels
     "min_part_points": 30,      # smaller components of a part label become body
     "meshes": True,             # build a watertight mesh per part instance

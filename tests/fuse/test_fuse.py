@@ -1,0 +1,205 @@
+"""Fusion on the GT workspace of a small synthetic scene: accuracy, voting vs naive, bad inputs."""
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from heritage3d import evaluate, fuse
+from heritage3d.colmap_io import read_array, read_views
+from heritage3d.errors import InputError
+from heritage3d.io import read_json, write_json
+from heritage3d.labels import load_schema
+from heritage3d.synth import gt_depth_path, gt_labels_path
+
+
+def _copy_ws(gt_ws, tmp_path):
+    ws = tmp_path / "ws"
+    shutil.copytree(gt_ws / "dense", ws / "dense")
+    return ws
+
+
+def test_workspace_from_gt_writes_colmap_depth(gt_ws, small_scene):
+    views = read_views(gt_ws / "dense" / "sparse")
+    assert sorted(views) == sorted(p.name for p in (small_scene / "images").iterdir())
+    name = sorted(views)[0]
+    d = read_array(gt_ws / "dense" / "stereo" / "depth_maps" / f"{name}.geometric.bin")
+    gt = np.load(gt_depth_path(small_scene / "gt", name))
+    assert d.shape == gt.shape
+    assert (d[~np.isfinite(gt)] == 0).all()
+    np.testing.assert_allclose(d[np.isfinite(gt)], gt[np.isfinite(gt)])
+    assert (gt_ws / "dense" / "images" / name).exists()
+
+
+def test_normals_from_depth_of_a_plane():
+    from heritage3d.geometry import intrinsics
+
+    K = intrinsics(100, 100, 32, 24)
+    rows, cols = np.mgrid[0:48, 0:64]
+    # plane z = 2 + 0.5 x  (camera frame): depth along each ray
+    x = (cols + 0.5 - 32) / 100
+    depth = (2 / (1 - 0.5 * x)).astype(np.float32)
+    n = fuse.normals_from_depth(depth, K, rows[5:-5, 5:-5].ravel(), cols[5:-5, 5:-5].ravel())
+    want = np.array([0.5, 0, -1]) / np.linalg.norm([0.5, 0, -1])
+    np.testing.assert_allclose(n, np.broadcast_to(want, n.shape), atol=1e-3)
+
+
+def test_vote_with_gt_masks_is_accurate(vote_ws, small_scene):
+    rep = evaluate.main(None, vote_ws, small_scene)
+    assert rep["cameras"]["rotation_deg_median"] < 1e-6
+    assert rep["cloud"]["fscore"] > 0.98
+    # 320x240 views: one-voxel boundaries cost more than at 800x600 (benchmark: 0.98)
+    assert rep["labels_3d"]["miou_parts"] > 0.88
+    assert rep["masks_2d"]["miou_parts"] == pytest.approx(1.0)
+    names = load_schema().part_names
+    parts = read_json(vote_ws / "model" / "manifest.json")
+    assert parts["views_without_masks"] == []
+    assert set(names) <= set(rep["labels_3d"]["iou"])
+
+
+def _swap_left_right(coco: dict, every: int) -> dict:
+    """Left/right part labels swapped in every `every`-th image."""
+    mirror = load_schema().mirror_map()
+    swapped = {im["id"] for i, im in enumerate(coco["images"]) if i % every == 0}
+    anns = [{**a, "category_id": mirror[a["category_id"]] if a["image_id"] in swapped else a["category_id"]}
+            for a in coco["annotations"]]
+    return {**coco, "annotations": anns}
+
+
+def test_vote_outvotes_swapped_views_naive_does_not(gt_ws, small_scene, tmp_path):
+    ws = _copy_ws(gt_ws, tmp_path)
+    bad = write_json(tmp_path / "swapped.json", _swap_left_right(read_json(small_scene / "gt" / "annotations.json"), 4))
+    miou = {}
+    for method in ("vote", "naive"):
+        fuse.main({"method": method, "meshes": False}, ws, annotations=bad, overwrite=True)
+        miou[method] = evaluate.main(None, ws, small_scene)["labels_3d"]["miou_parts"]
+    assert miou["vote"] > 0.85
+    assert miou["vote"] > miou["naive"] + 0.10, miou
+
+
+def test_similarity_transformed_workspace_evaluates_the_same(gt_ws, small_scene, tmp_path):
+    """Reconstruction frames are arbitrary similarities: evaluate must align them."""
+    from heritage3d.colmap_io import View, write_array, write_model
+    from heritage3d.geometry import look_at
+
+    s, c = 0.37, np.array([5.0, -2.0, 1.0])
+    Q, _ = look_at(np.array([1.0, 2.0, 0.5]), np.zeros(3))
+    ws = tmp_path / "ws"
+    shutil.copytree(gt_ws / "dense" / "images", ws / "dense" / "images")
+    (ws / "dense" / "stereo" / "depth_maps").mkdir(parents=True)
+    views = []
+    for name, v in sorted(read_views(gt_ws / "dense" / "sparse").items()):
+        # x' = s Q x + c  =>  R' = R Q^T, t' = s t - R Q^T c, depth' = s depth
+        views.append(View(name, v.K, v.R @ Q.T, s * v.t - v.R @ Q.T @ c, v.width, v.height))
+        d = read_array(gt_ws / "dense" / "stereo" / "depth_maps" / f"{name}.geometric.bin")
+        write_array(d * s, ws / "dense" / "stereo" / "depth_maps" / f"{name}.geometric.bin")
+    write_model(ws / "dense" / "sparse", views)
+    fuse.main({"meshes": False}, ws, annotations=small_scene / "gt" / "annotations.json")
+    rep = evaluate.main(None, ws, small_scene)
+    assert rep["cameras"]["sim3_scale"] == pytest.approx(1 / s, rel=1e-6)
+    assert rep["cameras"]["rotation_deg_median"] < 1e-4
+    assert rep["cloud"]["fscore"] > 0.98
+    assert rep["labels_3d"]["miou_parts"] > 0.88
+
+
+def test_umeyama_recovers_a_similarity():
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(20, 3))
+    from heritage3d.geometry import look_at
+
+    R, _ = look_at(np.array([0.3, -1.0, 0.2]), np.zeros(3))
+    dst = 2.5 * src @ R.T + np.array([1.0, 2.0, 3.0])
+    s, Re, t = evaluate.umeyama(src, dst)
+    assert s == pytest.approx(2.5)
+    np.testing.assert_allclose(Re, R, atol=1e-9)
+    np.testing.assert_allclose(t, [1, 2, 3], atol=1e-9)
+
+
+def _write_probs(small_scene, seg, names):
+    """SEG/probs/<stem>.npz from the GT label maps (one-hot, uint8)."""
+    (seg / "probs").mkdir(parents=True)
+    ids = np.array([255, 0, 1, 2, 3, 4, 5], np.int32)
+    for name in names:
+        lab = cv2.imread(str(gt_labels_path(small_scene / "gt", name)), cv2.IMREAD_UNCHANGED)
+        probs = (lab[None] == ids[:, None, None]).astype(np.uint8) * 255
+        np.savez_compressed(seg / "probs" / f"{name.rsplit('.', 1)[0]}.npz", probs=probs, label_ids=ids)
+
+
+def test_segments_missing_for_some_views_fuse_the_rest(gt_ws, small_scene, tmp_path, caplog):
+    ws = _copy_ws(gt_ws, tmp_path)
+    names = sorted(read_views(ws / "dense" / "sparse"))
+    _write_probs(small_scene, tmp_path / "seg", names[2:])
+    with caplog.at_level(logging.WARNING, logger="heritage3d"):
+        fuse.main({"meshes": False}, ws, segments=tmp_path / "seg")
+    assert "no masks for 2 of 12 views" in caplog.text
+    man = read_json(ws / "model" / "manifest.json")
+    assert man["views_without_masks"] == names[:2]
+    assert man["inputs"]["masks"]["kind"] == "segments"
+    rep = evaluate.main(None, ws, small_scene)
+    assert rep["labels_3d"]["miou_parts"] > 0.85
+    assert rep["masks_2d"]["views"] == 10
+
+
+def test_workspace_without_depth_maps_says_run_reconstruct(gt_ws, small_scene, tmp_path):
+    ws = tmp_path / "ws"
+    shutil.copytree(gt_ws / "dense" / "sparse", ws / "dense" / "sparse")
+    with pytest.raises(InputError, match="run reconstruct first"):
+        fuse.main(None, ws, annotations=small_scene / "gt" / "annotations.json")
+    with pytest.raises(InputError, match="run reconstruct first"):
+        fuse.main(None, tmp_path / "empty", annotations=small_scene / "gt" / "annotations.json")
+    assert not (ws / "model").exists()
+
+
+def test_bad_masks_give_one_line_errors(gt_ws, small_scene, tmp_path):
+    ws = _copy_ws(gt_ws, tmp_path)
+    coco = read_json(small_scene / "gt" / "annotations.json")
+    unknown = {**coco, "categories": coco["categories"] + [{"id": 99, "name": "tail"}]}
+    with pytest.raises(InputError, match="unknown label names tail"):
+        fuse.main(None, ws, annotations=write_json(tmp_path / "u.json", unknown))
+    # masks of another aspect ratio than the images
+    from heritage3d.coco import encode_mask
+    im = coco["images"][0]
+    m = np.zeros((im["height"], im["height"]), bool)
+    m[5:20, 5:20] = True
+    anns = [{**a, "segmentation": encode_mask(m)} for a in coco["annotations"]]
+    with pytest.raises(InputError, match="mask size") as exc:
+        fuse.main(None, ws, annotations=write_json(tmp_path / "s.json", {**coco, "annotations": anns}))
+    assert "\n" not in str(exc.value)
+    with pytest.raises(InputError, match="exactly one"):
+        fuse.main(None, ws)
+    with pytest.raises(InputError, match="no masks for any"):
+        renamed = {**coco, "images": [{**i, "file_name": "x" + i["file_name"]} for i in coco["images"]]}
+        fuse.main(None, ws, annotations=write_json(tmp_path / "r.json", renamed))
+    with pytest.raises(InputError, match="vote or naive"):
+        fuse.main({"method": "magic"}, ws, annotations=small_scene / "gt" / "annotations.json")
+    assert not (ws / "model").exists()
+
+
+def test_half_size_masks_are_resized(gt_ws, small_scene, tmp_path):
+    """Masks of the original photos still fit when reconstruct downscaled the views."""
+    from heritage3d.coco import decode_mask, encode_mask
+
+    coco = read_json(small_scene / "gt" / "annotations.json")
+    images = {im["id"]: im for im in coco["images"]}
+    anns = []
+    for a in coco["annotations"]:
+        im = images[a["image_id"]]
+        m = decode_mask(a["segmentation"], im["height"], im["width"]).astype(np.uint8)
+        big = cv2.resize(m, (2 * im["width"], 2 * im["height"]), interpolation=cv2.INTER_NEAREST)
+        anns.append({**a, "segmentation": encode_mask(big.astype(bool))})
+    big = {**coco, "annotations": anns,
+           "images": [{**i, "width": 2 * i["width"], "height": 2 * i["height"]} for i in coco["images"]]}
+    ws = _copy_ws(gt_ws, tmp_path)
+    fuse.main({"meshes": False}, ws, annotations=write_json(tmp_path / "big.json", big))
+    assert evaluate.main(None, ws, small_scene)["labels_3d"]["miou_parts"] > 0.88
+
+
+def test_existing_model_is_kept_unless_overwrite(vote_ws, small_scene):
+    before = (vote_ws / "model" / "manifest.json").stat().st_mtime_ns
+    fuse.main(None, vote_ws, annotations=small_scene / "gt" / "annotations.json")
+    assert (vote_ws / "model" / "manifest.json").stat().st_mtime_ns == before
+    assert json.loads((vote_ws / "model" / "manifest.json").read_text())["parameters"]["method"] == "vote"
