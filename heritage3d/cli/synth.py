@@ -9,26 +9,33 @@ from .common import parse_size
 
 @click.command("synth", short_help="Render procedural statue scenes with exact ground truth.")
 @click.argument("out", type=click.Path(path_type=Path))
-@click.option("--mode", type=click.Choice(["scene", "photos"]), default="scene", show_default=True,
-              help="scene: one statue, many views; photos: many statues, a few views each (COCO split).")
+@click.option("--mode", type=click.Choice(["scene", "photos", "video"]), default="scene", show_default=True,
+              help="scene: one statue, many views; photos: many statues, a few views each (COCO split); "
+                   "video: a hand-held orbit with blurred, out-of-frame and redundant frames.")
 @click.option("--views", type=int, default=None,
-              help="Views of the statue (scene, default 36) or per statue (photos, default 4).")
+              help="Views of the statue (scene, default 36), per statue (photos, default 4) or frames (video, "
+                   "default 300).")
 @click.option("--statues", type=int, default=None, help="Statues to render (photos mode, default 20).")
 @click.option("--size", default=None, help="Image size WxH (default 800x600 scene, 640x480 photos).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed; same seed, same output.")
 @click.option("--handheld", is_flag=True, help="Hand-held jitter on the scene cameras.")
+@click.option("--blur-fraction", type=float, default=0.2, show_default=True,
+              help="Video mode: share of motion-blurred frames.")
+@click.option("--moving-object", is_flag=True, help="Video mode: a visitor walks through the background.")
 @click.option("--labels", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Label schema file (default: bundled annotations/labels.yaml).")
 @click.option("--overwrite", is_flag=True, help="Replace a non-empty OUT.")
-def synth(out, mode, views, statues, size, seed, handheld, labels, overwrite):
+def synth(out, mode, views, statues, size, seed, handheld, blur_fraction, moving_object, labels, overwrite):
     """Render a synthetic statue dataset into OUT: images/ and gt/ (cameras as a COLMAP
     model, z-depth, label maps, COCO annotations, labelled visible surface)."""
     from ..synth import SynthConfig, main
 
     photos = mode == "photos"
     w, h = parse_size(size or ("640x480" if photos else "800x600"))
-    conf = SynthConfig(mode=mode, views=views or (4 if photos else 36), statues=statues or (20 if photos else 1),
-                       width=w, height=h, seed=seed, handheld=handheld, labels=labels)
+    default_views = {"scene": 36, "photos": 4, "video": 300}[mode]
+    conf = SynthConfig(mode=mode, views=views or default_views, statues=statues or (20 if photos else 1),
+                       width=w, height=h, seed=seed, handheld=handheld, labels=labels,
+                       blur_fraction=blur_fraction, moving_object=moving_object)
     path = main(conf, out, overwrite=overwrite)
     click.echo(f"wrote {path}")
 

@@ -4,6 +4,8 @@ Modes
 - ``scene``: one statue seen from V views on rings around it (SfM/MVS/fusion GT).
 - ``photos``: many statues, a few random views each, COCO train/val split
   ("museum photos" for training the segmenter).
+- ``video``: a hand-held orbit with motion blur, out-of-frame and redundant
+  frames (``synth/video.py``; per-frame truth in ``gt/frames.json``).
 
 Output layout (``OUT``)::
 
@@ -73,6 +75,8 @@ def check_config(conf: SynthConfig) -> None:
         raise InputError(f"--views must be at least 2 for a scene, got {conf.views}")
     if conf.views < 1 or conf.statues < 1:
         raise InputError("--views and --statues must be positive")
+    if not 0.0 <= conf.blur_fraction <= 1.0:
+        raise InputError(f"--blur-fraction must be between 0 and 1, got {conf.blur_fraction}")
     if not (16 <= conf.width <= 8192 and 16 <= conf.height <= 8192):
         raise InputError(f"--size must be between 16x16 and 8192x8192, got {conf.width}x{conf.height}")
 
