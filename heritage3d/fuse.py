@@ -13,7 +13,9 @@ Two methods:
     class probabilities, weighted by the cosine of the viewing angle. Label =
     argmax (background winners are dropped, so the room around the statue goes),
     confidence = the winner's share of the weighted votes, supporting views =
-    the views whose own best class is the winner.
+    the views whose own best class is the winner. A mirror check then finds views
+    whose left/right labels agree with the consensus far better when swapped (a
+    typical segmenter confusion) and counts their votes mirrored.
 
 Class probabilities come from ``--segments`` (the segment stage's ``probs/*.npz``)
 or from COCO annotations / results (``--annotations``): part masks, plus an
@@ -46,6 +48,7 @@ default_conf = {
     "depth_tolerance": 0.01,   # visibility test: |z - depth| < max(this x z, 2 voxels)
     "min_cos": 0.05,           # views more grazing than this do not vote
     "view_chunk": 8,           # views back-projected together (bounds memory)
+    "mirror_check": True,      # vote: detect views with left/right swapped and use them mirrored
     "labels": None,            # label schema file (default: the bundled one)
 }
 
@@ -406,6 +409,35 @@ def _accumulate(conf, views, source, voxel, naive: bool):
     return clouds, missing
 
 
+def visible_in(vd: ViewData, points: np.ndarray, pts32: np.ndarray, normals: np.ndarray,
+               conf: dict, voxel: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Which of the points (N, 3) (``pts32`` the same as float32) one view sees, and how well.
+
+    A point is seen when it projects inside the image, in front of the camera, onto a
+    valid depth pixel within max(depth_tolerance x z, 2 voxels) of its own depth (the
+    occlusion test), facing the camera at a cosine >= min_cos (normals (N, 3); points
+    without a normal weigh 0.5). Returns point indices (M,), weights (M,) and the flat
+    pixel index (M,) row * width + col."""
+    v = vd.view
+    cam = pts32 @ v.R.T.astype(np.float32) + v.t.astype(np.float32)
+    z = cam[:, 2]
+    idx = np.flatnonzero(z > 1e-6)
+    zi = z[idx]
+    col = np.floor((v.K[0, 0] * cam[idx, 0] + v.K[0, 1] * cam[idx, 1]) / zi + v.K[0, 2]).astype(np.int64)
+    row = np.floor(v.K[1, 1] * cam[idx, 1] / zi + v.K[1, 2]).astype(np.int64)
+    inside = (col >= 0) & (col < v.width) & (row >= 0) & (row < v.height)
+    idx, zi, col, row = idx[inside], zi[inside], col[inside], row[inside]
+    d = vd.depth[row, col]
+    seen = (d > 0) & (np.abs(zi - d) < np.maximum(conf["depth_tolerance"] * zi, 2 * voxel))
+    idx, lin = idx[seen], row[seen] * v.width + col[seen]
+    ray = v.center - points[idx]
+    n = normals[idx]
+    cos = (n * ray).sum(1) / np.maximum(np.linalg.norm(ray, axis=1), 1e-12)
+    w = np.where(np.abs(n).sum(1) > 0, cos, 0.5)
+    ok = w >= conf["min_cos"]
+    return idx[ok], w[ok].astype(np.float32), lin[ok]
+
+
 def vote(points: np.ndarray, normals: np.ndarray, views: list[ViewData], source: MaskSource,
          n_classes: int, conf: dict, voxel: float):
     """Occlusion-aware voting of points (N, 3) with normals (N, 3) in every view.
@@ -421,31 +453,47 @@ def vote(points: np.ndarray, normals: np.ndarray, views: list[ViewData], source:
         probs = source.probs(vd.view)
         if probs is None:
             continue
-        v = vd.view
-        cam = pts32 @ v.R.T.astype(np.float32) + v.t.astype(np.float32)
-        z = cam[:, 2]
-        idx = np.flatnonzero(z > 1e-6)
-        zi = z[idx]
-        col = np.floor((v.K[0, 0] * cam[idx, 0] + v.K[0, 1] * cam[idx, 1]) / zi + v.K[0, 2]).astype(np.int64)
-        row = np.floor(v.K[1, 1] * cam[idx, 1] / zi + v.K[1, 2]).astype(np.int64)
-        inside = (col >= 0) & (col < v.width) & (row >= 0) & (row < v.height)
-        idx, zi, col, row = idx[inside], zi[inside], col[inside], row[inside]
-        d = vd.depth[row, col]
-        tol = np.maximum(conf["depth_tolerance"] * zi, 2 * voxel)
-        seen = (d > 0) & (np.abs(zi - d) < tol)
-        idx, row, col = idx[seen], row[seen], col[seen]
-        ray = v.center - points[idx]
-        cos = (normals[idx] * ray).sum(1) / np.maximum(np.linalg.norm(ray, axis=1), 1e-12)
-        # points without a normal (all-zero) vote with a neutral weight
-        has_n = np.abs(normals[idx]).sum(1) > 0
-        w = np.where(has_n, cos, 0.5)
-        ok = w >= conf["min_cos"]
-        idx, w = idx[ok], w[ok]
-        row, col = row[ok], col[ok]
-        p = probs.reshape(len(probs), -1)[:, row * v.width + col].T  # (M, C)
+        idx, w, lin = visible_in(vd, points, pts32, normals, conf, voxel)
+        p = probs.reshape(len(probs), -1)[:, lin].T  # (M, C)
         acc[idx] += w[:, None] * p
         view_class[idx, vi] = p.argmax(1)
     return acc, view_class
+
+
+def mirror_permutation(schema: LabelSchema) -> np.ndarray:
+    """(C,) channel index of each fusion class's mirror partner (left <-> right)."""
+    classes = classes_of(schema)
+    where = {int(c): i for i, c in enumerate(classes)}
+    mm = schema.mirror_map()
+    return np.array([where.get(mm.get(int(c), int(c)), i) for i, c in enumerate(classes)])
+
+
+def swapped_views(view_class: np.ndarray, consensus: np.ndarray, perm: np.ndarray,
+                  min_points: int = 20, ratio: float = 2.0) -> list[int]:
+    """Views whose left/right labels agree with the consensus (N,) much better mirrored:
+    among the points where the view (view_class (N, V)) and the consensus both say a
+    mirrored class, mirrored agreement > ratio x direct agreement."""
+    mirrored = perm != np.arange(len(perm))
+    out = []
+    for v in range(view_class.shape[1]):
+        vc = view_class[:, v]
+        m = (vc != 255) & mirrored[np.minimum(vc, len(perm) - 1)] & mirrored[consensus]
+        own = int((vc[m] == consensus[m]).sum())
+        mirror = int((perm[vc[m]] == consensus[m]).sum())
+        if own + mirror >= min_points and mirror > ratio * own:
+            out.append(v)
+    return out
+
+
+def unswap(acc, view_class, points, normals, views, source, perm, conf, voxel, swapped) -> None:
+    """Replace, in place, the votes of the `swapped` views by their mirrored votes."""
+    pts32 = points.astype(np.float32)
+    for vi in swapped:
+        probs = source.probs(views[vi].view)
+        idx, w, lin = visible_in(views[vi], points, pts32, normals, conf, voxel)
+        p = probs.reshape(len(probs), -1)[:, lin].T
+        acc[idx] += w[:, None] * (p[:, perm] - p)
+        view_class[idx, vi] = perm[view_class[idx, vi]]
 
 
 def fuse_cloud(conf: dict, workspace: Path, source: MaskSource, schema: LabelSchema) -> dict:
@@ -471,6 +519,7 @@ def fuse_cloud(conf: dict, workspace: Path, source: MaskSource, schema: LabelSch
     voxel = conf["voxel_size"] or auto_voxel(views, conf["voxel_factor"])
     classes = classes_of(schema)
     naive = conf["method"] == "naive"
+    mirrored: list[str] = []
     timings = {"load": time.perf_counter() - t0}
 
     t = time.perf_counter()
@@ -491,6 +540,14 @@ def fuse_cloud(conf: dict, workspace: Path, source: MaskSource, schema: LabelSch
         support = res["sources"]
     else:
         acc, view_class = vote(res["xyz"], res["normal"], views, source, len(classes), conf, voxel)
+        if conf["mirror_check"]:
+            perm = mirror_permutation(schema)
+            flipped = swapped_views(view_class, acc.argmax(1), perm)
+            if flipped:
+                mirrored = [views[i].view.name for i in flipped]
+                logger.warning("fuse: left/right labels look swapped in %d views (%s); using them mirrored",
+                               len(flipped), ", ".join(mirrored))
+                unswap(acc, view_class, res["xyz"], res["normal"], views, source, perm, conf, voxel, flipped)
         cls = acc.argmax(1)
         total = acc.sum(1)
         confidence = np.where(total > 0, acc[np.arange(len(cls)), cls] / np.maximum(total, 1e-12), 0)
@@ -505,7 +562,7 @@ def fuse_cloud(conf: dict, workspace: Path, source: MaskSource, schema: LabelSch
     return {"xyz": res["xyz"], "normal": res["normal"].astype(np.float32), "rgb": res["rgb"],
             "label": label.astype(np.uint8), "confidence": confidence.astype(np.float32),
             "views": popcount(support).astype(np.uint16), "support": support, "view_names": [vd.view.name for vd in views],
-            "voxel_size": voxel, "missing": missing, "timings": timings,
+            "voxel_size": voxel, "missing": missing, "mirrored": mirrored, "timings": timings,
             "depth_pixels": int(sum(vd.depth.size for vd in views))}
 
 

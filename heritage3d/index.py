@@ -197,7 +197,8 @@ def build_model(conf: dict, fused: dict, schema: LabelSchema, out: Path, inputs:
         write_json(tmp / "manifest.json", {
             "inputs": inputs, "software": _versions(), "parameters": conf,
             "voxel_size": fused["voxel_size"], "views": fused["view_names"],
-            "views_without_masks": fused["missing"], "depth_pixels": fused["depth_pixels"],
+            "views_without_masks": fused["missing"], "views_mirrored": fused["mirrored"],
+            "depth_pixels": fused["depth_pixels"],
             "points": int(len(label)), "outliers_removed": int(bad.sum()),
             "timings_s": {k: round(v, 3) for k, v in timings.items()}})
     return Path(out)

@@ -74,11 +74,22 @@ def test_vote_outvotes_swapped_views_naive_does_not(gt_ws, small_scene, tmp_path
     ws = _copy_ws(gt_ws, tmp_path)
     bad = write_json(tmp_path / "swapped.json", _swap_left_right(read_json(small_scene / "gt" / "annotations.json"), 4))
     miou = {}
-    for method in ("vote", "naive"):
+    for method in ("naive", "vote"):
         fuse.main({"method": method, "meshes": False}, ws, annotations=bad, overwrite=True)
         miou[method] = evaluate.main(None, ws, small_scene)["labels_3d"]["miou_parts"]
     assert miou["vote"] > 0.85
     assert miou["vote"] > miou["naive"] + 0.10, miou
+    # the mirror check finds exactly the swapped views
+    names = sorted(read_views(ws / "dense" / "sparse"))
+    assert read_json(ws / "model" / "manifest.json")["views_mirrored"] == names[::4]
+
+
+def test_mirror_check_finds_swapped_views():
+    perm = np.array([0, 1, 2, 4, 3])  # classes bg, body, face, left, right
+    rng = np.random.default_rng(0)
+    consensus = rng.integers(0, 5, 500)
+    view_class = np.stack([consensus, perm[consensus], np.full(500, 255)], 1).astype(np.uint8)
+    assert fuse.swapped_views(view_class, consensus, perm) == [1]
 
 
 def test_similarity_transformed_workspace_evaluates_the_same(gt_ws, small_scene, tmp_path):
