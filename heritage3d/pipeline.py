@@ -44,7 +44,7 @@ def run(images: Path, workspace: Path, model: Path | None = None, annotations: P
     segments = None
     if model is not None:
         from .segment.predict import main as segment
-        if overwrite or not (ws.segments / "probs").is_dir():
+        if overwrite or not (ws.segments / "segments.json").exists():
             segment({**conf.get("segment", {}), "overwrite": overwrite}, Path(model), ws.images, ws.segments)
         else:
             logger.info("run: %s exists, segment skipped", ws.segments)
