@@ -1,0 +1,51 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+
+@click.command("reconstruct", short_help="Photos -> calibrated cameras and filtered depth maps.")
+@click.argument("images", type=click.Path(path_type=Path))
+@click.option("-w", "--workspace", type=click.Path(path_type=Path), required=True,
+              help="Workspace folder (database.db, sparse/, dense/, report/).")
+@click.option("--max-size", type=int, default=None,
+              help="Longest image side in px for SIFT and dense stereo (default 1600).")
+@click.option("--dense-max-size", type=int, default=None, help="Longest side for dense stereo only.")
+@click.option("--camera-model", default=None, help="COLMAP camera model (default SIMPLE_RADIAL).")
+@click.option("--single-camera/--camera-per-image", default=None,
+              help="One shared camera (default) or one per image.")
+@click.option("--camera-per-folder", is_flag=True, help="One camera per sub-folder of IMAGES.")
+@click.option("--mask-dir", type=click.Path(path_type=Path), default=None,
+              help="Keypoint masks: <mask-dir>/<image name>.png, 0 = ignore.")
+@click.option("--matcher", type=click.Choice(["exhaustive", "sequential"]), default=None,
+              help="Pairs to match (default exhaustive; sequential for ordered captures).")
+@click.option("--mapper", type=click.Choice(["incremental", "global"]), default=None,
+              help="SfM mapper (default incremental).")
+@click.option("--no-retry", is_flag=True, help="Do not retry with permissive settings when few views register.")
+@click.option("--stereo", type=click.Choice(["cpu", "colmap"]), default=None,
+              help="Dense stereo: cpu plane sweep (default) or COLMAP PatchMatch (CUDA pycolmap only).")
+@click.option("--device", type=click.Choice(["cpu", "cuda", "auto"]), default=None,
+              help="Device of the plane sweep (default auto).")
+@click.option("--neighbors", type=int, default=None, help="Source views per depth map (default 5).")
+@click.option("--overwrite", is_flag=True, help="Redo every stage.")
+def reconstruct(images, workspace, max_size, dense_max_size, camera_model, single_camera, camera_per_folder,
+                mask_dir, matcher, mapper, no_retry, stereo, device, neighbors, overwrite):
+    """Structure from motion (pycolmap), undistortion and per-view dense depth maps of the
+    photos in IMAGES, written into a COLMAP-compatible workspace; completed stages are
+    skipped on a rerun. Prints the SfM/depth diagnostics at the end."""
+    from ..io import read_json
+    from ..reconstruct import main
+    from ..reconstruct.report import table
+
+    conf = {k: v for k, v in {
+        "max_image_size": max_size, "dense_max_size": dense_max_size or max_size, "camera_model": camera_model,
+        "single_camera": single_camera, "camera_per_folder": camera_per_folder or None, "mask_dir": mask_dir,
+        "matcher": matcher, "mapper": mapper, "retry": False if no_retry else None, "stereo": stereo,
+        "device": device, "num_neighbors": neighbors}.items() if v is not None}
+    ws = main(conf, images, workspace, overwrite=overwrite)
+    click.echo(table(read_json(ws / "report" / "sfm.json")))
+    click.echo(f"wrote {ws}")
+
+
+COMMANDS = [reconstruct]

@@ -1,0 +1,272 @@
+"""``heritage3d reconstruct``: photos -> calibrated cameras -> filtered per-view depth maps.
+
+Stages (each skipped when already complete in the workspace; ``overwrite`` redoes all):
+
+1. ``sfm``: pycolmap SIFT, exhaustive/sequential matching, incremental/global mapping,
+   largest model; automatic permissive retry when too few views register (:mod:`.sfm`).
+2. ``undistort``: pycolmap.undistort_images into ``dense/`` (:mod:`.undistort`).
+3. ``dense``: CPU (or CUDA) coarse-to-fine plane-sweep stereo per view (:mod:`.mvs`),
+   raw maps ``dense/stereo/depth_maps/<name>.photometric.bin`` (resumable per view).
+4. ``filter``: geometric consistency + cleanup (:mod:`.filter`) ->
+   ``<name>.geometric.bin`` depth, normal and consistency maps.
+5. ``report``: ``report/sfm.json`` and PNG plots (:mod:`.report`).
+
+Workspace (fixed names)::
+
+    WS/database.db                      COLMAP database
+    WS/sparse/                          COLMAP binary model (largest), original cameras
+    WS/dense/images/, WS/dense/sparse/  undistorted images, PINHOLE model
+    WS/dense/stereo/depth_maps/<name>.geometric.bin        float32 z-depth, 0 = invalid
+    WS/dense/stereo/normal_maps/<name>.geometric.bin       (H, W, 3) unit normals, camera frame
+    WS/dense/stereo/consistency_maps/<name>.geometric.bin  float32 confirming-view count
+    WS/report/stages.json, sfm.json, sfm_views.png, depth_coverage.png
+
+All arrays are in COLMAP's dense array format (``colmap_io.write_array``).
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import time
+from pathlib import Path
+
+from .. import logger
+from ..errors import InputError
+from ..io import read_json, write_json
+
+STAGES = ("sfm", "undistort", "dense", "filter", "report")
+
+default_conf = {
+    # --- SfM (pycolmap) ---
+    "max_image_size": 1600,        # SIFT extraction: longest image side in px
+    "max_num_features": 4096,      # SIFT features per image
+    "camera_model": "SIMPLE_RADIAL",
+    "single_camera": True,         # one camera for all images (falls back per image on mixed sizes)
+    "camera_per_folder": False,    # one camera per sub-folder instead
+    "mask_dir": None,              # keypoint masks <mask_dir>/<image name>.png, 0 = ignore
+    "matcher": "exhaustive",       # exhaustive | sequential (ordered captures)
+    "sequential_overlap": 10,
+    "mapper": "incremental",       # incremental | global
+    "retry": True,                 # permissive retry when too few views register
+    "min_registered_fraction": 0.9,  # ... "too few" means below this share of the images
+    "min_registered": 3,           # fewer registered views is an error
+    # --- dense stereo ---
+    "stereo": "cpu",               # cpu (plane sweep, torch/OpenCV) | colmap (PatchMatch, CUDA pycolmap only)
+    "device": "auto",              # cpu | cuda | auto, for the plane sweep
+    "dense_max_size": 1600,        # undistorted images and depth maps: longest side in px
+    "num_neighbors": 5,            # source views per reference view
+    "coarse_size": 200,            # longest side of the coarsest sweep level in px
+    "num_planes": 64,              # inverse-depth planes of the coarse sweep
+    "ncc_window": 7,               # NCC window side in px (every level)
+    "best_k": 3,                   # aggregate the best k source views per pixel
+    "refine_radius": 1.0,          # finer levels search +-radius coarse plane steps, halving per level
+    "refine_hypotheses": 5,
+    "min_ncc": 0.05,               # raw depths with a lower aggregated NCC are dropped
+    # --- filtering ---
+    "filter_neighbors": 8,         # views checked for geometric consistency
+    "min_consistent": 2,           # keep a depth confirmed by at least this many views
+    "max_reproj_px": 1.0,          # consistency: forward-backward reprojection error
+    "max_rel_depth": 0.01,         # consistency: relative depth difference
+    "flying_rel": 0.02,            # drop pixels this far (relative) off their 3x3 median
+    "speckle_size": 100,           # drop connected depth regions smaller than this (px)
+    "num_threads": 0,              # 0 = all cores
+}
+
+
+def _state_path(ws: Path) -> Path:
+    return ws / "report" / "stages.json"
+
+
+def _outputs(ws: Path, stage: str) -> list[Path]:
+    return {"sfm": [ws / "database.db", ws / "sparse"], "undistort": [ws / "dense"],
+            "report": [ws / "report" / "sfm.json", ws / "report" / "sfm_views.png",
+                       ws / "report" / "depth_coverage.png"]}.get(stage, [])
+
+
+def _remove(paths: list[Path]) -> None:
+    for p in paths:
+        if p.is_dir():
+            shutil.rmtree(p)
+        elif p.exists():
+            p.unlink()
+
+
+@contextlib.contextmanager
+def _quiet_pycolmap():
+    """pycolmap logs every image at INFO through glog; keep it to warnings unless -vv."""
+    import logging
+
+    import pycolmap
+    old = pycolmap.logging.minloglevel
+    if logger.getEffectiveLevel() > logging.DEBUG:
+        pycolmap.logging.minloglevel = 1
+    try:
+        yield
+    finally:
+        pycolmap.logging.minloglevel = old
+
+
+def _device(conf: dict) -> str:
+    import torch
+    dev = conf["device"]
+    if dev == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if dev == "cuda" and not torch.cuda.is_available():
+        raise InputError("--device cuda: torch sees no CUDA device")
+    if dev not in ("cpu", "cuda"):
+        raise InputError(f"--device must be cpu, cuda or auto, got {dev!r}")
+    return dev
+
+
+def _check_conf(conf: dict) -> None:
+    for key, allowed in (("matcher", ("exhaustive", "sequential")), ("mapper", ("incremental", "global")),
+                         ("stereo", ("cpu", "colmap"))):
+        if conf[key] not in allowed:
+            raise InputError(f"--{key} must be one of {', '.join(allowed)}, got {conf[key]!r}")
+    if int(conf["dense_max_size"]) < 32 or int(conf["max_image_size"]) < 32:
+        raise InputError("--max-size and --dense-max-size must be at least 32 px")
+    if conf["stereo"] == "colmap":
+        import pycolmap
+        if not pycolmap.has_cuda:
+            raise InputError("--stereo colmap needs a CUDA build of pycolmap (this one has none); use --stereo cpu")
+
+
+def _plan(conf: dict, ws: Path) -> dict[str, dict]:
+    """Per registered view: sweep neighbours, filter neighbours and depth range, from the sparse model."""
+    import pycolmap
+
+    from .mvs import select_neighbors
+    from .sfm import sparse_depth_ranges
+    rec = pycolmap.Reconstruction(str(ws / "dense" / "sparse"))
+    n_filter = max(int(conf["filter_neighbors"]), int(conf["num_neighbors"]))
+    nbs = select_neighbors(rec, n_filter)
+    ranges = sparse_depth_ranges(rec)
+    names = {iid: img.name for iid, img in rec.images.items()}
+    plan = {}
+    for iid, near_far in ranges.items():
+        ids = nbs.get(iid, [])
+        plan[names[iid]] = {"neighbors": [names[j] for j in ids[:int(conf["num_neighbors"])]],
+                            "filter_neighbors": [names[j] for j in ids],
+                            "near": near_far[0], "far": near_far[1]}
+    for iid, name in names.items():
+        if iid not in ranges and rec.images[iid].has_pose:
+            logger.warning("%s: too few sparse points for a depth range; no depth map", name)
+    return plan
+
+
+def main(conf: dict | None, images: Path, workspace: Path, overwrite: bool = False) -> Path:
+    """Reconstruct the photos in ``images`` into the workspace ``workspace`` (layout in the
+    module docstring) and return the workspace. Completed stages are skipped unless
+    ``overwrite``."""
+    conf = {**default_conf, **(conf or {})}
+    images, ws = Path(images), Path(workspace)
+    logger.info("reconstruct %s -> %s conf %s", images, ws, conf)
+    _check_conf(conf)
+    threads = int(conf["num_threads"]) or os.cpu_count() or 1
+    import cv2
+    import torch
+    torch.set_num_threads(threads)
+    cv2.setNumThreads(threads)
+
+    state = {} if overwrite or not _state_path(ws).exists() else read_json(_state_path(ws))
+    if overwrite:
+        for stage in STAGES:
+            _remove(_outputs(ws, stage))
+        _remove([_state_path(ws)])
+    todo = [s for s in STAGES if s not in state]
+    if not todo:
+        logger.info("%s: all stages complete (use overwrite to redo)", ws)
+        return ws
+    # a stage that is redone invalidates the ones after it
+    for stage in todo:
+        if stage != "dense":  # raw depth maps are resumable view by view
+            _remove(_outputs(ws, stage))
+        state.pop(stage, None)
+    created = not ws.exists()
+    try:
+        with _quiet_pycolmap():
+            _run(conf, images, ws, state, todo)
+    except BaseException:
+        if created and "sfm" not in state:
+            shutil.rmtree(ws, ignore_errors=True)  # nothing complete: leave no workspace behind
+        raise
+    return ws
+
+
+def _run(conf: dict, images: Path, ws: Path, state: dict, todo: list[str]) -> None:
+    plan = None
+
+    def done(stage: str, t0: float, **extra) -> None:
+        state[stage] = {"seconds": round(time.perf_counter() - t0, 2), **extra}
+        write_json(_state_path(ws), state)
+        logger.info("stage %s done in %.1f s", stage, state[stage]["seconds"])
+
+    if "sfm" in todo:
+        from .sfm import list_images, run_sfm
+        t0 = time.perf_counter()
+        names, sizes = list_images(images, conf["mask_dir"])
+        ws.mkdir(parents=True, exist_ok=True)
+        tmp = ws / ".sfm.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        try:
+            record = run_sfm(conf, images, names, sizes, tmp)
+            (tmp / "database.db").rename(ws / "database.db")
+            (tmp / "sparse").rename(ws / "sparse")
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        done("sfm", t0, record=record)
+
+    if "undistort" in todo:
+        from .undistort import undistort
+        t0 = time.perf_counter()
+        tmp = ws / ".dense.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        try:
+            undistort(ws / "sparse", images, tmp, conf["dense_max_size"], int(conf["num_threads"]) or -1)
+            tmp.rename(ws / "dense")
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        done("undistort", t0)
+
+    if "dense" in todo:
+        t0 = time.perf_counter()
+        plan = _plan(conf, ws)
+        if conf["stereo"] == "colmap":
+            _colmap_stereo(conf, ws / "dense")
+        else:
+            from .mvs import run_dense
+            device = _device(conf)
+            logger.info("dense: plane sweep on %s, %d views", device, len(plan))
+            run_dense(conf, ws / "dense", plan, device)
+        done("dense", t0)
+
+    if "filter" in todo:
+        from .filter import run_filter
+        t0 = time.perf_counter()
+        plan = plan or _plan(conf, ws)
+        coverage = run_filter(conf, ws / "dense", plan)
+        done("filter", t0, coverage=coverage)
+
+    if "report" in todo:
+        import pycolmap
+
+        from . import report
+        t0 = time.perf_counter()
+        plan = plan or _plan(conf, ws)
+        rec = pycolmap.Reconstruction(str(ws / "sparse"))
+        times = {s: state[s]["seconds"] for s in STAGES if s in state}
+        rep = report.build(rec, state["sfm"]["record"], state["filter"]["coverage"],
+                           {n: p["neighbors"] for n, p in plan.items()}, times)
+        report.write(rep, ws / "report")
+        done("report", t0)
+
+
+def _colmap_stereo(conf: dict, dense: Path) -> None:
+    """COLMAP's PatchMatch (CUDA builds of pycolmap only), photometric maps only: the
+    consistency filter of this package then runs on them like on the CPU maps."""
+    import pycolmap
+    opts = pycolmap.PatchMatchOptions()
+    opts.max_image_size = int(conf["dense_max_size"])
+    opts.geom_consistency = False
+    pycolmap.patch_match_stereo(dense, options=opts)

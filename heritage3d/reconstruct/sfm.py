@@ -1,0 +1,221 @@
+"""Structure from motion with pycolmap: SIFT, matching, mapping, keep the largest model.
+
+When a run registers too few views the stage retries once with more permissive
+settings (more features, DSP-SIFT, guided matching, lower initial-pair and
+registration thresholds) and keeps whichever model registered more views.
+"""
+from __future__ import annotations
+
+import shutil
+import time
+from collections import Counter
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pycolmap
+from PIL import Image
+
+from .. import logger
+from ..errors import InputError
+
+IMAGE_EXTS = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".ppm", ".pgm"}
+
+# Settings of the permissive retry (applied over the user's conf).
+PERMISSIVE = {
+    "max_num_features": 16384,
+    "domain_size_pooling": True,
+    "guided_matching": True,
+    "min_num_inliers": 10,
+    "init_min_num_inliers": 40,
+    "init_min_tri_angle": 6.0,
+    "abs_pose_min_num_inliers": 15,
+    "abs_pose_min_inlier_ratio": 0.15,
+    "min_num_matches": 10,
+}
+
+
+def list_images(images: Path, mask_dir: Path | None = None) -> tuple[list[str], dict[str, tuple[int, int]]]:
+    """Readable image files under ``images`` (relative names, sorted) and their (width, height).
+
+    Unreadable files are skipped with one warning naming them; fewer than 3 usable
+    images is an InputError."""
+    images = Path(images)
+    if not images.is_dir():
+        raise InputError(f"{images}: not a folder of images")
+    files = sorted(p for p in images.rglob("*") if p.is_file() and p.suffix.lower() in IMAGE_EXTS
+                   and not any(part.startswith(".") for part in p.relative_to(images).parts))
+    if not files:
+        raise InputError(f"{images}: no image files ({', '.join(sorted(IMAGE_EXTS))})")
+    names, sizes, bad = [], {}, []
+    for p in files:
+        try:
+            with Image.open(p) as im:
+                size = im.size
+            ok = cv2.imread(str(p), cv2.IMREAD_REDUCED_GRAYSCALE_8) is not None
+        except Exception:  # noqa: BLE001 - any decoder failure means "unreadable"
+            ok = False
+        if not ok:
+            bad.append(p.name)
+            continue
+        name = p.relative_to(images).as_posix()
+        names.append(name)
+        sizes[name] = size
+    if bad:
+        logger.warning("skipping %d unreadable image(s) in %s: %s", len(bad), images, ", ".join(bad))
+    if len(names) < 3:
+        raise InputError(f"{images}: {len(names)} readable image(s), need at least 3")
+    if mask_dir is not None:
+        mask_dir = Path(mask_dir)
+        if not mask_dir.is_dir():
+            raise InputError(f"{mask_dir}: mask folder does not exist")
+        missing = [n for n in names if not (mask_dir / f"{n}.png").exists()]
+        if missing:
+            logger.warning("no keypoint mask for %d image(s) (e.g. %s): all their keypoints are kept",
+                           len(missing), missing[0])
+    return names, sizes
+
+
+def _camera_mode(conf: dict, sizes: dict[str, tuple[int, int]]) -> pycolmap.CameraMode:
+    distinct = Counter(sizes.values())
+    if conf["camera_per_folder"]:
+        return pycolmap.CameraMode.PER_FOLDER
+    if conf["single_camera"] and len(distinct) > 1:
+        desc = ", ".join(f"{w}x{h} ({n})" for (w, h), n in distinct.most_common())
+        logger.warning("mixed image sizes %s: using one camera per image instead of a single camera", desc)
+        return pycolmap.CameraMode.PER_IMAGE
+    return pycolmap.CameraMode.SINGLE if conf["single_camera"] else pycolmap.CameraMode.AUTO
+
+
+def _extract(conf: dict, db: Path, images: Path, names: list[str], mode) -> None:
+    eo = pycolmap.FeatureExtractionOptions()
+    eo.max_image_size = int(conf["max_image_size"])
+    eo.sift.max_num_features = int(conf["max_num_features"])
+    eo.sift.domain_size_pooling = bool(conf.get("domain_size_pooling", False))
+    if conf["num_threads"]:
+        eo.num_threads = int(conf["num_threads"])
+    ro = pycolmap.ImageReaderOptions()
+    ro.camera_model = conf["camera_model"]
+    if conf["mask_dir"]:
+        ro.mask_path = str(Path(conf["mask_dir"]).resolve())
+    pycolmap.extract_features(db, images, image_names=names, camera_mode=mode, reader_options=ro,
+                              extraction_options=eo, device=pycolmap.Device.cpu)
+
+
+def _match(conf: dict, db: Path) -> None:
+    mo = pycolmap.FeatureMatchingOptions()
+    mo.guided_matching = bool(conf.get("guided_matching", False))
+    if conf["num_threads"]:
+        mo.num_threads = int(conf["num_threads"])
+    vo = pycolmap.TwoViewGeometryOptions()
+    vo.min_num_inliers = int(conf.get("min_num_inliers", vo.min_num_inliers))
+    if conf["matcher"] == "sequential":
+        po = pycolmap.SequentialPairingOptions()
+        po.overlap = int(conf["sequential_overlap"])
+        pycolmap.match_sequential(db, matching_options=mo, pairing_options=po, verification_options=vo,
+                                  device=pycolmap.Device.cpu)
+    else:
+        pycolmap.match_exhaustive(db, matching_options=mo, verification_options=vo, device=pycolmap.Device.cpu)
+
+
+def _map(conf: dict, db: Path, images: Path, out: Path) -> dict[int, pycolmap.Reconstruction]:
+    out.mkdir(parents=True, exist_ok=True)
+    if conf["mapper"] == "global":
+        go = pycolmap.GlobalPipelineOptions()
+        go.min_num_matches = int(conf.get("min_num_matches", go.min_num_matches))
+        if conf["num_threads"]:
+            go.num_threads = int(conf["num_threads"])
+        return pycolmap.global_mapping(db, images, out, options=go)
+    op = pycolmap.IncrementalPipelineOptions()
+    op.min_num_matches = int(conf.get("min_num_matches", op.min_num_matches))
+    if conf["num_threads"]:
+        op.num_threads = int(conf["num_threads"])
+    m = op.mapper
+    for key in ("init_min_num_inliers", "init_min_tri_angle", "abs_pose_min_num_inliers",
+                "abs_pose_min_inlier_ratio"):
+        if key in conf:
+            setattr(m, key, type(getattr(m, key))(conf[key]))
+    op.mapper = m
+    return pycolmap.incremental_mapping(db, images, out, options=op)
+
+
+def _attempt(conf: dict, images: Path, names: list[str], mode, work: Path) -> tuple[pycolmap.Reconstruction | None, dict]:
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    db = work / "database.db"
+    times = {}
+    t = time.perf_counter()
+    _extract(conf, db, images, names, mode)
+    times["extract_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    _match(conf, db)
+    times["match_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    models = _map(conf, db, images, work / "models")
+    times["map_s"] = time.perf_counter() - t
+    rec = max(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D())) if models else None
+    return rec, times
+
+
+def run_sfm(conf: dict, images: Path, names: list[str], sizes: dict, out: Path) -> dict:
+    """Run SfM on ``names`` (relative to ``images``) and write ``out/database.db`` and the
+    largest model to ``out/sparse/``. Returns a record of what was tried and how it went.
+    Raises InputError (nothing kept) when fewer than ``min_registered`` views register."""
+    mode = _camera_mode(conf, sizes)
+    attempts, best = [], None
+    plans = [("default", conf)]
+    if conf["retry"]:
+        plans.append(("permissive", {**conf, **PERMISSIVE,
+                                     "max_num_features": max(conf["max_num_features"], PERMISSIVE["max_num_features"])}))
+    for i, (label, c) in enumerate(plans):
+        if i > 0:
+            need = conf["min_registered_fraction"] * len(names)
+            if best is not None and best[0].num_reg_images() >= need:
+                break
+            got = best[0].num_reg_images() if best else 0
+            logger.warning("SfM registered %d/%d views (< %.0f %%): retrying with permissive settings "
+                           "(%s)", got, len(names), 100 * conf["min_registered_fraction"],
+                           ", ".join(f"{k}={v}" for k, v in PERMISSIVE.items()))
+        work = out / f"attempt_{i}"
+        rec, times = _attempt(c, images, names, mode, work)
+        n = rec.num_reg_images() if rec else 0
+        attempts.append({"settings": label, "registered": n, "points": rec.num_points3D() if rec else 0,
+                         "mean_reprojection_error": rec.compute_mean_reprojection_error() if rec else None,
+                         **times})
+        logger.info("SfM attempt %r: %d/%d views registered", label, n, len(names))
+        if rec is not None and (best is None or n > best[0].num_reg_images()):
+            best = (rec, work, label)
+    n_best = best[0].num_reg_images() if best else 0
+    if n_best < conf["min_registered"]:
+        raise InputError(f"{images}: only {n_best} of {len(names)} views registered (need "
+                         f"{conf['min_registered']}); do the photos overlap?")
+    rec, work, label = best
+    (out / "sparse").mkdir(parents=True, exist_ok=True)
+    rec.write(str(out / "sparse"))
+    (work / "database.db").rename(out / "database.db")
+    for i in range(len(attempts)):
+        shutil.rmtree(out / f"attempt_{i}", ignore_errors=True)
+    registered = {img.name for img in rec.images.values() if img.has_pose}
+    unregistered = [n for n in names if n not in registered]
+    if unregistered:
+        logger.warning("%d view(s) did not register: %s", len(unregistered), ", ".join(unregistered))
+    return {"camera_mode": mode.name, "chosen": label, "attempts": attempts,
+            "num_images": len(names), "registered": len(registered), "unregistered": unregistered}
+
+
+def sparse_depth_ranges(rec: pycolmap.Reconstruction) -> dict[int, tuple[float, float]]:
+    """image_id -> (near, far) z-depth of the sparse points the image observes,
+    from the 1st/99th percentiles widened by 25 %."""
+    out = {}
+    for iid, img in rec.images.items():
+        if not img.has_pose:
+            continue
+        xyz = np.array([rec.points3D[p.point3D_id].xyz for p in img.points2D if p.has_point3D()])
+        if len(xyz) < 3:
+            continue
+        z = (xyz @ img.cam_from_world().rotation.matrix().T + img.cam_from_world().translation)[:, 2]
+        z = z[z > 0]
+        if len(z) < 3:
+            continue
+        out[iid] = (float(np.percentile(z, 1) * 0.75), float(np.percentile(z, 99) * 1.25))
+    return out
