@@ -1,0 +1,119 @@
+"""COCO mAP (bbox and segm) of a segmentation model on a labelled image set (pycocotools COCOeval)."""
+from __future__ import annotations
+
+import contextlib
+import io
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .. import logger
+from ..coco import encode_mask
+from ..errors import InputError
+from ..labels import LabelSchema, load_schema
+from .data import CocoSegmentation, coco_api, read_coco, read_image
+from .model import class_names, load_model, resolve_device
+from .predict import full_mask, infer
+
+default_conf = {
+    "batch_size": 4,
+    "device": "auto",
+    "threads": None,
+    "labels": None,  # schema the model must have been trained for (None: the checkpoint's)
+    "mask_threshold": 0.5,
+}
+
+SUMMARY = ("AP", "AP50", "AP75", "APs", "APm", "APl")
+
+
+def detections(model, arch: dict, dataset: CocoSegmentation, device, batch_size: int = 4,
+               mask_threshold: float = 0.5, progress: bool = True) -> list[dict]:
+    """COCO results for every image of ``dataset``, category ids from the dataset's own file."""
+    label_to_cat = {lab: cat for cat, lab in dataset.cat_to_label.items()}
+    results = []
+    model.eval()
+    for start in tqdm(range(0, len(dataset), batch_size), desc="evaluate", unit="batch",
+                      disable=not progress, leave=False):
+        ims = dataset.images[start:start + batch_size]
+        rgbs = [read_image(dataset.root / im["file_name"]) for im in ims]
+        for im, det in zip(ims, infer(model, rgbs, device, arch)):
+            for m, lab, s, b in zip(det["masks"], det["labels"], det["scores"], det["boxes"]):
+                if int(lab) not in label_to_cat:  # a class this file has no category for
+                    continue
+                rle = encode_mask(full_mask(m, det["size"]) >= mask_threshold)
+                results.append({"image_id": int(im["id"]), "category_id": label_to_cat[int(lab)],
+                                "segmentation": rle, "score": float(s),
+                                "bbox": [float(b[0]), float(b[1]), float(b[2] - b[0]), float(b[3] - b[1])]})
+    return results
+
+
+def coco_metrics(gt_data: dict, results: list[dict], image_ids: list[int]) -> dict:
+    """COCOeval for bbox and segm -> {"bbox_AP": .., "bbox_AP50": .., "segm_AP_face": .., ...}.
+    Per-class AP is the mean precision over IoU 0.5:0.95 (area all, 100 detections); NaN
+    where the class has no ground truth in these images."""
+    from pycocotools.cocoeval import COCOeval
+
+    gt = coco_api(gt_data)
+    cats = {c["id"]: c["name"] for c in gt_data["categories"]}
+    out: dict[str, float] = {}
+    for kind in ("bbox", "segm"):
+        if not results:
+            out.update({f"{kind}_{k}": 0.0 for k in SUMMARY})
+            out.update({f"{kind}_AP_{n}": 0.0 for n in cats.values()})
+            continue
+        with contextlib.redirect_stdout(io.StringIO()):
+            dt = gt.loadRes([dict(r) for r in results])
+            ev = COCOeval(gt, dt, kind)
+            ev.params.imgIds = sorted(image_ids)
+            ev.evaluate()
+            ev.accumulate()
+            ev.summarize()
+        out.update({f"{kind}_{k}": float(v) for k, v in zip(SUMMARY, ev.stats[:6])})
+        prec = ev.eval["precision"]  # (T, R, K, A, M)
+        for k, cat in enumerate(ev.params.catIds):
+            p = prec[:, :, k, 0, -1]
+            p = p[p > -1]
+            out[f"{kind}_AP_{cats[cat]}"] = float(p.mean()) if p.size else float("nan")
+    return out
+
+
+def evaluate_model(model, arch: dict, dataset: CocoSegmentation, device, batch_size: int = 4,
+                   mask_threshold: float = 0.5, progress: bool = True) -> dict:
+    results = detections(model, arch, dataset, device, batch_size, mask_threshold, progress)
+    keep = set(dataset.ids)
+    gt = {**dataset.data, "images": [im for im in dataset.data["images"] if int(im["id"]) in keep],
+          "annotations": [a for a in dataset.data["annotations"] if int(a["image_id"]) in keep]}
+    return coco_metrics(gt, results, dataset.ids)
+
+
+def format_table(metrics: dict, schema: LabelSchema) -> str:
+    """The mAP table ``evaluate-seg`` prints."""
+    lines = [f"{'':10s}" + "".join(f"{k:>8s}" for k in SUMMARY)]
+    for kind in ("bbox", "segm"):
+        lines.append(f"{kind:10s}" + "".join(f"{metrics[f'{kind}_{k}']:8.3f}" for k in SUMMARY))
+    lines.append("")
+    lines.append(f"{'class AP':14s}{'bbox':>8s}{'segm':>8s}")
+    for name in class_names(schema)[1:]:
+        b, s = metrics.get(f"bbox_AP_{name}", float("nan")), metrics.get(f"segm_AP_{name}", float("nan"))
+        lines.append(f"{name:14s}{b:8.3f}{s:8.3f}")
+    return "\n".join(lines)
+
+
+def main(conf: dict | None, model: Path, images: Path, annotations: Path) -> dict:
+    """COCO mAP of ``model`` on the images of ``annotations`` (found in ``images``)."""
+    conf = {**default_conf, **(conf or {})}
+    logger.info("evaluate-seg %s on %s / %s, conf %s", model, images, annotations, conf)
+    if conf["threads"]:
+        torch.set_num_threads(int(conf["threads"]))
+    device = resolve_device(conf["device"])
+    schema = load_schema(conf["labels"]) if conf["labels"] else None
+    net, schema, arch = load_model(Path(model), schema, device)
+    data = read_coco(Path(annotations))
+    ds = CocoSegmentation(Path(images), data, schema, source=str(annotations))
+    if not data["annotations"]:
+        raise InputError(f"{annotations}: no annotations to evaluate against")
+    metrics = evaluate_model(net, arch, ds, device, int(conf["batch_size"]), float(conf["mask_threshold"]))
+    metrics["images"] = len(ds)
+    return {k: (round(v, 4) if isinstance(v, float) and np.isfinite(v) else v) for k, v in metrics.items()}

@@ -1,0 +1,200 @@
+"""``heritage3d segment``: per-view part instances and per-pixel class probabilities.
+
+Output folder ``SEG`` (the contract the fusion stage reads; see docs/segment.md)::
+
+    instances.json        COCO results list: file_name, image_id, category_id (schema id),
+                          segmentation (RLE, counts str), score, bbox [x, y, w, h]
+    images.json           [{id, file_name, width, height}] (pair with instances.json in pycocotools)
+    probs/<stem>.npz      probs uint8 (K, H, W) = probability x 255 at full image size;
+                          label_ids int32 (K,): 255 background, 0 body, then the part ids
+    preview/<stem>.png    colour preview (schema palette over the photo)
+    segments.json         manifest: model, schema, thresholds, label_ids, images
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .. import __version__, logger
+from ..coco import encode_mask
+from ..errors import InputError
+from ..io import atomic_dir, write_json
+from ..labels import BACKGROUND, BODY, LabelSchema, load_schema
+from .data import list_images, read_image
+from .model import class_ids, load_model, resolve_device
+
+default_conf = {
+    "score_threshold": 0.5,  # instances.json keeps detections at least this confident
+    "prob_threshold": 0.05,  # detections at least this confident feed the probability maps
+    "mask_threshold": 0.5,  # soft-mask value that puts a pixel in an instance mask
+    "batch_size": 4,
+    "device": "auto",
+    "threads": None,  # torch CPU threads (None: torch's default)
+    "labels": None,  # schema the model must have been trained for (None: the checkpoint's)
+    "overwrite": False,
+}
+
+
+def working_scale(h: int, w: int, min_size: int, max_size: int) -> float:
+    """The factor torchvision's transform would resize an (h, w) image by, capped at 1:
+    larger photos are shrunk before inference so that masks stay small in memory."""
+    return min(1.0, min_size / min(h, w), max_size / max(h, w))
+
+
+@torch.inference_mode()
+def infer(model, images: list[np.ndarray], device, arch: dict) -> list[dict]:
+    """Run the model on RGB uint8 images (H, W, 3) -> per image ``boxes`` (N, 4) x1 y1 x2 y2
+    in full-size pixels, ``labels`` (N,) model labels, ``scores`` (N,), ``masks`` (N, h, w)
+    float32 soft masks at the working size, ``size`` (H, W), ``scale`` (working / full)."""
+    tensors, metas = [], []
+    for im in images:
+        h, w = im.shape[:2]
+        s = working_scale(h, w, int(arch["min_size"]), int(arch["max_size"]))
+        small = im if s == 1.0 else cv2.resize(im, (max(1, round(w * s)), max(1, round(h * s))),
+                                               interpolation=cv2.INTER_AREA)
+        tensors.append(torch.from_numpy(np.ascontiguousarray(small)).permute(2, 0, 1).float().div_(255).to(device))
+        metas.append(((h, w), small.shape[1] / w, small.shape[0] / h))
+    outs = model(tensors)
+    res = []
+    for o, ((h, w), sx, sy) in zip(outs, metas):
+        boxes = o["boxes"].float().cpu().numpy() / np.array([sx, sy, sx, sy], np.float32)
+        res.append({"boxes": boxes, "labels": o["labels"].cpu().numpy(), "scores": o["scores"].float().cpu().numpy(),
+                    "masks": o["masks"][:, 0].float().cpu().numpy(), "size": (h, w), "scale": (sx, sy)})
+    return res
+
+
+def full_mask(soft: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Soft mask (h, w) at the working size -> (H, W) float32 at full size."""
+    h, w = size
+    if soft.shape == (h, w):
+        return soft
+    return cv2.resize(soft, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+def probability_maps(det: dict, n_parts: int, statue_label: int, prob_threshold: float) -> np.ndarray:
+    """Detections -> (K, h, w) float32 per-pixel probabilities at the working size, K = parts + 2:
+    channel 0 background, 1 body, 2.. parts (model labels 1..n_parts). Each class is the
+    max over its detections of score x soft mask; a part implies the statue; parts that
+    sum over the statue probability are scaled down so the channels sum to 1."""
+    masks = det["masks"]
+    h, w = masks.shape[1:] if len(masks) else _working_size(det)
+    parts = np.zeros((n_parts, h, w), np.float32)
+    statue = np.zeros((h, w), np.float32)
+    for m, lab, s in zip(masks, det["labels"], det["scores"]):
+        if s < prob_threshold:
+            continue
+        target = statue if lab == statue_label else parts[lab - 1]
+        np.maximum(target, s * m, out=target)
+    total = parts.sum(0)
+    statue = np.maximum(statue, parts.max(0) if n_parts else statue)
+    over = total > statue
+    if over.any():
+        parts[:, over] *= statue[over] / total[over]
+        total = parts.sum(0)
+    body = np.clip(statue - total, 0, 1)
+    return np.concatenate([(1 - statue)[None], body[None], parts])
+
+
+def _working_size(det: dict) -> tuple[int, int]:
+    (h, w), (sx, sy) = det["size"], det["scale"]
+    return max(1, round(h * sy)), max(1, round(w * sx))
+
+
+def quantize_probs(p: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """(K, h, w) float probabilities -> (K, H, W) uint8 x 255 at full size."""
+    h, w = size
+    if p.shape[1:] != (h, w):
+        p = cv2.resize(np.ascontiguousarray(p.transpose(1, 2, 0)), (w, h), interpolation=cv2.INTER_LINEAR)
+        p = p.reshape(h, w, -1).transpose(2, 0, 1)
+    return np.clip(np.rint(p * 255), 0, 255).astype(np.uint8)
+
+
+def load_probs(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Read ``SEG/probs/<stem>.npz`` -> (probs float32 (K, H, W) in [0, 1], label_ids int (K,)).
+    ``label_ids[0]`` is 255 (background), ``label_ids[1]`` 0 (body), then the part ids."""
+    try:
+        with np.load(path) as z:
+            probs, ids = z["probs"], z["label_ids"]
+    except (OSError, KeyError, ValueError) as exc:
+        raise InputError(f"{path}: not a segments probability file ({exc})") from None
+    if probs.ndim != 3 or probs.dtype != np.uint8 or ids.shape != (probs.shape[0],):
+        raise InputError(f"{path}: probs must be uint8 (K, H, W) with K label_ids")
+    return probs.astype(np.float32) / 255.0, ids.astype(np.int64)
+
+
+def label_map(probs: np.ndarray, label_ids: np.ndarray) -> np.ndarray:
+    """(K, H, W) probabilities -> (H, W) uint8 label map (argmax channel's label id)."""
+    return label_ids.astype(np.uint8)[np.argmax(probs, axis=0)]
+
+
+def preview(rgb: np.ndarray, labels: np.ndarray, schema: LabelSchema) -> np.ndarray:
+    """Photo (H, W, 3) uint8 and label map (H, W) -> RGB preview: palette colours blended
+    over the statue, background darkened."""
+    col = schema.palette()[labels]
+    statue = (labels != BACKGROUND)[..., None]
+    out = np.where(statue, 0.45 * rgb + 0.55 * col, 0.5 * rgb)
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def main(conf: dict | None, model: Path, images: Path, out: Path, image_names: list[str] | None = None) -> Path:
+    """Segment every image of ``images`` (or ``image_names`` in it) into ``out``; returns ``out``."""
+    conf = {**default_conf, **(conf or {})}
+    unknown = set(conf) - set(default_conf)
+    if unknown:
+        raise InputError(f"segment: unknown option(s) {', '.join(sorted(unknown))}")
+    images, out, model_path = Path(images), Path(out), Path(model)
+    logger.info("segment %s with %s -> %s, conf %s", images, model_path, out, conf)
+    names = list_images(images, image_names)
+    if conf["threads"]:
+        torch.set_num_threads(int(conf["threads"]))
+    device = resolve_device(conf["device"])
+    schema = load_schema(conf["labels"]) if conf["labels"] else None
+    net, schema, arch = load_model(model_path, schema, device)
+    ids = class_ids(schema)
+    n_parts = len(schema.parts)
+    label_ids = np.array([BACKGROUND, BODY, *schema.part_ids], np.int32)
+    t0 = time.perf_counter()
+    with atomic_dir(out, conf["overwrite"]) as tmp:
+        (tmp / "probs").mkdir()
+        (tmp / "preview").mkdir()
+        results, records = [], []
+        bs = max(1, int(conf["batch_size"]))
+        for start in tqdm(range(0, len(names), bs), desc="segment", unit="batch"):
+            batch = names[start:start + bs]
+            rgbs = [read_image(images / n) for n in batch]
+            for k, (name, rgb, det) in enumerate(zip(batch, rgbs, infer(net, rgbs, device, arch))):
+                image_id = start + k + 1
+                h, w = det["size"]
+                stem = Path(name).stem
+                for m, lab, s, b in zip(det["masks"], det["labels"], det["scores"], det["boxes"]):
+                    if s < conf["score_threshold"]:
+                        continue
+                    mask = full_mask(m, (h, w)) >= conf["mask_threshold"]
+                    results.append({"file_name": name, "image_id": image_id, "category_id": ids[int(lab)],
+                                    "segmentation": encode_mask(mask), "score": round(float(s), 5),
+                                    "bbox": [round(float(b[0]), 2), round(float(b[1]), 2),
+                                             round(float(b[2] - b[0]), 2), round(float(b[3] - b[1]), 2)]})
+                probs = quantize_probs(probability_maps(det, n_parts, n_parts + 1, conf["prob_threshold"]), (h, w))
+                np.savez_compressed(tmp / "probs" / f"{stem}.npz", probs=probs, label_ids=label_ids)
+                pv = preview(rgb, label_map(probs, label_ids), schema)
+                cv2.imwrite(str(tmp / "preview" / f"{stem}.png"), pv[..., ::-1])
+                records.append({"id": image_id, "file_name": name, "width": w, "height": h})
+        elapsed = time.perf_counter() - t0
+        write_json(tmp / "instances.json", results)
+        write_json(tmp / "images.json", records)
+        write_json(tmp / "segments.json", {
+            "version": __version__, "model": str(model_path.resolve()), "arch": arch,
+            "schema": schema.to_dict(), "label_ids": label_ids.tolist(),
+            "score_threshold": conf["score_threshold"], "prob_threshold": conf["prob_threshold"],
+            "mask_threshold": conf["mask_threshold"], "device": str(device),
+            "images": [{**r, "probs": f"probs/{Path(r['file_name']).stem}.npz",
+                        "preview": f"preview/{Path(r['file_name']).stem}.png"} for r in records],
+            "instances": len(results), "seconds": round(elapsed, 2)})
+    logger.info("segment: %d images, %d instances in %.1f s (%.2f images/s)", len(names), len(results),
+                elapsed, len(names) / max(elapsed, 1e-9))
+    return out

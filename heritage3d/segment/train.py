@@ -1,0 +1,383 @@
+"""``heritage3d train``: fine-tune (or train from scratch) Mask R-CNN on COCO-labelled photos.
+
+Writes into the run folder ``RUN``::
+
+    checkpoint.pth        latest full checkpoint (model, optimizer, scheduler, scaler, args,
+                          epoch, label schema, architecture) - what ``--resume`` reads
+    epoch_<NNN>.pth       the same, kept for the last ``keep_checkpoints`` epochs
+    metrics.csv           per epoch: lr, train/val losses, COCO bbox/segm AP (+ per class)
+    curves.png            training vs validation loss per epoch, and mAP
+    model.pth             final weights + architecture + schema (what ``segment`` loads)
+"""
+from __future__ import annotations
+
+import csv
+import math
+import random
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .. import logger
+from ..errors import InputError
+from ..io import atomic_file
+from ..labels import load_schema
+from .data import AspectRatioBatchSampler, CocoSegmentation, collate, read_coco, split_ids
+from .evaluate import evaluate_model
+from .model import (COCO_ARCH, build_model, check_arch, check_same_arch, check_schema, class_ids, class_names,
+                    default_arch, load_checkpoint, load_coco_weights, load_state, model_file,
+                    resolve_device)
+from .transforms import build_transforms
+
+LOSSES = ("loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "loss_rpn_box_reg")
+
+default_conf = {
+    **{k: v for k, v in default_arch.items() if k not in ("min_size", "max_size")},
+    "image_size": 800,  # shorter image side the model works at (torchvision min_size)
+    "max_size": None,  # longer side cap (None: 5/3 x image_size)
+    "weights": "none",  # coco | imagenet | none | PATH to a heritage3d checkpoint
+    "labels": None,  # label schema file (None: the bundled schema)
+    "epochs": 12,
+    "batch_size": 2,
+    "optimizer": "sgd",  # sgd | adamw
+    "lr": 0.02,
+    "momentum": 0.9,
+    "weight_decay": 1e-4,
+    "schedule": "cosine",  # cosine | step | constant (after the warm-up)
+    "lr_steps": [8, 11],  # step schedule: epochs where lr drops x0.1
+    "warmup_iters": 200,
+    "clip_grad": 10.0,  # max gradient norm (0: no clipping)
+    "amp": True,  # mixed precision (CUDA only)
+    "hflip": 0.5,  # probability of a mirror flip (left/right labels swapped)
+    "scale_jitter": [0.75, 1.25],  # zoom range, or None
+    "color_jitter": 0.3,  # brightness/contrast/saturation strength (hue a tenth of it)
+    "val_split": 0.2,  # share of images held out when no validation file is given
+    "eval_every": 1,  # COCO mAP every N epochs (and always after the last)
+    "keep_checkpoints": 2,  # epoch_<NNN>.pth files kept
+    "device": "auto",
+    "workers": 0,
+    "threads": None,  # torch CPU threads (None: torch's default)
+    "seed": 0,
+    "resume": False,  # True: RUN/checkpoint.pth, or a checkpoint path
+    "overwrite": False,
+    "progress": True,
+}
+
+
+def model_arch(conf: dict) -> dict:
+    arch = {k: conf[k] for k in default_arch if k in conf}
+    arch["min_size"] = int(conf["image_size"])
+    arch["max_size"] = int(conf["max_size"] or math.ceil(conf["image_size"] * 5 / 3))
+    if conf["weights"] == "coco":
+        for k, v in COCO_ARCH.items():
+            if k in ("backbone",) and arch[k] != v:
+                raise InputError(f"--weights coco: torchvision has COCO Mask R-CNN weights for resnet50 only, "
+                                 f"not {arch[k]} (use --weights imagenet for its ImageNet backbone)")
+            arch[k] = v
+    return check_arch(arch)
+
+
+def lr_factor(conf: dict, iters_per_epoch: int):
+    """Per-iteration lr multiplier: linear warm-up, then the schedule."""
+    total = max(1, conf["epochs"] * iters_per_epoch)
+    warm = min(int(conf["warmup_iters"]), total // 2)
+    steps = [int(e) * iters_per_epoch for e in conf["lr_steps"]]
+
+    def f(it: int) -> float:
+        w = 1.0 if it >= warm else 0.001 + 0.999 * it / max(1, warm)
+        if conf["schedule"] == "cosine":
+            return w * 0.5 * (1 + math.cos(math.pi * min(1.0, max(0, it - warm) / max(1, total - warm))))
+        if conf["schedule"] == "step":
+            return w * 0.1 ** sum(it >= s for s in steps)
+        return w
+    return f
+
+
+def _seed_all(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def _worker_init(worker_id: int) -> None:
+    s = torch.initial_seed() % 2**31
+    random.seed(s)
+    np.random.seed(s)
+
+
+def _plain(conf: dict) -> dict:
+    """conf with paths as str so that the checkpoint loads with weights_only=True."""
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in conf.items()}
+
+
+def _unwrap(exc: InputError) -> InputError:
+    """A DataLoader worker re-raises InputError with the worker's traceback in the message."""
+    line = str(exc).strip().splitlines()[-1]
+    return InputError(line.split("InputError: ", 1)[-1])
+
+
+def _check_conf(conf: dict) -> None:
+    unknown = set(conf) - set(default_conf)
+    if unknown:
+        raise InputError(f"train: unknown option(s) {', '.join(sorted(unknown))}")
+    if conf["optimizer"] not in ("sgd", "adamw"):
+        raise InputError(f"--optimizer must be sgd or adamw, got {conf['optimizer']!r}")
+    if conf["schedule"] not in ("cosine", "step", "constant"):
+        raise InputError(f"schedule must be cosine, step or constant, got {conf['schedule']!r}")
+    for k in ("epochs", "batch_size", "image_size"):
+        if int(conf[k]) < 1:
+            raise InputError(f"--{k.replace('_', '-')} must be positive, got {conf[k]}")
+    if not float(conf["lr"]) > 0:
+        raise InputError(f"--lr must be positive, got {conf['lr']}")
+
+
+def train_one_epoch(model, optimizer, scheduler, scaler, loader, device, conf, epoch) -> dict:
+    model.train()
+    sums = {k: 0.0 for k in (*LOSSES, "loss")}
+    n = 0
+    use_amp = scaler is not None
+    bar = tqdm(loader, desc=f"epoch {epoch}", unit="it", disable=not conf["progress"], leave=False)
+    for images, targets in bar:
+        images = [im.to(device) for im in images]
+        targets = [{k: (v.to(device) if torch.is_tensor(v) else v) for k, v in t.items()} for t in targets]
+        with torch.autocast(device.type, enabled=use_amp):
+            losses = model(images, targets)
+            loss = sum(losses.values())
+        if not torch.isfinite(loss):
+            raise InputError(f"training diverged at epoch {epoch} (loss {loss.item()}); lower --lr")
+        optimizer.zero_grad(set_to_none=True)
+        if use_amp:
+            scaler.scale(loss).backward()
+            scaler.unscale_(optimizer)
+        else:
+            loss.backward()
+        if conf["clip_grad"]:
+            torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], conf["clip_grad"])
+        if use_amp:
+            scaler.step(optimizer)
+            scaler.update()
+        else:
+            optimizer.step()
+        scheduler.step()
+        for k in LOSSES:
+            sums[k] += losses[k].detach().item()
+        sums["loss"] += loss.detach().item()
+        n += 1
+        bar.set_postfix(loss=f"{sums['loss'] / n:.3f}", lr=f"{optimizer.param_groups[0]['lr']:.2g}")
+    return {k: v / max(n, 1) for k, v in sums.items()}
+
+
+@torch.no_grad()
+def validation_losses(model, loader, device) -> dict:
+    """Mean losses on the validation set (model in training mode for the losses; our norm
+    layers keep no running statistics, so nothing changes)."""
+    model.train()
+    sums = {k: 0.0 for k in (*LOSSES, "loss")}
+    n = 0
+    for images, targets in loader:
+        images = [im.to(device) for im in images]
+        targets = [{k: (v.to(device) if torch.is_tensor(v) else v) for k, v in t.items()} for t in targets]
+        losses = model(images, targets)
+        for k in LOSSES:
+            sums[k] += float(losses[k])
+        sums["loss"] += float(sum(losses.values()))
+        n += 1
+    return {k: v / max(n, 1) for k, v in sums.items()}
+
+
+def _write_metrics(path: Path, rows: list[dict]) -> None:
+    cols: list[str] = []
+    for r in rows:
+        cols += [k for k in r if k not in cols]
+    with atomic_file(path) as tmp, open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+
+
+def read_metrics(path: Path) -> list[dict]:
+    """``metrics.csv`` -> rows with numbers as float (epoch as int)."""
+    if not Path(path).is_file():
+        return []
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    out = []
+    for r in rows:
+        out.append({k: (int(v) if k == "epoch" else float(v) if v not in ("", None) else float("nan"))
+                    for k, v in r.items()})
+    return out
+
+
+def plot_curves(rows: list[dict], path: Path) -> None:
+    """Training vs validation loss per epoch (left) and COCO AP per epoch (right)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ep = [r["epoch"] for r in rows]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    a.plot(ep, [r["train_loss"] for r in rows], "o-", label="training loss")
+    if any("val_loss" in r for r in rows):
+        a.plot(ep, [r.get("val_loss", float("nan")) for r in rows], "s-", label="validation loss")
+    for k, style in (("loss_mask", ":"), ("loss_classifier", "--")):
+        a.plot(ep, [r[f"train_{k}"] for r in rows], style, alpha=0.6, label=f"train {k}")
+    a.set_xlabel("epoch")
+    a.set_ylabel("loss")
+    a.set_title("L = L_cls + L_box + L_mask + L_rpn")
+    a.legend(fontsize=8)
+    for k in ("segm_AP", "segm_AP50", "bbox_AP", "bbox_AP50"):
+        pts = [(r["epoch"], r[k]) for r in rows if k in r and not math.isnan(r[k])]
+        if pts:
+            b.plot(*zip(*pts), "o-", label=k)
+    b.set_xlabel("epoch")
+    b.set_ylabel("COCO AP (validation)")
+    b.set_ylim(0, 1)
+    if b.lines:
+        b.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_file(path) as tmp:
+        fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+
+
+def _save(obj: dict, path: Path) -> None:
+    with atomic_file(path) as tmp:
+        torch.save(obj, tmp)
+
+
+def main(conf: dict, images: Path, annotations: Path, out: Path, val_annotations: Path | None = None) -> Path:
+    """Train on the COCO file ``annotations`` (images in ``images``) into the run folder
+    ``out``; returns ``out/model.pth``."""
+    conf = {**default_conf, **(conf or {})}
+    _check_conf(conf)
+    images, annotations, out = Path(images), Path(annotations), Path(out)
+    logger.info("train on %s / %s -> %s, conf %s", images, annotations, out, conf)
+    schema = load_schema(conf["labels"])
+    if conf["threads"]:
+        torch.set_num_threads(int(conf["threads"]))
+    device = resolve_device(conf["device"])
+    _seed_all(int(conf["seed"]))
+
+    # ---- data ---------------------------------------------------------
+    data = read_coco(annotations)
+    if val_annotations is not None:
+        train_ids, val_data, val_ids = None, read_coco(Path(val_annotations)), None
+        val_source = str(val_annotations)
+    elif conf["val_split"] and len(data["images"]) > 1:
+        train_ids, val_ids = split_ids(data, float(conf["val_split"]), int(conf["seed"]))
+        val_data, val_source = data, f"{annotations} (val split)"
+    else:
+        train_ids, val_data, val_ids, val_source = None, None, None, None
+    # a flip turns a left hand into a right hand: the mirror map in model labels
+    label_of_id = {cid: i for i, cid in enumerate(class_ids(schema)) if i > 0}
+    mirror = {label_of_id[a]: label_of_id[b] for a, b in schema.mirror_map().items() if a in label_of_id}
+    train_ds = CocoSegmentation(images, data, schema, build_transforms(conf, mirror), train_ids,
+                                source=str(annotations))
+    if len(train_ds) == 0:
+        raise InputError(f"{annotations}: no training images")
+    val_ds = CocoSegmentation(images, val_data, schema, None, val_ids, source=val_source) \
+        if val_data is not None else None
+    if val_ds is not None and len(val_ds) == 0:
+        val_ds = None
+    gen = torch.Generator().manual_seed(int(conf["seed"]))
+    sampler = AspectRatioBatchSampler(train_ds.aspect_ratios(), int(conf["batch_size"]), True, int(conf["seed"]))
+    loader = torch.utils.data.DataLoader(train_ds, batch_sampler=sampler, collate_fn=collate,
+                                         num_workers=int(conf["workers"]), worker_init_fn=_worker_init,
+                                         generator=gen)
+    val_loader = torch.utils.data.DataLoader(
+        val_ds, batch_size=int(conf["batch_size"]), shuffle=False, collate_fn=collate,
+        num_workers=int(conf["workers"])) if val_ds is not None else None
+
+    # ---- model ----------------------------------------------------------
+    arch = model_arch(conf)
+    weights = str(conf["weights"])
+    model = build_model(arch, len(class_names(schema)), "imagenet" if weights == "imagenet" else None)
+    if weights == "coco":
+        load_coco_weights(model)
+    elif weights not in ("none", "imagenet"):
+        ckpt, ckpt_schema = load_checkpoint(Path(weights))
+        check_schema(ckpt_schema, schema, Path(weights))
+        check_same_arch(ckpt["arch"], arch, Path(weights))
+        load_state(model, ckpt["model"], Path(weights))
+    model.to(device)
+    params = [p for p in model.parameters() if p.requires_grad]
+    if conf["optimizer"] == "sgd":
+        optimizer = torch.optim.SGD(params, lr=float(conf["lr"]), momentum=float(conf["momentum"]),
+                                    weight_decay=float(conf["weight_decay"]))
+    else:
+        optimizer = torch.optim.AdamW(params, lr=float(conf["lr"]), weight_decay=float(conf["weight_decay"]))
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lr_factor(conf, len(sampler)))
+    scaler = torch.amp.GradScaler("cuda") if conf["amp"] and device.type == "cuda" else None
+
+    # ---- run folder / resume -----------------------------------------------
+    start_epoch, rows = 1, []
+    ckpt_path = out / "checkpoint.pth"
+    if conf["resume"]:
+        rpath = ckpt_path if conf["resume"] is True else Path(conf["resume"])
+        if not rpath.is_file():
+            raise InputError(f"--resume: {rpath} not found")
+        ckpt, ckpt_schema = load_checkpoint(rpath)
+        check_schema(ckpt_schema, schema, rpath)
+        check_same_arch(ckpt["arch"], arch, rpath)
+        for k in ("optimizer", "scheduler", "epoch"):
+            if k not in ckpt:
+                raise InputError(f"--resume: {rpath} is a model file, not a training checkpoint")
+        load_state(model, ckpt["model"], rpath)
+        optimizer.load_state_dict(ckpt["optimizer"])
+        scheduler.load_state_dict(ckpt["scheduler"])
+        if scaler is not None and ckpt.get("scaler"):
+            scaler.load_state_dict(ckpt["scaler"])
+        start_epoch = int(ckpt["epoch"]) + 1
+        rows = [r for r in read_metrics(out / "metrics.csv") if r["epoch"] < start_epoch]
+        if "rng" in ckpt:
+            torch.set_rng_state(ckpt["rng"])
+        logger.info("resuming from %s at epoch %d", rpath, start_epoch)
+    elif out.exists() and any((out / n).exists() for n in ("checkpoint.pth", "model.pth", "metrics.csv")) \
+            and not conf["overwrite"]:
+        raise InputError(f"{out}: already holds a training run (use --resume or --overwrite)")
+    out.mkdir(parents=True, exist_ok=True)
+    if not conf["resume"]:
+        for old in (out / "model.pth", out / "metrics.csv", *out.glob("epoch_*.pth")):
+            old.unlink(missing_ok=True)
+
+    # ---- loop ---------------------------------------------------------------
+    t0 = time.perf_counter()
+    for epoch in range(start_epoch, int(conf["epochs"]) + 1):
+        sampler.set_epoch(epoch)
+        te = time.perf_counter()
+        try:
+            tr = train_one_epoch(model, optimizer, scheduler, scaler, loader, device, conf, epoch)
+            row = {"epoch": epoch, "lr": optimizer.param_groups[0]["lr"],
+                   **{f"train_{k}": v for k, v in tr.items()}}
+            if val_loader is not None:
+                row.update({f"val_{k}": v for k, v in validation_losses(model, val_loader, device).items()})
+                if epoch % max(1, int(conf["eval_every"])) == 0 or epoch == int(conf["epochs"]):
+                    row.update(evaluate_model(model, arch, val_ds, device, int(conf["batch_size"]),
+                                              progress=conf["progress"]))
+        except InputError as exc:
+            raise _unwrap(exc) from None
+        row["seconds"] = time.perf_counter() - te
+        rows.append(row)
+        state = {"format": "heritage3d-maskrcnn-1", "model": model.state_dict(),
+                 "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+                 "scaler": scaler.state_dict() if scaler is not None else {},
+                 "args": _plain(conf), "epoch": epoch, "arch": arch, "schema": schema.to_dict(),
+                 "class_names": class_names(schema), "rng": torch.get_rng_state()}
+        _save(state, out / f"epoch_{epoch:03d}.pth")
+        _save(state, ckpt_path)
+        for old in sorted(out.glob("epoch_*.pth"))[:-max(1, int(conf["keep_checkpoints"]))]:
+            old.unlink()
+        _write_metrics(out / "metrics.csv", rows)
+        plot_curves(rows, out / "curves.png")
+        logger.info("epoch %d: loss %.3f%s%s (%.0f s)", epoch, row["train_loss"],
+                    f", val loss {row['val_loss']:.3f}" if "val_loss" in row else "",
+                    f", segm AP50 {row['segm_AP50']:.3f}, bbox AP50 {row['bbox_AP50']:.3f}"
+                    if "segm_AP50" in row else "", row["seconds"])
+    model_path = out / "model.pth"
+    _save(model_file(model, arch, schema, {"args": _plain(conf), "epoch": int(conf["epochs"])}), model_path)
+    logger.info("train: %s written (%.0f s)", model_path, time.perf_counter() - t0)
+    return model_path

@@ -1,0 +1,149 @@
+"""Training augmentations acting on ``(image, target)`` together.
+
+``image``: float32 tensor (3, H, W) in [0, 1]. ``target``: ``boxes`` (N, 4) float32
+x1 y1 x2 y2 in pixel-edge coordinates (a mask whose last column is x=29 has x2 = 30),
+``labels`` (N,) int64 contiguous model labels, ``masks`` (N, H, W) uint8. Geometric
+transforms move the masks and recompute the boxes from them, so boxes stay exact.
+"""
+from __future__ import annotations
+
+import random
+
+import torch
+import torch.nn.functional as F
+
+
+def boxes_from_masks(masks: torch.Tensor) -> torch.Tensor:
+    """(N, H, W) masks -> (N, 4) float32 boxes x1 y1 x2 y2 (pixel edges); empty masks -> zeros."""
+    n = masks.shape[0]
+    boxes = torch.zeros((n, 4), dtype=torch.float32)
+    if n == 0:
+        return boxes
+    cols = masks.any(dim=1)  # (N, W)
+    rows = masks.any(dim=2)  # (N, H)
+    for i in range(n):
+        xs = torch.nonzero(cols[i]).flatten()
+        ys = torch.nonzero(rows[i]).flatten()
+        if len(xs):
+            boxes[i] = torch.tensor([xs[0], ys[0], xs[-1] + 1, ys[-1] + 1], dtype=torch.float32)
+    return boxes
+
+
+def keep_nonempty(target: dict, min_pixels: int = 1) -> dict:
+    """Drop instances whose mask has fewer than ``min_pixels`` pixels."""
+    keep = target["masks"].flatten(1).sum(1) >= min_pixels if len(target["masks"]) else \
+        torch.zeros(0, dtype=torch.bool)
+    return {**target, **{k: target[k][keep] for k in ("boxes", "labels", "masks", "area", "iscrowd")
+                         if k in target}}
+
+
+class Compose:
+    def __init__(self, transforms):
+        self.transforms = list(transforms)
+
+    def __call__(self, image, target):
+        for t in self.transforms:
+            image, target = t(image, target)
+        return image, target
+
+
+class RandomHorizontalFlip:
+    """Mirror the photo; a statue's left hand becomes its right hand in the mirrored
+    image, so mirrored labels are swapped (``mirror``: model label -> model label)."""
+
+    def __init__(self, mirror: dict[int, int], p: float = 0.5):
+        self.mirror = dict(mirror)
+        self.p = p
+
+    def __call__(self, image, target):
+        if random.random() >= self.p:
+            return image, target
+        return hflip(image, target, self.mirror)
+
+
+def hflip(image: torch.Tensor, target: dict, mirror: dict[int, int]):
+    """Deterministic horizontal flip of image (3, H, W), masks, boxes; labels mapped by ``mirror``."""
+    w = image.shape[-1]
+    target = dict(target)
+    if "boxes" in target:
+        b = target["boxes"].clone()
+        b[:, 0], b[:, 2] = w - target["boxes"][:, 2], w - target["boxes"][:, 0]
+        target["boxes"] = b
+    if "masks" in target:
+        target["masks"] = target["masks"].flip(-1)
+    if "labels" in target:
+        target["labels"] = torch.tensor([mirror.get(int(x), int(x)) for x in target["labels"]],
+                                        dtype=torch.int64)
+    return image.flip(-1), target
+
+
+class RandomScale:
+    """Zoom in or out by a factor in [lo, hi] keeping the canvas size: zooming in crops a
+    random window, zooming out pastes the smaller photo at a random place on a grey canvas.
+    (The model resizes every input to its ``min_size``, so only a zoom changes object scale.)"""
+
+    def __init__(self, lo: float = 0.75, hi: float = 1.25, min_pixels: int = 4):
+        self.lo, self.hi, self.min_pixels = lo, hi, min_pixels
+
+    def __call__(self, image, target):
+        s = random.uniform(self.lo, self.hi)
+        _, h, w = image.shape
+        nh, nw = max(1, round(h * s)), max(1, round(w * s))
+        if (nh, nw) == (h, w):
+            return image, target
+        img = F.interpolate(image[None], size=(nh, nw), mode="bilinear", align_corners=False)[0]
+        masks = target["masks"]
+        if len(masks):
+            masks = F.interpolate(masks[None].float(), size=(nh, nw), mode="nearest")[0].to(torch.uint8)
+        else:
+            masks = torch.zeros((0, nh, nw), dtype=torch.uint8)
+        if s > 1:  # crop
+            y0, x0 = random.randint(0, nh - h), random.randint(0, nw - w)
+            img = img[:, y0:y0 + h, x0:x0 + w]
+            masks = masks[:, y0:y0 + h, x0:x0 + w]
+        else:  # paste on a canvas of the photo's mean colour
+            y0, x0 = random.randint(0, h - nh), random.randint(0, w - nw)
+            canvas = image.mean(dim=(1, 2), keepdim=True).expand(3, h, w).clone()
+            canvas[:, y0:y0 + nh, x0:x0 + nw] = img
+            img = canvas
+            full = torch.zeros((masks.shape[0], h, w), dtype=torch.uint8)
+            full[:, y0:y0 + nh, x0:x0 + nw] = masks
+            masks = full
+        target = {**target, "masks": masks.contiguous()}
+        target["boxes"] = boxes_from_masks(target["masks"])
+        target["area"] = target["masks"].flatten(1).sum(1).float()
+        return img.contiguous(), keep_nonempty(target, self.min_pixels)
+
+
+class ColorJitter:
+    """Photometric jitter: brightness, contrast, saturation (factors 1 ± value) and hue (± value)."""
+
+    def __init__(self, brightness=0.3, contrast=0.3, saturation=0.3, hue=0.03):
+        self.b, self.c, self.s, self.h = brightness, contrast, saturation, hue
+
+    def __call__(self, image, target):
+        from torchvision.transforms.v2 import functional as TF
+
+        ops = [(TF.adjust_brightness, self.b), (TF.adjust_contrast, self.c), (TF.adjust_saturation, self.s)]
+        random.shuffle(ops)
+        for op, v in ops:
+            if v:
+                image = op(image, random.uniform(1 - v, 1 + v))
+        if self.h:
+            image = TF.adjust_hue(image, random.uniform(-self.h, self.h))
+        return image.clamp(0, 1), target
+
+
+def build_transforms(conf: dict, mirror: dict[int, int]) -> Compose | None:
+    """The training augmentations from ``conf`` keys ``hflip`` (probability),
+    ``scale_jitter`` ([lo, hi] or null) and ``color_jitter`` (strength or 0)."""
+    ts = []
+    if conf.get("hflip", 0.5):
+        ts.append(RandomHorizontalFlip(mirror, float(conf.get("hflip", 0.5))))
+    if conf.get("scale_jitter"):
+        lo, hi = conf["scale_jitter"]
+        ts.append(RandomScale(float(lo), float(hi)))
+    if conf.get("color_jitter"):
+        v = float(conf["color_jitter"])
+        ts.append(ColorJitter(v, v, v, v / 10))
+    return Compose(ts) if ts else None

@@ -1,0 +1,106 @@
+import json
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from heritage3d.coco import decode_mask
+from heritage3d.errors import InputError
+from heritage3d.labels import load_schema
+from heritage3d.segment import predict
+from heritage3d.segment.predict import label_map, load_probs, probability_maps
+
+
+def test_probability_maps_known_answer():
+    # statue everywhere at 0.9; a left hand (model label 2) at 0.8 in the left half
+    h, w = 4, 6
+    statue = np.ones((h, w), np.float32)
+    hand = np.zeros((h, w), np.float32)
+    hand[:, :3] = 1
+    det = {"masks": np.stack([statue, hand]), "labels": np.array([6, 2]), "scores": np.array([0.9, 0.8]),
+           "size": (h, w), "scale": (1.0, 1.0)}
+    p = probability_maps(det, 5, 6, 0.05)
+    assert p.shape == (7, h, w)
+    assert_allclose(p.sum(0), 1, atol=1e-6)
+    assert_allclose(p[0], 0.1, atol=1e-6)  # background = 1 - statue
+    assert_allclose(p[3][:, :3], 0.8, atol=1e-6)  # channel 3 = left_hand (label 2)
+    assert_allclose(p[1][:, :3], 0.1, atol=1e-6)  # body = statue - parts
+    assert_allclose(p[1][:, 3:], 0.9, atol=1e-6)
+    ids = np.array([255, 0, 1, 2, 3, 4, 5])
+    assert label_map(p, ids)[0].tolist() == [2, 2, 2, 0, 0, 0]
+
+
+def test_overlapping_parts_are_scaled_into_the_statue():
+    m = np.ones((1, 2, 2), np.float32)
+    det = {"masks": np.concatenate([m * 0.5, m, m]), "labels": np.array([6, 1, 2]),
+           "scores": np.array([1.0, 0.9, 0.9]), "size": (2, 2), "scale": (1.0, 1.0)}
+    p = probability_maps(det, 5, 6, 0.05)
+    assert_allclose(p.sum(0), 1, atol=1e-6)
+    assert_allclose(p[0], 0.1, atol=1e-6)  # a part implies the statue: statue = 0.9
+    assert_allclose(p[2], 0.45, atol=1e-6) and assert_allclose(p[1], 0, atol=1e-6)
+
+
+def test_no_detections_is_all_background():
+    det = {"masks": np.zeros((0, 3, 5), np.float32), "labels": np.zeros(0, int), "scores": np.zeros(0),
+           "size": (3, 5), "scale": (1.0, 1.0)}
+    p = probability_maps(det, 5, 6, 0.05)
+    assert p.shape == (7, 3, 5) and (p[0] == 1).all()
+
+
+def test_segment_writes_the_contract(photos, tiny_run, tmp_path):
+    seg = predict.main({"score_threshold": 0.0, "device": "cpu", "batch_size": 3}, tiny_run[1],
+                       photos / "images", tmp_path / "seg", image_names=["statue0003_00.jpg", "statue0003_01.jpg"])
+    images = json.loads((seg / "images.json").read_text())
+    assert [im["file_name"] for im in images] == ["statue0003_00.jpg", "statue0003_01.jpg"]
+    inst = json.loads((seg / "instances.json").read_text())
+    cats = {c["id"] for c in load_schema().categories()}
+    for r in inst:
+        assert {"file_name", "image_id", "category_id", "segmentation", "score", "bbox"} <= set(r)
+        assert r["category_id"] in cats and isinstance(r["segmentation"]["counts"], str)
+        assert decode_mask(r["segmentation"], 96, 128).shape == (96, 128)
+    for im in images:
+        stem = im["file_name"][:-4]
+        raw = np.load(seg / "probs" / f"{stem}.npz")
+        assert raw["probs"].dtype == np.uint8 and raw["probs"].shape == (7, 96, 128)
+        assert raw["label_ids"].tolist() == [255, 0, 1, 2, 3, 4, 5]
+        s = raw["probs"].astype(int).sum(0)
+        assert s.min() >= 255 - 4 and s.max() <= 255 + 4
+        probs, ids = load_probs(seg / "probs" / f"{stem}.npz")
+        assert probs.dtype == np.float32 and 0 <= probs.min() and probs.max() <= 1
+        assert (seg / "preview" / f"{stem}.png").is_file()
+    man = json.loads((seg / "segments.json").read_text())
+    assert man["label_ids"] == [255, 0, 1, 2, 3, 4, 5] and len(man["images"]) == 2
+    # the results load into pycocotools
+    from heritage3d.segment.evaluate import coco_metrics
+    gt = {"images": images, "annotations": [], "categories": load_schema().categories()}
+    coco_metrics(gt, [{k: v for k, v in r.items() if k != "file_name"} for r in inst], [1, 2])
+
+
+def test_large_photos_are_segmented_at_full_size(photos, tiny_run, tmp_path):
+    import cv2
+    big = tmp_path / "big"
+    big.mkdir()
+    im = cv2.imread(str(photos / "images" / "statue0000_00.jpg"))
+    cv2.imwrite(str(big / "x.jpg"), cv2.resize(im, (512, 384)))
+    seg = predict.main({"device": "cpu"}, tiny_run[1], big, tmp_path / "seg")
+    probs, _ = load_probs(seg / "probs" / "x.npz")
+    assert probs.shape == (7, 384, 512)
+
+
+def test_segment_errors(photos, tiny_run, tmp_path):
+    with pytest.raises(InputError, match="model file not found"):
+        predict.main(None, tmp_path / "none.pth", photos / "images", tmp_path / "s")
+    junk = tmp_path / "junk.pth"
+    junk.write_bytes(b"123")
+    with pytest.raises(InputError, match="not a readable torch checkpoint"):
+        predict.main(None, junk, photos / "images", tmp_path / "s")
+    other = tmp_path / "labels.yaml"
+    other.write_text("parts:\n  - {id: 1, name: face}\n")
+    with pytest.raises(InputError, match="trained for labels"):
+        predict.main({"labels": str(other)}, tiny_run[1], photos / "images", tmp_path / "s")
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "broken.jpg").write_bytes(b"\xff\xd8garbage")
+    with pytest.raises(InputError, match="broken.jpg: cannot decode image"):
+        predict.main({"device": "cpu"}, tiny_run[1], bad, tmp_path / "s")
+    assert not (tmp_path / "s").exists()  # nothing half-written

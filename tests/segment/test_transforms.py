@@ -1,0 +1,70 @@
+import numpy as np
+import torch
+from numpy.testing import assert_allclose
+
+from heritage3d.labels import load_schema
+from heritage3d.segment.model import class_ids, class_names
+from heritage3d.segment.transforms import ColorJitter, RandomScale, boxes_from_masks, build_transforms, hflip
+
+
+def _mirror():
+    schema = load_schema()
+    lab = {cid: i for i, cid in enumerate(class_ids(schema)) if i > 0}
+    return schema, {lab[a]: lab[b] for a, b in schema.mirror_map().items() if a in lab}
+
+
+def test_boxes_from_masks_pixel_edges():
+    m = torch.zeros((1, 10, 20), dtype=torch.uint8)
+    m[0, 2:5, 3:8] = 1  # rows 2..4, cols 3..7
+    assert boxes_from_masks(m).tolist() == [[3.0, 2.0, 8.0, 5.0]]
+
+
+def test_hflip_swaps_left_right_labels_and_boxes():
+    schema, mirror = _mirror()
+    names = class_names(schema)
+    L, R, F = names.index("left_hand"), names.index("right_hand"), names.index("face")
+    W, H = 20, 10
+    masks = torch.zeros((3, H, W), dtype=torch.uint8)
+    masks[0, 2:5, 3:8] = 1   # left hand at x 3..7
+    masks[1, 6:9, 15:19] = 1  # right hand at x 15..18
+    masks[2, 0:2, 9:11] = 1  # face, centred
+    image = torch.rand(3, H, W)
+    target = {"boxes": boxes_from_masks(masks), "labels": torch.tensor([L, R, F]), "masks": masks}
+    im2, t2 = hflip(image, target, mirror)
+    assert t2["labels"].tolist() == [R, L, F]
+    # x' = W - x: [3, 8) -> [12, 17); [15, 19) -> [1, 5); [9, 11) -> [9, 11)
+    assert t2["boxes"].tolist() == [[12.0, 2.0, 17.0, 5.0], [1.0, 6.0, 5.0, 9.0], [9.0, 0.0, 11.0, 2.0]]
+    assert torch.equal(boxes_from_masks(t2["masks"]), t2["boxes"])
+    assert torch.equal(im2[:, :, 0], image[:, :, -1])
+    # legs swap too, statue stays
+    names_m = {names[a]: names[b] for a, b in mirror.items()}
+    assert names_m["left_leg"] == "right_leg" and names_m["statue"] == "statue"
+
+
+def test_random_scale_keeps_masks_and_boxes_consistent():
+    torch.manual_seed(0)
+    import random
+    random.seed(1)
+    masks = torch.zeros((2, 48, 64), dtype=torch.uint8)
+    masks[0, 10:30, 20:40] = 1
+    masks[1, 40:48, 60:64] = 1  # at the edge: may be cropped away
+    target = {"boxes": boxes_from_masks(masks), "labels": torch.tensor([6, 2]), "masks": masks,
+              "area": masks.flatten(1).sum(1).float(), "iscrowd": torch.zeros(2, dtype=torch.int64)}
+    for lo, hi in ((0.6, 0.6), (1.5, 1.5)):
+        img, t = RandomScale(lo, hi)(torch.rand(3, 48, 64), target)
+        assert img.shape == (3, 48, 64) and t["masks"].shape[1:] == (48, 64)
+        assert len(t["labels"]) == len(t["boxes"]) == len(t["masks"]) >= 1
+        assert torch.equal(boxes_from_masks(t["masks"]), t["boxes"])
+        area0 = (t["boxes"][0, 2] - t["boxes"][0, 0]) * (t["boxes"][0, 3] - t["boxes"][0, 1])
+        if lo < 1:
+            assert_allclose(float(area0), 400 * lo * lo, rtol=0.15)
+
+
+def test_color_jitter_only_touches_the_image():
+    t = {"labels": torch.tensor([1])}
+    img, t2 = ColorJitter()(torch.full((3, 8, 8), 0.5), t)
+    assert t2 is t and img.min() >= 0 and img.max() <= 1
+
+
+def test_build_transforms_off():
+    assert build_transforms({"hflip": 0, "scale_jitter": None, "color_jitter": 0}, {}) is None
