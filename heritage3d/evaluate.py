@@ -11,8 +11,9 @@ camera centres matched by image name); then
 - 3D labels: every GT surface point (``gt/points.ply``) takes the label of the nearest
   model point within tau (none if there is none); IoU per label over GT points. The
   part mIoU averages the named parts; the body IoU is reported separately;
-- 2D masks: the hard masks fusion used (argmax of its class probabilities) against the
-  GT label maps, IoU per label summed over views, and the per-view part mIoU.
+- 2D masks: the hard masks fusion used (argmax of its class probabilities, at their
+  own resolution) against the GT label maps, IoU per label summed over views, and the
+  per-view part mIoU.
 """
 from __future__ import annotations
 
@@ -105,7 +106,7 @@ def masks_2d(manifest: dict, ws: Workspace, gt_dir: Path, schema) -> dict | None
     per_view = {}
     for name, view in sorted(read_views(ws.sparse).items()):
         gpath = gt_labels_path(gt_dir, name)
-        probs = source.probs(view)
+        probs = source.raw(view)  # at the masks' own resolution, like the GT photos
         if probs is None or not gpath.exists():
             continue
         gl = cv2.imread(str(gpath), cv2.IMREAD_UNCHANGED)

@@ -35,6 +35,7 @@ from tqdm import tqdm
 
 from . import logger
 from .colmap_io import View, read_array, read_views
+from .geometry import camera_rays
 from .errors import InputError
 from .io import read_json
 from .labels import BACKGROUND, BODY, LabelSchema, load_schema
@@ -62,32 +63,78 @@ def classes_of(schema: LabelSchema) -> np.ndarray:
 # class-probability sources
 # ---------------------------------------------------------------------------
 class MaskSource:
-    """Per-view class probabilities (C, H, W) float32 over :func:`classes_of`."""
+    """Per-view class probabilities (C, H, W) float32 over :func:`classes_of`.
+
+    ``raw(view)`` gives them at the masks' own resolution; ``probs(view)`` fits them to
+    the workspace view (see :meth:`fit`)."""
 
     kind = "?"
+    nearest = True  # resampling: nearest for hard masks, linear for soft probabilities
     path: Path
+    photo_cameras: dict = {}  # image name -> pycolmap camera of the original photo
 
     def names(self) -> set[str]:
         raise NotImplementedError
 
-    def probs(self, view: View) -> np.ndarray | None:
+    def raw(self, view: View) -> np.ndarray | None:
         raise NotImplementedError
 
     def files(self) -> list[Path]:
         return [self.path]
 
+    def probs(self, view: View) -> np.ndarray | None:
+        a = self.raw(view)
+        return None if a is None else self.fit(a, view)
 
-def _fit(a: np.ndarray, view: View, what: str, nearest: bool) -> np.ndarray:
-    """Resize (C, H, W) to the view's size when only the resolution differs
-    (e.g. reconstruct downscaled the images); a different aspect ratio is an error."""
-    h, w = a.shape[1:]
-    if (w, h) == (view.width, view.height):
-        return a
-    if abs(w / h - view.width / view.height) > 0.01:
-        raise InputError(f"{what}: mask size {w}x{h} does not match image {view.name} "
-                         f"({view.width}x{view.height})")
-    interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
-    return np.stack([cv2.resize(c, (view.width, view.height), interpolation=interp) for c in a])
+    def fit(self, a: np.ndarray, view: View) -> np.ndarray:
+        """Masks of the original photos (C, h, w) -> the workspace view (C, H, W).
+
+        When the photo's camera is known (``photo_cameras``, from ``WS/sparse``) and has
+        the masks' size, they are warped exactly like reconstruct undistorted the photo
+        (each view pixel's ray projected through the photo's camera, distortion
+        included); otherwise they are resized when only the resolution differs. Pixels
+        that fall outside the photo get no probability (they do not vote)."""
+        h, w = a.shape[1:]
+        if (w, h) == (view.width, view.height):
+            return a
+        cam = self.photo_cameras.get(view.name)
+        interp = cv2.INTER_NEAREST if self.nearest else cv2.INTER_LINEAR
+        if cam is not None and (cam.width, cam.height) == (w, h):
+            mx, my = _undistort_map(cam, view)
+            return np.stack([cv2.remap(c, mx, my, interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+                             for c in a])
+        if abs(w / h - view.width / view.height) > 0.01:
+            raise InputError(f"{self.path}: mask size {w}x{h} does not match image {view.name} "
+                             f"({view.width}x{view.height})")
+        return np.stack([cv2.resize(c, (view.width, view.height), interpolation=interp) for c in a])
+
+
+_MAPS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _undistort_map(cam, view: View) -> tuple[np.ndarray, np.ndarray]:
+    """cv2.remap maps (H, W) float32: for each pixel of the pinhole view, where its ray
+    lands in the photo of pycolmap camera `cam` (integer = pixel centre)."""
+    key = (int(cam.model.value), tuple(np.asarray(cam.params).round(9)), cam.width, cam.height,
+           tuple(view.K.ravel().round(9)), view.width, view.height)
+    if key not in _MAPS:
+        rays = camera_rays(view.K, view.width, view.height).reshape(-1, 3)
+        uv = np.asarray(cam.img_from_cam(rays, check_cheirality=False)) - 0.5
+        _MAPS.clear()  # one camera at a time is the usual case; keeps memory bounded
+        _MAPS[key] = tuple(uv[:, i].reshape(view.height, view.width).astype(np.float32) for i in (0, 1))
+    return _MAPS[key]
+
+
+def photo_cameras(ws: Workspace) -> dict:
+    """image name -> pycolmap camera of the original photo, from ``WS/sparse`` (the
+    reconstruct stage's distorted model) when it is there."""
+    import pycolmap
+
+    path = ws.root / "sparse"
+    if not (path / "images.bin").exists():
+        return {}
+    rec = pycolmap.Reconstruction(str(path))
+    return {img.name: rec.cameras[img.camera_id] for img in rec.images.values()}
 
 
 class AnnotationSource(MaskSource):
@@ -135,7 +182,7 @@ class AnnotationSource(MaskSource):
     def names(self) -> set[str]:
         return set(self.by_name)
 
-    def probs(self, view: View) -> np.ndarray | None:
+    def raw(self, view: View) -> np.ndarray | None:
         from .coco import decode_mask
 
         name = view.name if view.name in self.by_name else None
@@ -170,7 +217,7 @@ class AnnotationSource(MaskSource):
         has = part >= 0
         out[part[has], flat[has]] += score[has]
         out = out.reshape(len(classes), h, w)
-        return _fit(out, view, str(self.path), nearest=True)
+        return out
 
 
 def _read_npz_probs(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -187,6 +234,7 @@ class SegmentSource(MaskSource):
     ``label_ids`` (K,) (255 background, 0 body, part ids)."""
 
     kind = "segments"
+    nearest = False
 
     def __init__(self, path: Path, schema: LabelSchema):
         self.path, self.schema = Path(path), schema
@@ -199,7 +247,7 @@ class SegmentSource(MaskSource):
     def names(self) -> set[str]:
         return set(self.stems)  # stems; matched to views by stem
 
-    def probs(self, view: View) -> np.ndarray | None:
+    def raw(self, view: View) -> np.ndarray | None:
         path = self.stems.get(Path(view.name).stem)
         if path is None:
             return None
@@ -217,7 +265,7 @@ class SegmentSource(MaskSource):
         out = np.zeros((len(classes),) + p.shape[1:], np.float32)
         for k, i in enumerate(ids):
             out[index[int(i)]] += p[k]
-        return _fit(out, view, str(path), nearest=False)
+        return out
 
     def files(self) -> list[Path]:
         return sorted(self.stems.values())
@@ -517,6 +565,7 @@ def fuse_cloud(conf: dict, workspace: Path, source: MaskSource, schema: LabelSch
         logger.warning("fuse: %d of %d cameras have no depth map; fusing the rest",
                        len(cams) - len(views), len(cams))
     voxel = conf["voxel_size"] or auto_voxel(views, conf["voxel_factor"])
+    source.photo_cameras = photo_cameras(ws)
     classes = classes_of(schema)
     naive = conf["method"] == "naive"
     mirrored: list[str] = []

@@ -214,3 +214,26 @@ def test_existing_model_is_kept_unless_overwrite(vote_ws, small_scene):
     fuse.main(None, vote_ws, annotations=small_scene / "gt" / "annotations.json")
     assert (vote_ws / "model" / "manifest.json").stat().st_mtime_ns == before
     assert json.loads((vote_ws / "model" / "manifest.json").read_text())["parameters"]["method"] == "vote"
+
+
+def test_masks_of_the_photos_are_warped_like_undistortion(small_scene):
+    """Undistorted views are crops/warps of the photos: masks follow the photo camera."""
+    import pycolmap
+
+    from heritage3d.colmap_io import View
+    from heritage3d.geometry import intrinsics
+
+    src = fuse.AnnotationSource(small_scene / "gt" / "annotations.json", load_schema())
+    photo = read_views(small_scene / "gt" / "sparse")["view_000.jpg"]
+    f = photo.K[0, 0]
+    src.photo_cameras = {"view_000.jpg": pycolmap.Camera(model="SIMPLE_RADIAL", width=320, height=240,
+                                                         params=[f, 160, 120, 0.0])}
+    view = View("view_000.jpg", intrinsics(f, f, 157, 118), photo.R, photo.t, 314, 236)  # a 3/2 px crop
+    a, b = src.raw(view), src.probs(view)
+    assert b.shape == (a.shape[0], 236, 314)
+    np.testing.assert_array_equal(b, a[:, 2:238, 3:317])
+    # with distortion the warp moves pixels outwards, most near the corners
+    src.photo_cameras["view_000.jpg"] = pycolmap.Camera(model="SIMPLE_RADIAL", width=320, height=240,
+                                                        params=[f, 160, 120, 0.05])
+    mx, _ = fuse._undistort_map(src.photo_cameras["view_000.jpg"], view)
+    assert mx[118, 0] < 3 - 0.5 and abs(mx[118, 157] - 160) < 1e-2  # map: photo pixel index
