@@ -92,7 +92,7 @@ def masks_2d(manifest: dict, ws: Workspace, gt_dir: Path, schema) -> dict | None
     """IoU of the hard masks fusion used against the GT label maps (None if unavailable)."""
     import cv2
 
-    from .fuse import AnnotationSource, SegmentSource, classes_of
+    from .fuse import AnnotationSource, SegmentSource, classes_of, fit_to_view, photo_cameras
     from .synth import gt_labels_path
 
     m = manifest.get("inputs", {}).get("masks", {})
@@ -100,6 +100,7 @@ def masks_2d(manifest: dict, ws: Workspace, gt_dir: Path, schema) -> dict | None
         logger.warning("evaluate: the masks used by fuse (%s) are gone; no 2D figures", m.get("path"))
         return None
     source = (SegmentSource if m["kind"] == "segments" else AnnotationSource)(Path(m["path"]), schema)
+    source.photo_cameras = photo_cameras(ws)
     classes = classes_of(schema)
     ids = [BODY, *schema.part_ids]
     inter, union = {i: 0 for i in ids}, {i: 0 for i in ids}
@@ -111,8 +112,10 @@ def masks_2d(manifest: dict, ws: Workspace, gt_dir: Path, schema) -> dict | None
             continue
         gl = cv2.imread(str(gpath), cv2.IMREAD_UNCHANGED)
         pl = classes[probs.argmax(0)].astype(np.uint8)
-        if pl.shape != gl.shape:
-            pl = cv2.resize(pl, gl.shape[::-1], interpolation=cv2.INTER_NEAREST)
+        if pl.shape != gl.shape:  # masks of the undistorted view: bring the GT there
+            gl = fit_to_view(gl[None], view, source.photo_cameras.get(name), True, str(gpath), BACKGROUND)[0]
+            if pl.shape != gl.shape:
+                pl = cv2.resize(pl, gl.shape[::-1], interpolation=cv2.INTER_NEAREST)
         ious = []
         for i in ids:
             g, p = gl == i, pl == i

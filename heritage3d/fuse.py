@@ -87,26 +87,32 @@ class MaskSource:
         return None if a is None else self.fit(a, view)
 
     def fit(self, a: np.ndarray, view: View) -> np.ndarray:
-        """Masks of the original photos (C, h, w) -> the workspace view (C, H, W).
+        """Masks of the original photos (C, h, w) -> the workspace view (C, H, W), see
+        :func:`fit_to_view`."""
+        return fit_to_view(a, view, self.photo_cameras.get(view.name), self.nearest, str(self.path))
 
-        When the photo's camera is known (``photo_cameras``, from ``WS/sparse``) and has
-        the masks' size, they are warped exactly like reconstruct undistorted the photo
-        (each view pixel's ray projected through the photo's camera, distortion
-        included); otherwise they are resized when only the resolution differs. Pixels
-        that fall outside the photo get no probability (they do not vote)."""
-        h, w = a.shape[1:]
-        if (w, h) == (view.width, view.height):
-            return a
-        cam = self.photo_cameras.get(view.name)
-        interp = cv2.INTER_NEAREST if self.nearest else cv2.INTER_LINEAR
-        if cam is not None and (cam.width, cam.height) == (w, h):
-            mx, my = _undistort_map(cam, view)
-            return np.stack([cv2.remap(c, mx, my, interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-                             for c in a])
-        if abs(w / h - view.width / view.height) > 0.01:
-            raise InputError(f"{self.path}: mask size {w}x{h} does not match image {view.name} "
-                             f"({view.width}x{view.height})")
-        return np.stack([cv2.resize(c, (view.width, view.height), interpolation=interp) for c in a])
+
+def fit_to_view(a: np.ndarray, view: View, cam=None, nearest: bool = True, what: str = "masks",
+                fill: float = 0) -> np.ndarray:
+    """Per-pixel maps of an original photo (C, h, w) -> the workspace view (C, H, W).
+
+    When the photo's pycolmap camera `cam` is known and has the maps' size, they are
+    warped exactly like reconstruct undistorted the photo (each view pixel's ray
+    projected through the photo's camera, distortion included; pixels outside the
+    photo get `fill`); otherwise they are resized when only the resolution differs,
+    and a different aspect ratio is an InputError."""
+    h, w = a.shape[1:]
+    if (w, h) == (view.width, view.height):
+        return a
+    interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+    if cam is not None and (cam.width, cam.height) == (w, h):
+        mx, my = _undistort_map(cam, view)
+        return np.stack([cv2.remap(c, mx, my, interp, borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
+                         for c in a])
+    if abs(w / h - view.width / view.height) > 0.01:
+        raise InputError(f"{what}: mask size {w}x{h} does not match image {view.name} "
+                         f"({view.width}x{view.height})")
+    return np.stack([cv2.resize(c, (view.width, view.height), interpolation=interp) for c in a])
 
 
 _MAPS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
