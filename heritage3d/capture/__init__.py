@@ -27,7 +27,7 @@ from .. import logger
 from ..errors import InputError
 from ..io import atomic_dir, write_json
 from .masks import MaskSource, statue_masks
-from .select import (STRATEGIES, FrameScore, score_frame, select_best_of_n, select_diverse,
+from .select import (EMBEDDINGS, STRATEGIES, FrameScore, score_frame, select_best_of_n, select_diverse,
                      select_nth, usable)
 from .sharpness import sharpness
 from .video import FrameSource
@@ -35,7 +35,8 @@ from .video import FrameSource
 default_conf = {
     "count": 100,                    # frames to select
     "strategy": "diverse",           # nth | best-of-n | diverse
-    "embedding": "tsne",             # diverse: tsne | pca
+    "embedding": "isomap",           # diverse: isomap | tsne | pca
+    "cell_sharpness_ratio": 0.8,     # diverse: per cell, nearest the centroid among this x the sharpest
     "dims": 2,                       # diverse: embedding dimensions (2 or 3)
     "min_relative_sharpness": 0.5,   # diverse: eligible when >= this x its sharp neighbours (75th pct)
     "duplicate_ratio": 0.3,          # best-of-n: near-duplicate when closer than this x the median gap
@@ -55,8 +56,8 @@ def check_conf(conf: dict) -> dict:
         raise InputError(f"--strategy must be one of {', '.join(STRATEGIES)}, got {conf['strategy']!r}")
     if int(conf["count"]) < 1:
         raise InputError(f"--count must be positive, got {conf['count']}")
-    if conf["embedding"] not in ("tsne", "pca") or conf["dims"] not in (2, 3):
-        raise InputError("capture: embedding must be tsne|pca and dims 2|3")
+    if conf["embedding"] not in EMBEDDINGS or conf["dims"] not in (2, 3):
+        raise InputError(f"capture: embedding must be one of {', '.join(EMBEDDINGS)} and dims 2 or 3")
     return conf
 
 
@@ -86,7 +87,7 @@ def choose(scores: list[FrameScore], conf: dict) -> tuple[list[int], dict]:
         chosen = select_best_of_n(scores, count, ok, conf["duplicate_ratio"])
     else:
         chosen, Y = select_diverse(scores, count, ok, conf["embedding"], conf["dims"],
-                                   conf["min_relative_sharpness"])
+                                   conf["min_relative_sharpness"], conf["cell_sharpness_ratio"])
         info["embedding"] = np.round(Y, 4).tolist()
     return chosen, info
 

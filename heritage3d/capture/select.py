@@ -5,9 +5,10 @@ known), a descriptor (a smoothed 32x32 grayscale thumbnail of the same ROI, zero
 mean and unit norm: no pretrained network is available offline) and, with a mask,
 how much the image border cuts the statue and the statue's area.
 
-``diverse`` (seed paper 002, "best from all"): embed the descriptors in 2-3 D (exact
-t-SNE, or PCA), lay a uniform grid whose cell size makes about ``count`` cells
-occupied, keep the sharpest frame of each cell. Frames much blurrier than the sharper
+``diverse`` (seed paper 002, "best from all"): embed the descriptors in 2-3 D
+(Isomap, exact t-SNE or PCA), lay a uniform grid whose cell size makes about
+``count`` cells occupied, keep one of the sharpest frames of each cell (the one
+nearest the cell's centroid among those nearly as sharp as the sharpest). Frames much blurrier than the sharper
 of their nearest neighbours in descriptor space are not eligible, so a cell that only holds
 blurred frames goes unused rather than contributing one. Works on unordered photos.
 """
@@ -114,13 +115,46 @@ def tsne(X: np.ndarray, dims: int = 2, perplexity: float = 30.0, iters: int = 75
     return Y
 
 
-def embed(X: np.ndarray, method: str = "tsne", dims: int = 2) -> np.ndarray:
+def isomap(X: np.ndarray, dims: int = 2, k: int = 8) -> np.ndarray:
+    """Isomap (Tenenbaum et al. 2000) of X (n, d) -> (n, dims): classical MDS of the
+    shortest-path distances in the k-nearest-neighbour graph. Unlike t-SNE it keeps
+    distances, not neighbourhoods: a slow passage (many similar frames) stays small
+    instead of being spread over many grid cells. Disconnected parts are placed at
+    the largest finite distance from each other."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import shortest_path
+
+    n = len(X)
+    if n <= dims + 1:
+        return pca(X, dims)
+    sq = (X ** 2).sum(1)
+    D = np.sqrt(np.maximum(sq[:, None] + sq[None] - 2 * X @ X.T, 0))
+    k = min(k, n - 1)
+    nn = np.argsort(D, axis=1, kind="stable")[:, 1:k + 1]
+    rows = np.repeat(np.arange(n), k)
+    G = csr_matrix((D[rows, nn.ravel()], (rows, nn.ravel())), shape=(n, n))
+    geo = shortest_path(G.maximum(G.T), directed=False)
+    finite = np.isfinite(geo)
+    geo[~finite] = geo[finite].max()
+    J = np.eye(n) - 1.0 / n
+    w, V = np.linalg.eigh(-0.5 * J @ (geo ** 2) @ J)
+    order = np.argsort(w)[::-1][:dims]
+    Y = V[:, order] * np.sqrt(np.maximum(w[order], 0))
+    return Y * np.sign(Y[np.abs(Y).argmax(0), np.arange(dims)])  # fixed signs: deterministic
+
+
+EMBEDDINGS = ("isomap", "tsne", "pca")
+
+
+def embed(X: np.ndarray, method: str = "isomap", dims: int = 2) -> np.ndarray:
     """Descriptors (n, d) -> low-dimensional embedding (n, dims)."""
+    if method == "isomap":
+        return isomap(X, dims)
     if method == "tsne":
         return tsne(X, dims)
     if method == "pca":
         return pca(X, dims)
-    raise ValueError(f"embedding must be tsne or pca, got {method!r}")
+    raise ValueError(f"embedding must be one of {EMBEDDINGS}, got {method!r}")
 
 
 def _cells(Y: np.ndarray, h: float) -> np.ndarray:
@@ -221,9 +255,13 @@ def drop_near_duplicates(chosen: list[int], scores: list[FrameScore], ratio: flo
     return chosen
 
 
-def select_diverse(scores: list[FrameScore], count: int, ok: np.ndarray, method: str = "tsne",
-                   dims: int = 2, min_relative_sharpness: float = 0.5) -> tuple[list[int], np.ndarray]:
-    """Diverse sharp frames (see the module doc) -> (chosen positions, embedding (n, dims))."""
+def select_diverse(scores: list[FrameScore], count: int, ok: np.ndarray, method: str = "isomap",
+                   dims: int = 2, min_relative_sharpness: float = 0.5,
+                   cell_sharpness_ratio: float = 0.8) -> tuple[list[int], np.ndarray]:
+    """Diverse sharp frames (see the module doc) -> (chosen positions, embedding (n, dims)).
+    In each cell the frame nearest the cell's centroid among those at least
+    ``cell_sharpness_ratio`` x as sharp as the cell's sharpest is kept (1.0: the
+    sharpest, paper 002's rule; picking near the centroid spaces the frames more evenly)."""
     sharp = np.array([s.sharpness for s in scores])
     eligible = ok & (relative_sharpness(scores) >= min_relative_sharpness)
     if not eligible.any():
@@ -234,8 +272,11 @@ def select_diverse(scores: list[FrameScore], count: int, ok: np.ndarray, method:
     cells = grid_cells(Y, count)
     chosen = []
     for c in np.unique(cells):
-        members = idx[cells == c]
-        chosen.append(int(max(members, key=lambda i: (sharp[i], -i))))
+        inside = cells == c
+        members, Yc = idx[inside], Y[inside]
+        d = ((Yc - Yc.mean(0)) ** 2).sum(1)
+        d[sharp[members] < cell_sharpness_ratio * sharp[members].max()] = np.inf
+        chosen.append(int(members[np.argmin(d)]))
     full = _full_embedding(Y, idx, len(scores))
     return sorted(_trim_closest(sorted(chosen), full, sharp, count)), full
 

@@ -18,7 +18,7 @@ import click
               "the frames. Gives the sharpness ROI and rejects frames where the statue leaves the frame.")
 @click.option("--mask-kind", type=click.Choice(["auto", "seg", "labels", "binary"]), default="auto",
               show_default=True, help="How to read --masks.")
-@click.option("--embedding", type=click.Choice(["tsne", "pca"]), default="tsne", show_default=True,
+@click.option("--embedding", type=click.Choice(["isomap", "tsne", "pca"]), default="isomap", show_default=True,
               help="diverse: dimensionality reduction of the frame descriptors.")
 @click.option("--dims", type=click.IntRange(2, 3), default=2, show_default=True,
               help="diverse: embedding dimensions.")

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from heritage3d.capture import FrameSource, MaskSource, choose, score_frames
-from heritage3d.capture.select import (FrameScore, grid_cells, pca, select_best_of_n, select_nth,
-                                       tsne)
+from heritage3d.capture.select import (FrameScore, grid_cells, isomap, pca, select_best_of_n,
+                                       select_nth, tsne)
 
 
 def _scores(sharp, desc=None):
@@ -50,12 +50,13 @@ def test_pca_recovers_a_line_and_grid_occupies_count_cells():
     assert 10 <= len(np.unique(cells)) <= 13
 
 
-def test_tsne_keeps_neighbours_of_a_loop():
+@pytest.mark.parametrize("method", ["tsne", "isomap"])
+def test_embedding_keeps_neighbours_of_a_loop(method):
     a = np.linspace(0, 2 * np.pi, 60, endpoint=False)
     rng = np.random.default_rng(1)
     basis = rng.normal(size=(2, 20))
     X = np.stack([np.cos(a), np.sin(a)], 1) @ basis
-    Y = tsne(X, 2)
+    Y = tsne(X, 2) if method == "tsne" else isomap(X, 2)
     D = ((Y[:, None] - Y[None]) ** 2).sum(-1)
     np.fill_diagonal(D, np.inf)
     nearest = D.argmin(1)
@@ -85,9 +86,20 @@ def test_selection_is_deterministic(video_scores, strategy):
     assert a == b and len(a) <= 12
 
 
-def test_diverse_rejects_blurred_and_out_of_frame(small_video, video_scores):
+def test_isomap_keeps_a_slow_passage_small():
+    """Frames bunched on one stretch of a path (a slow passage) get a stretch of the
+    embedding in proportion to its length, not to its number of frames."""
+    t = np.r_[np.linspace(0, 1, 40), np.linspace(1, 1.1, 40), np.linspace(1.1, 2, 40)]
+    X = np.stack([np.cos(t), np.sin(t), 0.3 * t], 1) @ np.random.default_rng(2).normal(size=(3, 12))
+    y = isomap(X, 1, k=6)[:, 0]
+    span = lambda s: np.ptp(y[s])
+    assert span(slice(40, 80)) < 0.2 * span(slice(0, 40))
+
+
+@pytest.mark.parametrize("embedding", ["isomap", "tsne", "pca"])
+def test_diverse_rejects_blurred_and_out_of_frame(small_video, video_scores, embedding):
     truth = json.loads((small_video / "gt" / "frames.json").read_text())["frames"]
-    chosen, info = choose(video_scores, {"count": 12, "strategy": "diverse"})
+    chosen, info = choose(video_scores, {"count": 12, "strategy": "diverse", "embedding": embedding})
     assert len(chosen) == 12
     assert info["rejected_out_of_frame"] >= 1
     assert not any(truth[i]["out_of_frame"] for i in chosen)
