@@ -27,7 +27,7 @@ import click
               help="Dense stereo: cpu plane sweep (default) or COLMAP PatchMatch (CUDA pycolmap only).")
 @click.option("--device", type=click.Choice(["cpu", "cuda", "auto"]), default=None,
               help="Device of the plane sweep (default auto).")
-@click.option("--neighbors", type=int, default=None, help="Source views per depth map (default 5).")
+@click.option("--neighbors", type=int, default=None, help="Source views per depth map (default 8).")
 @click.option("--overwrite", is_flag=True, help="Redo every stage.")
 def reconstruct(images, workspace, max_size, dense_max_size, camera_model, single_camera, camera_per_folder,
                 mask_dir, matcher, mapper, no_retry, stereo, device, neighbors, overwrite):

@@ -55,18 +55,18 @@ default_conf = {
     "stereo": "cpu",               # cpu (plane sweep, torch/OpenCV) | colmap (PatchMatch, CUDA pycolmap only)
     "device": "auto",              # cpu | cuda | auto, for the plane sweep
     "dense_max_size": 1600,        # undistorted images and depth maps: longest side in px
-    "num_neighbors": 5,            # source views per reference view
+    "num_neighbors": 8,            # source views per reference view
     "coarse_size": 200,            # longest side of the coarsest sweep level in px
     "num_planes": 64,              # inverse-depth planes of the coarse sweep
-    "ncc_window": 7,               # NCC window side in px (every level)
-    "best_k": 3,                   # aggregate the best k source views per pixel
-    "refine_radius": 1.0,          # finer levels search +-radius coarse plane steps, halving per level
-    "refine_hypotheses": 5,
+    "ncc_window": 5,               # NCC window side in px (every level)
+    "best_k": 4,                   # aggregate the best k source views per pixel
+    "refine_radius": 1.5,          # finer levels search +-radius coarse plane steps, halving per level
+    "refine_hypotheses": 7,
     "min_ncc": 0.05,               # raw depths with a lower aggregated NCC are dropped
     # --- filtering ---
-    "filter_neighbors": 8,         # views checked for geometric consistency
+    "filter_neighbors": 10,        # views checked for geometric consistency
     "min_consistent": 2,           # keep a depth confirmed by at least this many views
-    "max_reproj_px": 1.0,          # consistency: forward-backward reprojection error
+    "max_reproj_px": 2.0,          # consistency: forward-backward reprojection error (px)
     "max_rel_depth": 0.01,         # consistency: relative depth difference
     "flying_rel": 0.02,            # drop pixels this far (relative) off their 3x3 median
     "speckle_size": 100,           # drop connected depth regions smaller than this (px)

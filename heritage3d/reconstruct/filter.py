@@ -10,7 +10,6 @@ the agreeing estimates. Conventions: COLMAP's; depth (H, W) float32 camera z,
 """
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,42 +36,38 @@ def consistency(ref: DepthView, neighbors: list[DepthView], max_reproj_px: float
     """(count (H, W) float32 of neighbours confirming each reference depth, mean of the
     agreeing depths (H, W) float32; 0 where the reference depth is invalid)."""
     H, W = ref.depth.shape
-    rows, cols = np.nonzero(ref.depth > 0)
-    d = ref.depth[rows, cols].astype(np.float64)
-    u0, v0 = cols + 0.5, rows + 0.5
-    cam = np.stack([u0, v0, np.ones_like(u0)], 1) @ np.linalg.inv(ref.K).T * d[:, None]
-    world = (cam - ref.t) @ ref.R
-    count = np.zeros(len(d))
+    d = ref.depth.astype(np.float32)
+    u0, v0 = np.meshgrid(np.arange(W, dtype=np.float32) + 0.5, np.arange(H, dtype=np.float32) + 0.5)
+    p = np.stack([u0, v0, np.ones_like(u0)], 0).reshape(3, -1)
+    count = np.zeros((H, W), np.float32)
     total = d.copy()
     for nb in neighbors:
-        h, w = nb.depth.shape
-        pc = world @ nb.R.T + nb.t
-        z = pc[:, 2]
+        R_rel = nb.R @ ref.R.T
+        # reference pixel at depth d -> neighbour pixel: q = d * A + b (homogeneous)
+        A = (nb.K @ R_rel @ np.linalg.inv(ref.K) @ p).reshape(3, H, W).astype(np.float32)
+        b = (nb.K @ (nb.t - R_rel @ ref.t)).astype(np.float32)
+        z = d * A[2] + b[2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            uv = (pc @ nb.K.T)[:, :2] / z[:, None]
-        ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-        ok &= np.isfinite(uv).all(1)
-        idx = np.nonzero(ok)[0]
-        ui = uv[idx, 0].astype(int)
-        vi = uv[idx, 1].astype(int)
-        dn = nb.depth[vi, ui].astype(np.float64)
-        has = dn > 0
-        idx, dn, uvn = idx[has], dn[has], uv[idx[has]]
-        # the neighbour's own surface point at that pixel, seen from the reference
-        pn = np.concatenate([uvn, np.ones((len(idx), 1))], 1) @ np.linalg.inv(nb.K).T * dn[:, None]
-        back = ((pn - nb.t) @ nb.R) @ ref.R.T + ref.t
-        zr = back[:, 2]
+            u = (d * A[0] + b[0]) / z
+            v = (d * A[1] + b[1]) / z
+        u = np.where(z > 0, u, -1.0).astype(np.float32)
+        v = np.where(z > 0, v, -1.0).astype(np.float32)
+        # the neighbour's own depth there (nearest pixel; 0 outside)
+        dn = cv2.remap(nb.depth.astype(np.float32), u - 0.5, v - 0.5, cv2.INTER_NEAREST,
+                       borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        # ... back into the reference: q' = dn * G [u, v, 1] + g
+        G = (ref.K @ R_rel.T @ np.linalg.inv(nb.K)).astype(np.float32)
+        g = (ref.K @ (ref.t - R_rel.T @ nb.t)).astype(np.float32)
+        zr = dn * (G[2, 0] * u + G[2, 1] * v + G[2, 2]) + g[2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            uvr = (back @ ref.K.T)[:, :2] / zr[:, None]
-        err = np.hypot(uvr[:, 0] - u0[idx], uvr[:, 1] - v0[idx])
-        good = (zr > 0) & (err < max_reproj_px) & (np.abs(zr - d[idx]) < max_rel_depth * d[idx])
-        count[idx[good]] += 1
-        total[idx[good]] += zr[good]
-    cmap = np.zeros((H, W), np.float32)
-    mean = np.zeros((H, W), np.float32)
-    cmap[rows, cols] = count
-    mean[rows, cols] = total / (1 + count)
-    return cmap, mean
+            ur = (dn * (G[0, 0] * u + G[0, 1] * v + G[0, 2]) + g[0]) / zr
+            vr = (dn * (G[1, 0] * u + G[1, 1] * v + G[1, 2]) + g[1]) / zr
+            good = (d > 0) & (dn > 0) & (zr > 0) & ((ur - u0) ** 2 + (vr - v0) ** 2 < max_reproj_px ** 2)
+            good &= np.abs(zr - d) < max_rel_depth * d
+        count += good
+        total += np.where(good, zr, 0.0).astype(np.float32)
+    mean = np.where(d > 0, total / (1 + count), 0.0).astype(np.float32)
+    return np.where(d > 0, count, 0.0).astype(np.float32), mean
 
 
 def remove_speckles(depth: np.ndarray, max_size: int, max_rel_diff: float = 0.01) -> np.ndarray:
@@ -92,13 +87,11 @@ def remove_flying(depth: np.ndarray, max_rel: float) -> np.ndarray:
     neighbourhood: mixed foreground/background pixels along depth edges."""
     if max_rel <= 0:
         return depth
-    d = np.where(depth > 0, depth, np.nan)
-    pad = np.pad(d, 1, constant_values=np.nan)
-    H, W = d.shape
-    stack = np.stack([pad[i:i + H, j:j + W] for i in range(3) for j in range(3)])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows
-        med = np.nanmedian(stack, 0)
+    pad = np.pad(np.where(depth > 0, depth, np.inf).astype(np.float32), 1, constant_values=np.inf)
+    H, W = depth.shape
+    stack = np.sort(np.stack([pad[i:i + H, j:j + W] for i in range(3) for j in range(3)]), 0)
+    n = np.isfinite(stack).sum(0)  # invalid (inf) sort last: the median is at (n - 1) // 2
+    med = np.take_along_axis(stack, ((np.maximum(n, 1) - 1) // 2)[None], 0)[0]
     bad = np.abs(depth - med) > max_rel * med
     return np.where((depth > 0) & ~bad, depth, 0.0).astype(np.float32)
 

@@ -22,16 +22,16 @@ from ..errors import InputError
 IMAGE_EXTS = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".ppm", ".pgm"}
 
 # Settings of the permissive retry (applied over the user's conf).
+# Loose enough for wide baselines and little texture, not so loose that repetitive
+# texture (tiled floors) yields a confident wrong model.
 PERMISSIVE = {
     "max_num_features": 16384,
+    "peak_threshold": 0.004,
     "domain_size_pooling": True,
     "guided_matching": True,
-    "min_num_inliers": 10,
-    "init_min_num_inliers": 40,
-    "init_min_tri_angle": 6.0,
-    "abs_pose_min_num_inliers": 15,
-    "abs_pose_min_inlier_ratio": 0.15,
-    "min_num_matches": 10,
+    "init_min_num_inliers": 50,
+    "init_min_tri_angle": 8.0,
+    "abs_pose_min_num_inliers": 20,
 }
 
 
@@ -92,6 +92,8 @@ def _extract(conf: dict, db: Path, images: Path, names: list[str], mode) -> None
     eo.max_image_size = int(conf["max_image_size"])
     eo.sift.max_num_features = int(conf["max_num_features"])
     eo.sift.domain_size_pooling = bool(conf.get("domain_size_pooling", False))
+    if "peak_threshold" in conf:
+        eo.sift.peak_threshold = float(conf["peak_threshold"])
     if conf["num_threads"]:
         eo.num_threads = int(conf["num_threads"])
     ro = pycolmap.ImageReaderOptions()
@@ -108,7 +110,6 @@ def _match(conf: dict, db: Path) -> None:
     if conf["num_threads"]:
         mo.num_threads = int(conf["num_threads"])
     vo = pycolmap.TwoViewGeometryOptions()
-    vo.min_num_inliers = int(conf.get("min_num_inliers", vo.min_num_inliers))
     if conf["matcher"] == "sequential":
         po = pycolmap.SequentialPairingOptions()
         po.overlap = int(conf["sequential_overlap"])
@@ -122,17 +123,14 @@ def _map(conf: dict, db: Path, images: Path, out: Path) -> dict[int, pycolmap.Re
     out.mkdir(parents=True, exist_ok=True)
     if conf["mapper"] == "global":
         go = pycolmap.GlobalPipelineOptions()
-        go.min_num_matches = int(conf.get("min_num_matches", go.min_num_matches))
         if conf["num_threads"]:
             go.num_threads = int(conf["num_threads"])
         return pycolmap.global_mapping(db, images, out, options=go)
     op = pycolmap.IncrementalPipelineOptions()
-    op.min_num_matches = int(conf.get("min_num_matches", op.min_num_matches))
     if conf["num_threads"]:
         op.num_threads = int(conf["num_threads"])
     m = op.mapper
-    for key in ("init_min_num_inliers", "init_min_tri_angle", "abs_pose_min_num_inliers",
-                "abs_pose_min_inlier_ratio"):
+    for key in ("init_min_num_inliers", "init_min_tri_angle", "abs_pose_min_num_inliers"):
         if key in conf:
             setattr(m, key, type(getattr(m, key))(conf[key]))
     op.mapper = m

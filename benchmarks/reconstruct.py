@@ -1,0 +1,229 @@
+"""Benchmark of ``heritage3d reconstruct`` against ground truth, beside pycolmap's defaults.
+
+For each dataset: registered views, median relative rotation error over all view
+pairs against the ground-truth cameras (no alignment needed), per-stage times and
+peak memory of our pipeline (run in a child process), and the same SfM figures for
+a plain pycolmap default run (extract_features, match_exhaustive,
+incremental_mapping with default options) on the same images in this process.
+On the synthetic scene also the depth accuracy of the filtered depth maps: the
+reconstruction is aligned to the ground truth with a Sim3 from camera centres,
+each kept depth is mapped into the ground-truth camera and compared with the GT
+z-depth; "statue pixels" are those whose ray hits the statue (GT label != 255).
+
+Usage: python benchmarks/reconstruct.py [--datasets synth,temple,dino,herzjesu]
+       [--views 36] [--size 800x600] [--work DIR] [--keep]
+"""
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import resource
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pycolmap
+
+from heritage3d.colmap_io import read_array, read_views
+from heritage3d.geometry import relative_rotation_errors
+from heritage3d.synth import SynthConfig, gt_depth_path, gt_labels_path, main as synth
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+# --- ground-truth cameras -------------------------------------------------------------
+def middlebury_rotations(par: Path) -> dict[str, np.ndarray]:
+    """``name k11..k33 r11..r33 t1 t2 t3`` per line (first line: count); R world-to-camera."""
+    out = {}
+    for line in par.read_text().split("\n")[1:]:
+        f = line.split()
+        if len(f) == 22:
+            out[f[0]] = np.array(f[10:19], float).reshape(3, 3)
+    return out
+
+
+def strecha_rotations(folder: Path) -> dict[str, np.ndarray]:
+    """``<name>.camera``: K (3 lines), distortion, R camera-to-world (3 lines), C, W H."""
+    out = {}
+    for p in sorted(folder.glob("*.camera")):
+        rows = [list(map(float, ln.split())) for ln in p.read_text().split("\n") if ln.strip()]
+        out[p.name[: -len(".camera")]] = np.array(rows[4:7]).T
+    return out
+
+
+# --- SfM figures ----------------------------------------------------------------------
+def rotations(rec: pycolmap.Reconstruction | None) -> dict[str, np.ndarray]:
+    if rec is None:
+        return {}
+    return {img.name: img.cam_from_world().rotation.matrix() for img in rec.images.values() if img.has_pose}
+
+
+def sfm_figures(rec, gt: dict[str, np.ndarray]) -> dict:
+    est = rotations(rec)
+    err = relative_rotation_errors(est, gt)
+    return {"registered": len(est), "rot_err_deg": float(np.median(err)) if len(err) else float("nan"),
+            "reproj_px": rec.compute_mean_reprojection_error() if rec else float("nan"),
+            "points": rec.num_points3D() if rec else 0}
+
+
+def pycolmap_default(images: Path, work: Path) -> tuple[pycolmap.Reconstruction | None, float]:
+    work.mkdir(parents=True, exist_ok=True)
+    t = time.perf_counter()
+    db = work / "database.db"
+    pycolmap.extract_features(db, images)
+    pycolmap.match_exhaustive(db)
+    models = pycolmap.incremental_mapping(db, images, work / "sparse")
+    rec = max(models.values(), key=lambda r: r.num_reg_images()) if models else None
+    return rec, time.perf_counter() - t
+
+
+def _child(conf, images, ws, q):
+    import logging
+    logging.basicConfig(level=logging.WARNING)
+    from heritage3d.reconstruct import main
+    t = time.perf_counter()
+    try:
+        main(conf, images, ws, overwrite=True)
+        err = None
+    except Exception as exc:  # noqa: BLE001 - reported in the table
+        err = f"{type(exc).__name__}: {exc}"
+    q.put((time.perf_counter() - t, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, err))
+
+
+def ours(images: Path, ws: Path, conf: dict | None = None) -> tuple[float, float, str | None]:
+    """Our pipeline in a child process: (wall s, peak RSS MiB, error or None)."""
+    q = mp.get_context("spawn").Queue()
+    p = mp.get_context("spawn").Process(target=_child, args=(conf or {}, images, ws, q))
+    p.start()
+    out = q.get()
+    p.join()
+    return out
+
+
+# --- depth accuracy -------------------------------------------------------------------
+def depth_accuracy(ws: Path, gt_dir: Path, kind: str = "geometric", names: list[str] | None = None) -> dict:
+    """Filtered (``kind`` geometric) or raw (photometric) depth maps of ``ws`` against the
+    synth ground truth in ``gt_dir``."""
+    est = read_views(ws / "dense" / "sparse")
+    gt = read_views(gt_dir / "sparse")
+    common = sorted(set(est) & set(gt))
+    sim = pycolmap.estimate_sim3d(np.array([est[n].center for n in common]), np.array([gt[n].center for n in common]))
+    M = sim.matrix()
+    s = float(np.cbrt(np.linalg.det(M[:, :3])))
+    Rs, ts = M[:, :3] / s, M[:, 3]
+    rel_all, n_statue, n_good, n_valid = [], 0, 0, 0
+    for n in names or common:
+        e, g = est[n], gt[n]
+        depth = read_array(ws / "dense" / "stereo" / "depth_maps" / f"{n}.{kind}.bin")
+        H, W = depth.shape
+        u, v = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+        rays = np.stack([u, v, np.ones_like(u)], -1).reshape(-1, 3) @ np.linalg.inv(e.K).T
+        # the pixel's ray in the GT camera (centres coincide after alignment)
+        dirs = rays @ e.R @ Rs.T @ g.R.T
+        gt_depth = np.load(gt_depth_path(gt_dir, n))
+        labels = cv2.imread(str(gt_labels_path(gt_dir, n)), cv2.IMREAD_UNCHANGED)
+        Hg, Wg = gt_depth.shape
+
+        def lookup(cam):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                uv = (cam @ g.K.T)[:, :2] / cam[:, 2:3]
+            ok = (cam[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < Wg) & (uv[:, 1] >= 0) & (uv[:, 1] < Hg)
+            ui = np.clip(np.nan_to_num(uv[:, 0]).astype(int), 0, Wg - 1)
+            vi = np.clip(np.nan_to_num(uv[:, 1]).astype(int), 0, Hg - 1)
+            return ok, vi, ui
+
+        ok, vi, ui = lookup(dirs)
+        statue = ok & (labels[vi, ui] != 255)
+        d = depth.reshape(-1)
+        valid = d > 0
+        world = ((rays[valid] * d[valid, None]) - e.t) @ e.R
+        cam = (s * world @ Rs.T + ts) @ g.R.T + g.t
+        okp, vp, up = lookup(cam)
+        z_gt = gt_depth[vp, up]
+        rel = np.full(len(d), np.inf)
+        rel[np.nonzero(valid)[0]] = np.where(okp & np.isfinite(z_gt), np.abs(cam[:, 2] - z_gt) / z_gt, np.inf)
+        m = statue & valid
+        rel_all.append(rel[m])
+        n_statue += statue.sum()
+        n_valid += m.sum()
+        n_good += (rel[statue] < 0.01).sum()
+    rel = np.concatenate(rel_all)
+    return {"median_rel": float(np.median(rel)), "within_1pct": n_good / max(n_statue, 1),
+            "statue_coverage": n_valid / max(n_statue, 1), "sim3_scale": s}
+
+
+# --- datasets -------------------------------------------------------------------------
+def datasets(args, work: Path):
+    for name in args.datasets.split(","):
+        if name == "synth":
+            w, h = map(int, args.size.split("x"))
+            out = work / "synth"
+            if not (out / "images").exists():
+                synth(SynthConfig(views=args.views, width=w, height=h, seed=args.seed), out)
+            gt = {n: v.R for n, v in read_views(out / "gt" / "sparse").items()}
+            yield f"synthetic {args.views} views {args.size}", out / "images", gt, out / "gt"
+        elif name in ("temple", "dino"):
+            folder = SHARED / f"middlebury_{name}SparseRing"
+            if not folder.exists():
+                print(f"{name}: skipped ({folder} absent)")
+                continue
+            yield f"middlebury {name} sparse ring", folder, middlebury_rotations(next(folder.glob("*_par.txt"))), None
+        elif name == "herzjesu":
+            folder = SHARED / "strecha_HerzJesu_P8"
+            if not folder.exists():
+                print(f"{name}: skipped ({folder} absent)")
+                continue
+            yield "strecha Herz-Jesu P8 (3072x2048)", folder / "images", strecha_rotations(folder / "gt_dense_cameras"), None
+        else:
+            raise SystemExit(f"unknown dataset {name!r}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--datasets", default="synth,temple,dino,herzjesu")
+    ap.add_argument("--views", type=int, default=36)
+    ap.add_argument("--size", default="800x600")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--work", type=Path, default=None, help="Keep workspaces here (default: a temp folder).")
+    args = ap.parse_args()
+    work = args.work or Path(tempfile.mkdtemp(prefix="h3d_bench_"))
+    work.mkdir(parents=True, exist_ok=True)
+    try:
+        for label, images, gt, gt_dir in datasets(args, work):
+            key = label.split()[1] if label.startswith("middlebury") else label.split()[0]
+            ws = work / f"ws_{key}"
+            wall, rss, err = ours(images, ws)
+            print(f"\n== {label}: {len(gt)} GT views")
+            if err:
+                print(f"ours: FAILED ({err})")
+            else:
+                from heritage3d.io import read_json
+                rec = pycolmap.Reconstruction(str(ws / "sparse"))
+                f = sfm_figures(rec, gt)
+                stages = read_json(ws / "report" / "stages.json")
+                rep = read_json(ws / "report" / "sfm.json")
+                print(f"ours:     registered {f['registered']}/{len(gt)}, median rel. rotation error "
+                      f"{f['rot_err_deg']:.4f} deg, reproj {f['reproj_px']:.3f} px, {f['points']} points; "
+                      f"SfM settings used: {stages['sfm']['record']['chosen']} "
+                      f"(attempts: {', '.join(str(a['registered']) for a in stages['sfm']['record']['attempts'])} registered)")
+                print("          stage times: " + ", ".join(f"{s} {v['seconds']:.1f} s" for s, v in stages.items())
+                      + f"; total wall {wall:.1f} s; peak RSS {rss:.0f} MiB; mean depth coverage "
+                      f"{100 * rep['totals']['mean_depth_coverage']:.1f} %")
+                if gt_dir is not None:
+                    a = depth_accuracy(ws, gt_dir)
+                    print(f"          depth vs GT: median |dz|/z {100 * a['median_rel']:.3f} %, statue pixels within 1 %: "
+                          f"{100 * a['within_1pct']:.1f} %, statue pixels with a depth {100 * a['statue_coverage']:.1f} %")
+            rec_d, t_d = pycolmap_default(images, work / f"default_{key}")
+            f = sfm_figures(rec_d, gt)
+            print(f"defaults: registered {f['registered']}/{len(gt)}, median rel. rotation error "
+                  f"{f['rot_err_deg']:.4f} deg, reproj {f['reproj_px']:.3f} px, {f['points']} points; SfM {t_d:.1f} s")
+    finally:
+        if args.work is None:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()

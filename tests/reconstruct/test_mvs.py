@@ -1,0 +1,117 @@
+"""Plane-sweep depth and the consistency filter on an analytic scene: a textured sphere
+in front of a tilted textured plane, seen by five cameras on an arc."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from heritage3d.geometry import camera_center, intrinsics, look_at
+from heritage3d.reconstruct import default_conf
+from heritage3d.reconstruct.filter import DepthView, consistency, filter_view
+from heritage3d.reconstruct.mvs import Frame, estimate_depth
+
+W, H = 192, 144
+SPHERE_C, SPHERE_R = np.array([0.0, 0.0, 0.0]), 0.6
+PLANE_N, PLANE_D = np.array([0.25, 0.0, -1.0]) / np.linalg.norm([0.25, 0.0, -1.0]), -1.2  # n.X = d
+
+
+def _texture(X: np.ndarray) -> np.ndarray:
+    rng = np.random.default_rng(7)
+    dirs = rng.normal(size=(16, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    freq = rng.uniform(15, 70, 16)[:, None] * dirs
+    phase = rng.uniform(0, 2 * np.pi, 16)
+    return 0.5 + 0.5 * np.sin(X @ freq.T + phase).mean(-1) * 1.6
+
+
+def _render(K, R, t, scale: int = 2):
+    """Image (H, W) in [0, 1], z-depth (H, W) and sphere mask of the analytic scene
+    (rendered at ``scale`` x and area-averaged, against aliasing)."""
+    Ks = np.diag([scale, scale, 1.0]) @ K
+    u, v = np.meshgrid(np.arange(W * scale) + 0.5, np.arange(H * scale) + 0.5)
+    rays_c = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(Ks).T  # z = 1
+    dirs = rays_c @ R  # world directions (not unit), camera z = 1 per unit
+    C = camera_center(R, t)
+    oc = C - SPHERE_C
+    a = (dirs ** 2).sum(-1)
+    b = 2 * (dirs @ oc)
+    c = oc @ oc - SPHERE_R ** 2
+    disc = b ** 2 - 4 * a * c
+    s_sphere = np.where(disc > 0, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), np.inf)
+    s_plane = (PLANE_D - PLANE_N @ C) / (dirs @ PLANE_N)
+    s_plane = np.where(s_plane > 0, s_plane, np.inf)
+    s = np.minimum(s_sphere, s_plane)
+    X = C + dirs * s[..., None]
+    img = _texture(X)
+    depth = s  # camera z, since the ray has z = 1 in the camera frame
+    sphere = s_sphere < s_plane
+    small = lambda a: cv2.resize(a.astype(np.float32), (W, H), interpolation=cv2.INTER_AREA)
+    d_small = depth.reshape(H, scale, W, scale).min(axis=(1, 3))
+    return np.clip(small(img), 0, 1), d_small.astype(np.float32), small(sphere) > 0.999
+
+
+@pytest.fixture(scope="module")
+def arc():
+    K = intrinsics(180.0, 180.0, W / 2, H / 2)
+    views = []
+    for az in np.radians([-24, -12, 0, 12, 24]):
+        center = np.array([3.0 * np.sin(az), 0.3, -3.0 * np.cos(az)])
+        R, t = look_at(center, SPHERE_C, up=(0.0, -1.0, 0.0))
+        img, depth, sphere = _render(K, R, t)
+        views.append((Frame(img, K, R, t), depth, sphere))
+    return views
+
+
+CONF = {**default_conf, "coarse_size": 100}
+
+
+def test_sweep_depth_of_sphere_and_plane(arc):
+    ref, gt, sphere = arc[2]
+    depth, score = estimate_depth(ref, [v[0] for i, v in enumerate(arc) if i != 2], 1.5, 6.0, CONF)
+    assert depth.shape == (H, W) and depth.dtype == np.float32
+    rel = np.abs(depth - gt) / gt
+    inner = cv2.erode(sphere.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    assert np.median(rel[inner]) < 0.005
+    assert (rel[inner] < 0.01).mean() > 0.9
+    plane = cv2.erode((~sphere).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    plane[:, :8] = plane[:, -8:] = False
+    assert np.median(rel[plane & (depth > 0)]) < 0.005
+
+
+def test_consistency_counts_agreeing_views(arc):
+    """With exact depth maps every neighbour that sees a pixel confirms it; a depth
+    pushed off by 5 % is confirmed by none."""
+    views = [DepthView(d.copy(), f.K, f.R, f.t) for f, d, _ in arc]
+    ref = views[2]
+    ref.depth[60:80, 80:110] *= 1.05
+    count, mean = consistency(ref, [v for i, v in enumerate(views) if i != 2], max_reproj_px=1.0, max_rel_depth=0.01)
+    sphere = arc[2][2]
+    inner = cv2.erode(sphere.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    good = inner.copy()
+    good[58:82, 78:112] = False
+    assert np.median(count[good]) == 4
+    assert (count[60:80, 80:110] == 0).all()
+    np.testing.assert_allclose(mean[good & (count > 0)], arc[2][1][good & (count > 0)], rtol=5e-3)
+
+
+def test_filtered_depth_is_accurate(arc):
+    raw = []
+    for i, (f, _, _) in enumerate(arc):
+        d, _ = estimate_depth(f, [v[0] for j, v in enumerate(arc) if j != i], 1.5, 6.0, CONF)
+        raw.append(DepthView(d, f.K, f.R, f.t))
+    depth, normals, count = filter_view(raw[2], [v for i, v in enumerate(raw) if i != 2], CONF)
+    gt, sphere = arc[2][1], arc[2][2]
+    kept = depth > 0
+    assert kept[sphere].mean() > 0.8
+    rel = np.abs(depth - gt) / gt
+    assert np.median(rel[kept]) < 0.003 and (rel[kept] < 0.01).mean() > 0.97
+    assert (count[kept] >= 2).all() and (count[~kept] == 0).all()
+    # sphere normals point back at the camera, roughly radial
+    f = arc[2][0]
+    v, u = np.nonzero(kept & sphere)
+    P = np.stack([u + 0.5, v + 0.5, np.ones_like(u, float)], -1) @ np.linalg.inv(f.K).T * depth[v, u, None]
+    radial = P - (f.R @ SPHERE_C + f.t)
+    radial /= np.linalg.norm(radial, axis=1, keepdims=True)
+    cosang = (normals[v, u] * radial).sum(-1)
+    assert np.median(cosang) > 0.95

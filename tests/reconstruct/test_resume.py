@@ -1,0 +1,56 @@
+"""Completed stages are skipped on a rerun; overwrite redoes them."""
+from __future__ import annotations
+
+import pytest
+
+from heritage3d.io import read_json, write_json
+from heritage3d.reconstruct import STAGES, main, mvs, sfm
+
+
+def _boom(*a, **k):
+    raise AssertionError("a completed stage was run again")
+
+
+def test_complete_workspace_is_skipped(ws_copy, sfm_scene, monkeypatch):
+    monkeypatch.setattr(sfm, "run_sfm", _boom)
+    monkeypatch.setattr(mvs, "run_dense", _boom)
+    before = read_json(ws_copy / "report" / "stages.json")
+    assert list(before) == list(STAGES)
+    main({}, sfm_scene / "images", ws_copy)
+    assert read_json(ws_copy / "report" / "stages.json") == before
+
+
+def test_interrupted_filter_resumes_without_redoing_sfm_or_dense(ws_copy, sfm_scene, monkeypatch):
+    state = read_json(ws_copy / "report" / "stages.json")
+    for stage in ("filter", "report"):
+        state.pop(stage)
+    write_json(ws_copy / "report" / "stages.json", state)
+    geo = sorted((ws_copy / "dense" / "stereo" / "depth_maps").glob("*.geometric.bin"))
+    geo[0].unlink()
+    monkeypatch.setattr(sfm, "run_sfm", _boom)
+    monkeypatch.setattr(mvs, "run_dense", _boom)
+    main({}, sfm_scene / "images", ws_copy)
+    after = read_json(ws_copy / "report" / "stages.json")
+    assert set(after) == set(STAGES) and after["sfm"] == state["sfm"]
+    assert geo[0].exists() and (ws_copy / "report" / "sfm.json").exists()
+
+
+def test_dense_resumes_per_view(ws_copy, sfm_scene, monkeypatch):
+    state = read_json(ws_copy / "report" / "stages.json")
+    for stage in ("dense", "filter", "report"):
+        state.pop(stage)
+    write_json(ws_copy / "report" / "stages.json", state)
+    raw = sorted((ws_copy / "dense" / "stereo" / "depth_maps").glob("*.photometric.bin"))
+    raw[0].unlink()
+    computed = []
+    real = mvs.estimate_depth
+    monkeypatch.setattr(mvs, "estimate_depth", lambda ref, *a, **k: computed.append(ref) or real(ref, *a, **k))
+    monkeypatch.setattr(sfm, "run_sfm", _boom)
+    main({}, sfm_scene / "images", ws_copy)
+    assert len(computed) == 1 and raw[0].exists()
+
+
+def test_overwrite_redoes(ws_copy, sfm_scene, monkeypatch):
+    monkeypatch.setattr(sfm, "run_sfm", _boom)
+    with pytest.raises(AssertionError, match="run again"):
+        main({}, sfm_scene / "images", ws_copy, overwrite=True)

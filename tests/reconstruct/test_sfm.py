@@ -1,0 +1,96 @@
+"""SfM recovers the ground-truth poses of a small synthetic scene; bad input is refused cleanly."""
+from __future__ import annotations
+
+import logging
+import shutil
+
+import cv2
+import numpy as np
+import pycolmap
+import pytest
+
+from heritage3d.colmap_io import read_views
+from heritage3d.errors import InputError
+from heritage3d.geometry import relative_rotation_errors
+from heritage3d.io import read_json
+from heritage3d.reconstruct import main
+
+
+def test_sfm_recovers_gt_poses(small_ws, sfm_scene):
+    gt = read_views(sfm_scene / "gt" / "sparse")
+    rec = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    est = {i.name: i.cam_from_world().rotation.matrix() for i in rec.images.values() if i.has_pose}
+    assert len(gt) == 24 and len(est) >= 22
+    err = relative_rotation_errors(est, {n: v.R for n, v in gt.items()})
+    assert np.median(err) < 0.3, f"median relative rotation error {np.median(err):.3f} deg"
+    # camera centres agree with GT after a similarity
+    names = sorted(est)
+    ours = read_views(small_ws / "sparse")
+    sim = pycolmap.estimate_sim3d(np.array([ours[n].center for n in names]),
+                                  np.array([gt[n].center for n in names]))
+    M = sim.matrix()
+    moved = np.array([M[:, :3] @ ours[n].center + M[:, 3] for n in names])
+    resid = np.linalg.norm(moved - np.array([gt[n].center for n in names]), axis=1)
+    assert resid.max() < 0.02 * np.linalg.norm(np.array([gt[n].center for n in names]), axis=1).mean()
+
+
+def test_report_written(small_ws):
+    rep = read_json(small_ws / "report" / "sfm.json")
+    t = rep["totals"]
+    assert t["registered"] >= 22 and t["images"] == 24 and len(t["unregistered"]) == 24 - t["registered"]
+    assert 0 < t["mean_reprojection_error_px"] < 1.0
+    v = rep["views"][sorted(rep["views"])[0]]
+    assert v["observations"] > 50 and v["mean_track_length"] >= 2 and 0 < v["depth_coverage"] <= 1
+    assert (small_ws / "report" / "sfm_views.png").stat().st_size > 1000
+    assert (small_ws / "report" / "depth_coverage.png").exists()
+    assert rep["sfm"]["chosen"] == "default"
+
+
+def test_empty_folder(tmp_path):
+    (tmp_path / "imgs").mkdir()
+    with pytest.raises(InputError, match="no image files"):
+        main({}, tmp_path / "imgs", tmp_path / "ws")
+    assert not (tmp_path / "ws").exists()
+
+
+def test_too_few_images(small_scene, tmp_path):
+    imgs = tmp_path / "imgs"
+    imgs.mkdir()
+    for n in ("view_000.jpg", "view_001.jpg"):
+        shutil.copy(small_scene / "images" / n, imgs / n)
+    with pytest.raises(InputError, match="2 readable image"):
+        main({}, imgs, tmp_path / "ws")
+    assert not (tmp_path / "ws").exists()
+
+
+def test_non_overlapping_photos(tmp_path):
+    """Unrelated noise images: too few register -> error naming the count, no workspace."""
+    imgs = tmp_path / "imgs"
+    imgs.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(4):
+        small = rng.integers(0, 255, (24, 32), np.uint8)
+        cv2.imwrite(str(imgs / f"n{i}.png"), cv2.resize(small, (320, 240), interpolation=cv2.INTER_CUBIC))
+    with pytest.raises(InputError, match=r"only \d+ of 4 views registered"):
+        main({"max_num_features": 1024}, imgs, tmp_path / "ws")
+    assert not (tmp_path / "ws").exists()
+
+
+def test_corrupt_and_mixed_sizes_are_reported(small_scene, tmp_path, caplog):
+    """A corrupt file is skipped with a warning naming it; mixed sizes fall back to
+    one camera per image with a warning (checked on the listing and camera choice)."""
+    from heritage3d.reconstruct.sfm import _camera_mode, list_images
+
+    imgs = tmp_path / "imgs"
+    imgs.mkdir()
+    for n in ("view_000.jpg", "view_001.jpg", "view_002.jpg"):
+        shutil.copy(small_scene / "images" / n, imgs / n)
+    big = cv2.resize(cv2.imread(str(imgs / "view_002.jpg")), (400, 300))  # 320x240 -> 400x300
+    cv2.imwrite(str(imgs / "view_002.jpg"), big)
+    (imgs / "broken.jpg").write_bytes(b"\xff\xd8\xff\xe0 not really a jpeg")
+    with caplog.at_level(logging.WARNING, logger="heritage3d"):
+        names, sizes = list_images(imgs)
+        mode = _camera_mode({"camera_per_folder": False, "single_camera": True}, sizes)
+    assert names == ["view_000.jpg", "view_001.jpg", "view_002.jpg"]
+    assert "broken.jpg" in caplog.text
+    assert mode == pycolmap.CameraMode.PER_IMAGE and "mixed image sizes" in caplog.text
