@@ -26,7 +26,7 @@ from . import logger
 from .colmap_io import read_views
 from .errors import InputError
 from .geometry import relative_rotation_errors, rotation_angle_deg
-from .io import read_json, read_ply, write_json
+from .io import read_ply, write_json
 from .labels import BACKGROUND, BODY, load_schema
 from .workspace import Workspace
 

@@ -73,9 +73,6 @@ class MaskSource:
     path: Path
     photo_cameras: dict = {}  # image name -> pycolmap camera of the original photo
 
-    def names(self) -> set[str]:
-        raise NotImplementedError
-
     def raw(self, view: View) -> np.ndarray | None:
         raise NotImplementedError
 
@@ -185,9 +182,6 @@ class AnnotationSource(MaskSource):
         self.has_statue = any(self.cat_to_label[a["category_id"]] == schema.statue.id
                               for anns in self.by_name.values() for a in anns)
 
-    def names(self) -> set[str]:
-        return set(self.by_name)
-
     def raw(self, view: View) -> np.ndarray | None:
         from .coco import decode_mask
 
@@ -249,9 +243,6 @@ class SegmentSource(MaskSource):
         self.stems = {p.stem: p for p in (self.path / "probs").glob("*.npz")}
         if not self.stems:
             raise InputError(f"{self.path / 'probs'}: no .npz probability files")
-
-    def names(self) -> set[str]:
-        return set(self.stems)  # stems; matched to views by stem
 
     def raw(self, view: View) -> np.ndarray | None:
         path = self.stems.get(Path(view.name).stem)
