@@ -40,7 +40,7 @@ STAGES = ("sfm", "undistort", "dense", "filter", "report")
 default_conf = {
     # --- SfM (pycolmap) ---
     "max_image_size": 1600,        # SIFT extraction: longest image side in px
-    "max_num_features": 4096,      # SIFT features per image
+    "max_num_features": 8192,      # SIFT features per image (pycolmap default; 4096 gave worse poses)
     "camera_model": "SIMPLE_RADIAL",
     "single_camera": True,         # one camera for all images (falls back per image on mixed sizes)
     "camera_per_folder": False,    # one camera per sub-folder instead
@@ -151,7 +151,9 @@ def _plan(conf: dict, ws: Path) -> dict[str, dict]:
                             "near": near_far[0], "far": near_far[1]}
     for iid, name in names.items():
         if iid not in ranges and rec.images[iid].has_pose:
-            logger.warning("%s: too few sparse points for a depth range; no depth map", name)
+            # an empty map keeps the workspace complete for COLMAP's fusion
+            logger.warning("%s: too few sparse points for a depth range; its depth map stays empty", name)
+            plan[name] = {"neighbors": [], "filter_neighbors": [], "near": 0.0, "far": 0.0}
     return plan
 
 
@@ -170,6 +172,10 @@ def main(conf: dict | None, images: Path, workspace: Path, overwrite: bool = Fal
     cv2.setNumThreads(threads)
 
     state = {} if overwrite or not _state_path(ws).exists() else read_json(_state_path(ws))
+    listing = None
+    if "sfm" not in state:  # check the input before anything in the workspace changes
+        from .sfm import list_images
+        listing = list_images(images, conf["mask_dir"])
     if overwrite:
         for stage in STAGES:
             _remove(_outputs(ws, stage))
@@ -186,7 +192,7 @@ def main(conf: dict | None, images: Path, workspace: Path, overwrite: bool = Fal
     created = not ws.exists()
     try:
         with _quiet_pycolmap():
-            _run(conf, images, ws, state, todo)
+            _run(conf, images, ws, state, todo, listing)
     except BaseException:
         if created and "sfm" not in state:
             shutil.rmtree(ws, ignore_errors=True)  # nothing complete: leave no workspace behind
@@ -194,7 +200,7 @@ def main(conf: dict | None, images: Path, workspace: Path, overwrite: bool = Fal
     return ws
 
 
-def _run(conf: dict, images: Path, ws: Path, state: dict, todo: list[str]) -> None:
+def _run(conf: dict, images: Path, ws: Path, state: dict, todo: list[str], listing) -> None:
     plan = None
 
     def done(stage: str, t0: float, **extra) -> None:
@@ -203,9 +209,9 @@ def _run(conf: dict, images: Path, ws: Path, state: dict, todo: list[str]) -> No
         logger.info("stage %s done in %.1f s", stage, state[stage]["seconds"])
 
     if "sfm" in todo:
-        from .sfm import list_images, run_sfm
+        from .sfm import run_sfm
         t0 = time.perf_counter()
-        names, sizes = list_images(images, conf["mask_dir"])
+        names, sizes = listing
         ws.mkdir(parents=True, exist_ok=True)
         tmp = ws / ".sfm.tmp"
         shutil.rmtree(tmp, ignore_errors=True)
