@@ -61,7 +61,7 @@ def coco_metrics(gt_data: dict, results: list[dict], image_ids: list[int]) -> di
     for kind in ("bbox", "segm"):
         if not results:
             out.update({f"{kind}_{k}": 0.0 for k in SUMMARY})
-            out.update({f"{kind}_AP_{n}": 0.0 for n in cats.values()})
+            out.update({f"{kind}_AP{t}_{n}": 0.0 for n in cats.values() for t in ("", "50")})
             continue
         with contextlib.redirect_stdout(io.StringIO()):
             dt = gt.loadRes([dict(r) for r in results])
@@ -73,9 +73,10 @@ def coco_metrics(gt_data: dict, results: list[dict], image_ids: list[int]) -> di
         out.update({f"{kind}_{k}": float(v) for k, v in zip(SUMMARY, ev.stats[:6])})
         prec = ev.eval["precision"]  # (T, R, K, A, M)
         for k, cat in enumerate(ev.params.catIds):
-            p = prec[:, :, k, 0, -1]
-            p = p[p > -1]
-            out[f"{kind}_AP_{cats[cat]}"] = float(p.mean()) if p.size else float("nan")
+            for key, p in ((f"{kind}_AP_{cats[cat]}", prec[:, :, k, 0, -1]),
+                           (f"{kind}_AP50_{cats[cat]}", prec[0, :, k, 0, -1])):  # T index 0: IoU 0.5
+                p = p[p > -1]
+                out[key] = float(p.mean()) if p.size else float("nan")
     return out
 
 
@@ -94,10 +95,11 @@ def format_table(metrics: dict, schema: LabelSchema) -> str:
     for kind in ("bbox", "segm"):
         lines.append(f"{kind:10s}" + "".join(f"{metrics[f'{kind}_{k}']:8.3f}" for k in SUMMARY))
     lines.append("")
-    lines.append(f"{'class AP':14s}{'bbox':>8s}{'segm':>8s}")
+    lines.append(f"{'class':14s}{'bbox AP':>9s}{'AP50':>8s}{'segm AP':>9s}{'AP50':>8s}")
+    nan = float("nan")
     for name in class_names(schema)[1:]:
-        b, s = metrics.get(f"bbox_AP_{name}", float("nan")), metrics.get(f"segm_AP_{name}", float("nan"))
-        lines.append(f"{name:14s}{b:8.3f}{s:8.3f}")
+        vals = [metrics.get(f"{kind}_AP{t}_{name}", nan) for kind in ("bbox", "segm") for t in ("", "50")]
+        lines.append(f"{name:14s}{vals[0]:9.3f}{vals[1]:8.3f}{vals[2]:9.3f}{vals[3]:8.3f}")
     return "\n".join(lines)
 
 

@@ -99,7 +99,10 @@ def build_model(arch: dict, num_classes: int, backbone_weights: str | None = Non
     weights = None
     if backbone_weights == "imagenet":
         weights = torchvision.models.get_model_weights(arch["backbone"]).DEFAULT
-    resnet = getattr(torchvision.models, arch["backbone"])(weights=weights, norm_layer=norm)
+    try:
+        resnet = getattr(torchvision.models, arch["backbone"])(weights=weights, norm_layer=norm)
+    except OSError as exc:  # URLError and friends: no internet, no cached file
+        raise InputError(f"--weights imagenet: cannot fetch {weights} ({exc})") from None
     # freeze the stem and the first layers, as torchvision's detection models do
     trainable = ["layer4", "layer3", "layer2", "layer1", "conv1"][: int(arch["trainable_layers"])]
     if int(arch["trainable_layers"]) == 5:
@@ -138,7 +141,10 @@ def load_coco_weights(model) -> None:
     predictor heads (re-initialised for our labels). Needs internet or a cached file."""
     from torchvision.models.detection import MaskRCNN_ResNet50_FPN_Weights
 
-    state = MaskRCNN_ResNet50_FPN_Weights.COCO_V1.get_state_dict(progress=True)
+    try:
+        state = MaskRCNN_ResNet50_FPN_Weights.COCO_V1.get_state_dict(progress=True)
+    except OSError as exc:  # URLError and friends: no internet, no cached file
+        raise InputError(f"--weights coco: cannot fetch torchvision's COCO weights ({exc})") from None
     state = {k: v for k, v in state.items() if "predictor" not in k}
     missing, unexpected = model.load_state_dict(state, strict=False)
     if unexpected or any("predictor" not in k for k in missing):

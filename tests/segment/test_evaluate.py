@@ -12,7 +12,7 @@ def test_perfect_detections_score_one(photos):
     results = [{"image_id": a["image_id"], "category_id": a["category_id"], "segmentation": a["segmentation"],
                 "bbox": a["bbox"], "score": 1.0} for a in gt["annotations"]]
     m = coco_metrics(gt, results, [im["id"] for im in gt["images"]])
-    for k in ("bbox_AP", "bbox_AP50", "segm_AP", "segm_AP75", "segm_AP_statue"):
+    for k in ("bbox_AP", "bbox_AP50", "segm_AP", "segm_AP75", "segm_AP_statue", "segm_AP50_left_leg"):
         assert_allclose(m[k], 1.0, atol=1e-6, err_msg=k)
 
 
