@@ -68,16 +68,26 @@ def pycolmap_sfm(images: Path, work: Path, matcher: str = "exhaustive") -> dict:
     return {"est": est, "verified": verified, "attempted": attempted, "seconds": time.perf_counter() - t0}
 
 
+def view_dirs(frames: list[dict]) -> np.ndarray:
+    """(n, 3) unit viewing directions (statue to camera) from the GT azimuth/elevation."""
+    az, el = (np.radians([f[k] for f in frames]) for k in ("azimuth_deg", "elevation_deg"))
+    return np.stack([np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), np.sin(el)], 1)
+
+
 def selection_table(scores, truth, count: int, strategies, embedding: str) -> dict[str, list[str]]:
     out = {}
+    every = view_dirs(truth)
     for strategy in strategies:
         chosen, info = choose(scores, {"count": count, "strategy": strategy, "embedding": embedding})
         sel = [truth[scores[k].index] for k in chosen]
         n = len(sel)
         blurred = sum(f["blurred"] for f in sel)
+        # coverage: angle from each frame's viewpoint to the nearest selected viewpoint
+        gap = np.degrees(np.arccos(np.clip(every @ view_dirs(sel).T, -1, 1))).min(1)
         print(f"  {strategy:10s} selected {n:3d}: blurred {blurred:2d} ({100 * blurred / n:4.1f} %), "
               f"out of frame {sum(f['out_of_frame'] for f in sel)}, slow-passage {sum(f['redundant'] for f in sel)}, "
-              f"rejected as out of frame {info['rejected_out_of_frame']}")
+              f"rejected as out of frame {info['rejected_out_of_frame']}, "
+              f"viewpoint gap mean {gap.mean():.2f} max {gap.max():.2f} deg")
         out[strategy] = [f["name"] for f in sel]
     return out
 
@@ -89,48 +99,66 @@ def copy_images(src: Path, names: list[str], dst: Path) -> Path:
     return dst
 
 
-def masking(data: Path, names: list[str], work: Path, off: float) -> None:
+def masking(data: Path, names: list[str], work: Path, off: float, dilate: list[int]) -> None:
     """Reconstruct + fuse the selection without and with background masking."""
+    from scipy.spatial import cKDTree
+
     from heritage3d import evaluate, fuse, reconstruct
     from heritage3d.capture.masks import statue_masks
+    from heritage3d.evaluate import camera_errors
     from heritage3d.io import read_json, read_ply, write_json
 
     images = copy_images(data / "images", names, work / "images")
     coco = read_json(data / "gt" / "annotations.json")
     keep = {im["id"] for im in coco["images"] if im["file_name"] in set(names)}
     statue_cat = next(c["id"] for c in coco["categories"] if c["name"] == "statue")
-    for masked in (False, True):
-        tag = "masked" if masked else "unmasked"
-        ws = work / f"ws_{tag}"
+    for margin in [None, *dilate]:
+        masked = margin is not None
+        tag = f"masked, margin {margin} px" if masked else "unmasked"
+        ws = work / (f"ws_masked{margin}" if masked else "ws_unmasked")
         anns = [a for a in coco["annotations"] if a["image_id"] in keep and (masked or a["category_id"] != statue_cat)]
-        ann_file = write_json(work / f"annotations_{tag}.json",
+        ann_file = write_json(work / f"annotations_{'masked' if masked else 'unmasked'}.json",
                               {**coco, "images": [im for im in coco["images"] if im["id"] in keep],
                                "annotations": anns})
         # the frames are exact pinhole images: a distortion model fitted to keypoints on
         # the statue alone would change the undistorted size, which the GT masks must match
         conf = {"camera_model": "SIMPLE_PINHOLE"}
         if masked:
-            conf["mask_dir"] = str(statue_masks(data / "gt" / "labels", work / "keypoint_masks", dilate_px=16,
-                                                images=images, overwrite=True))
+            conf["mask_dir"] = str(statue_masks(data / "gt" / "labels", work / f"keypoint_masks{margin}",
+                                                dilate_px=margin, images=images, overwrite=True))
         t0 = time.perf_counter()
         reconstruct.main(conf, images, ws, overwrite=True)
         t_rec = time.perf_counter() - t0
         fuse.main(None, ws, annotations=ann_file, overwrite=True)
         rep = evaluate.main(None, ws, data)
         # semantic noise: fused points far from the statue surface, in the GT frame
-        from heritage3d.evaluate import camera_errors
-        from scipy.spatial import cKDTree
         _, (s, R, t) = camera_errors(read_views(ws / "sparse"), read_views(data / "gt" / "sparse"))
         pts = read_ply(ws / "model" / "points.ply")
         p = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64) @ (s * R).T + t
         g = read_ply(data / "gt" / "points.ply")
-        d, _ = cKDTree(np.stack([g["x"], g["y"], g["z"]], 1)).query(p, k=1)
+        gxyz = np.stack([g["x"], g["y"], g["z"]], 1).astype(np.float64)
+        d, _ = cKDTree(gxyz).query(p, k=1)
         noise = float((d > off).mean()) if len(d) else float("nan")
-        print(f"  {tag:9s}: fused points {len(p):7d}, off the statue (> {off * 100:.0f} cm) {100 * noise:5.2f} %, "
-              f"F-score {rep['cloud']['fscore']:.3f} (accuracy {rep['cloud']['accuracy']:.3f}, completeness "
-              f"{rep['cloud']['completeness']:.3f} at {rep['cloud']['threshold'] * 100:.1f} cm), "
-              f"median rotation error {rep['cameras']['rotation_deg_median']:.3f} deg, "
-              f"registered {rep['cameras']['registered']}/{len(names)}, reconstruct {t_rec:.0f} s")
+        # the statue's own F-score: accuracy over the fused points in the statue's box
+        # (grown by 2 tau), so that background noise does not count against it
+        cloud = rep["cloud"]
+        tau = cloud["threshold"]
+        box = np.all((p >= gxyz.min(0) - 2 * tau) & (p <= gxyz.max(0) + 2 * tau), axis=1)
+        acc = float((d[box] < tau).mean()) if box.any() else 0.0
+        f_statue = 2 * acc * cloud["completeness"] / max(acc + cloud["completeness"], 1e-12)
+        cams = rep["cameras"]
+        print(f"  {tag:22s}: fused points {len(p):7d}, off the statue (> {off * 100:.0f} cm) {100 * noise:5.2f} %; "
+              f"F-score {cloud['fscore']:.3f} (accuracy {cloud['accuracy']:.3f}, completeness "
+              f"{cloud['completeness']:.3f} at {tau * 100:.1f} cm); statue F-score {f_statue:.3f} "
+              f"(accuracy in the statue box {acc:.3f}); registered {cams['registered']}/{len(names)}, "
+              f"rotation error median {cams['rotation_deg_median']:.3f} deg (relative "
+              f"{cams['relative_rotation_deg_median']:.3f}); SfM settings {sfm_settings(ws)}; "
+              f"reconstruct {t_rec:.0f} s")
+
+
+def sfm_settings(ws: Path) -> str:
+    from heritage3d.io import read_json
+    return read_json(ws / "report" / "stages.json")["sfm"]["record"].get("chosen", "?")
 
 
 def main() -> None:
@@ -149,6 +177,7 @@ def main() -> None:
     ap.add_argument("--embedding", default="isomap", help="diverse: isomap | tsne | pca")
     ap.add_argument("--masking", action="store_true", help="also measure background masking (slow)")
     ap.add_argument("--off", type=float, default=0.05, help="off-statue distance in metres")
+    ap.add_argument("--dilate", type=int, nargs="+", default=[16, 96], help="keypoint mask margins in pixels")
     args = ap.parse_args()
     w, h = map(int, args.size.split("x"))
     tmp = tempfile.TemporaryDirectory()
@@ -165,19 +194,22 @@ def main() -> None:
     n = len(truth)
     print(f"synthetic video {data}: {n} frames, {sum(f['blurred'] for f in truth)} blurred, "
           f"{sum(f['out_of_frame'] for f in truth)} out of frame, {sum(f['redundant'] for f in truth)} in slow passages")
-    t0 = time.perf_counter()
-    masks = None if args.no_masks else MaskSource(data / "gt" / "labels")
-    scores = score_frames(FrameSource(data / "video.mp4"), masks)
-    print(f"scored {len(scores)} frames from video.mp4 in {time.perf_counter() - t0:.1f} s "
-          f"({'statue ROI from GT label masks' if masks else 'whole frames'})")
-    t0 = time.perf_counter()
-    sel = selection_table(scores, truth, args.count, ("nth", "best-of-n", "diverse"), args.embedding)
-    print(f"selection of all three in {time.perf_counter() - t0:.1f} s")
+    sel = None
+    for use_masks in ([False] if args.no_masks else [True, False]):
+        t0 = time.perf_counter()
+        masks = MaskSource(data / "gt" / "labels") if use_masks else None
+        scores = score_frames(FrameSource(data / "video.mp4"), masks)
+        print(f"scored {len(scores)} frames from video.mp4 in {time.perf_counter() - t0:.1f} s "
+              f"({'statue ROI from GT label masks' if masks else 'whole frames, no masks'}); selecting {args.count}:")
+        t0 = time.perf_counter()
+        table = selection_table(scores, truth, args.count, ("nth", "best-of-n", "diverse"), args.embedding)
+        print(f"  (selection of all three in {time.perf_counter() - t0:.1f} s)")
+        sel = sel or table  # SfM uses the first: with masks unless --no-masks
     if not args.no_sfm:
         pose_table(data, truth, {k: v for k, v in sel.items() if k in args.sfm}, work, not args.no_all)
     if args.masking:
         print(f"background masking on the diverse selection ({len(sel['diverse'])} frames):")
-        masking(data, sel["diverse"], work / "masking", args.off)
+        masking(data, sel["diverse"], work / "masking", args.off, args.dilate)
 
 
 def pose_table(data: Path, truth: list, sel: dict, work: Path, all_frames: bool) -> None:

@@ -119,17 +119,36 @@ def dilate(mask: np.ndarray, px: int) -> np.ndarray:
     return cv2.dilate(mask.astype(np.uint8), k) > 0
 
 
+def keypoint_mask(mask: np.ndarray, dilate_px: int, shape: str = "mask") -> np.ndarray:
+    """(H, W) uint8 COLMAP keypoint mask (255 keep, 0 ignore) from a statue mask (H, W)
+    bool: the mask grown by ``dilate_px``, or (``shape="box"``, seed paper 002's
+    bounding-box selection) its bounding box grown by ``dilate_px``."""
+    if shape == "box":
+        keep = np.zeros_like(mask)
+        box = mask_box(mask)
+        if box is not None:
+            x0, y0, x1, y1 = box
+            H, W = mask.shape
+            keep[max(0, y0 - dilate_px):min(H, y1 + dilate_px), max(0, x0 - dilate_px):min(W, x1 + dilate_px)] = True
+    elif shape == "mask":
+        keep = dilate(mask, dilate_px)
+    else:
+        raise InputError(f"keypoint mask shape must be mask or box, got {shape!r}")
+    return keep.astype(np.uint8) * 255
+
+
 def statue_masks(source: Path, out_dir: Path, dilate_px: int = 16, images: Path | None = None,
-                 kind: str = "auto", overwrite: bool = False) -> Path:
+                 kind: str = "auto", overwrite: bool = False, shape: str = "mask") -> Path:
     """Write COLMAP keypoint masks ``out_dir/<image name>.png`` (255 keep, 0 ignore) of the
-    statue, dilated by ``dilate_px`` pixels, from a seg / labels / binary ``source``.
+    statue, dilated by ``dilate_px`` pixels, from a seg / labels / binary ``source``
+    (``shape="box"``: the statue's bounding box grown by ``dilate_px`` instead).
 
     With ``images`` (the folder SfM will read) there is one mask per image there, named
     after it and sized like it; images without a statue mask get none (all keypoints
     kept, logged). Without ``images`` the source's own masks are converted and named
     ``<stem>.jpg.png``. Returns ``out_dir``."""
     src = MaskSource(source, kind)
-    logger.info("statue masks: %s (%s) dilate %d px -> %s", source, src.kind, dilate_px, out_dir)
+    logger.info("statue masks: %s (%s) %s grown by %d px -> %s", source, src.kind, shape, dilate_px, out_dir)
     if images is not None:
         names = list_images(images)
         if not names:
@@ -141,17 +160,17 @@ def statue_masks(source: Path, out_dir: Path, dilate_px: int = 16, images: Path 
     missing = 0
     with atomic_dir(out_dir, overwrite) as tmp:
         for name in tqdm(names, desc="masks", unit="image", leave=False):
-            shape = None
+            size = None
             if images is not None:
                 im = cv2.imread(str(Path(images) / name), cv2.IMREAD_GRAYSCALE)
                 if im is None:
                     raise InputError(f"{Path(images) / name}: unreadable image")
-                shape = im.shape
-            mask = src.get(name, shape)
+                size = im.shape
+            mask = src.get(name, size)
             if mask is None:
                 missing += 1
                 continue
-            cv2.imwrite(str(tmp / f"{name}.png"), dilate(mask, dilate_px).astype(np.uint8) * 255)
+            cv2.imwrite(str(tmp / f"{name}.png"), keypoint_mask(mask, dilate_px, shape))
     if missing:
         logger.warning("statue masks: %d of %d images have no mask in %s; their keypoints are all kept",
                        missing, len(names), source)

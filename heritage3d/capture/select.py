@@ -8,9 +8,10 @@ how much the image border cuts the statue and the statue's area.
 ``diverse`` (seed paper 002, "best from all"): embed the descriptors in 2-3 D
 (Isomap, exact t-SNE or PCA), lay a uniform grid whose cell size makes about
 ``count`` cells occupied, keep one of the sharpest frames of each cell (the one
-nearest the cell's centroid among those nearly as sharp as the sharpest). Frames much blurrier than the sharper
-of their nearest neighbours in descriptor space are not eligible, so a cell that only holds
-blurred frames goes unused rather than contributing one. Works on unordered photos.
+nearest the cell's centroid among those nearly as sharp as the sharpest). Frames
+much blurrier than the sharper of their nearest neighbours in descriptor space are
+not eligible, so a cell that only holds blurred frames goes unused rather than
+contributing one. Works on unordered photos.
 """
 from __future__ import annotations
 

@@ -2,7 +2,8 @@ import cv2
 import numpy as np
 import pytest
 
-from heritage3d.capture.masks import MaskSource, border_contact, dilate, mask_box, statue_masks
+from heritage3d.capture.masks import (MaskSource, border_contact, dilate, keypoint_mask, mask_box,
+                                      statue_masks)
 from heritage3d.errors import InputError
 
 
@@ -77,3 +78,15 @@ def test_missing_mask_folder_is_a_one_line_error(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(InputError, match="no .png masks"):
         MaskSource(tmp_path / "empty")
+
+
+def test_box_keypoint_mask_is_the_grown_bounding_box():
+    m = np.zeros((60, 80), bool)
+    m[20:30, 30:32] = True
+    m[28:30, 30:40] = True  # an L shape: its box is 10 x 10
+    keep = keypoint_mask(m, 2, "box")
+    assert keep.dtype == np.uint8 and set(np.unique(keep)) == {0, 255}
+    assert mask_box(keep > 0) == (28, 18, 42, 32) and (keep > 0).sum() == 14 * 14
+    assert (keypoint_mask(m, 2, "mask") > 0).sum() < (keep > 0).sum()
+    with pytest.raises(InputError, match="mask or box"):
+        keypoint_mask(m, 2, "circle")
