@@ -90,11 +90,13 @@ def _child(conf, images, ws, q):
         err = None
     except Exception as exc:  # noqa: BLE001 - reported in the table
         err = f"{type(exc).__name__}: {exc}"
-    q.put((time.perf_counter() - t, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, err))
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    q.put((time.perf_counter() - t, ru.ru_maxrss / 1024, ru.ru_utime + ru.ru_stime, err))
 
 
-def ours(images: Path, ws: Path, conf: dict | None = None) -> tuple[float, float, str | None]:
-    """Our pipeline in a child process: (wall s, peak RSS MiB, error or None)."""
+def ours(images: Path, ws: Path, conf: dict | None = None) -> tuple[float, float, float, str | None]:
+    """Our pipeline in a child process: (wall s, peak RSS MiB, CPU s, error or None). On a
+    shared machine the CPU time / cores bounds what the wall time would be on idle cores."""
     q = mp.get_context("spawn").Queue()
     p = mp.get_context("spawn").Process(target=_child, args=(conf or {}, images, ws, q))
     p.start()
@@ -195,7 +197,7 @@ def main() -> None:
         for label, images, gt, gt_dir in datasets(args, work):
             key = label.split()[1] if label.startswith("middlebury") else label.split()[0]
             ws = work / f"ws_{key}"
-            wall, rss, err = ours(images, ws)
+            wall, rss, cpu, err = ours(images, ws)
             print(f"\n== {label}: {len(gt)} GT views")
             if err:
                 print(f"ours: FAILED ({err})")
@@ -210,7 +212,7 @@ def main() -> None:
                       f"SfM settings used: {stages['sfm']['record']['chosen']} "
                       f"(attempts: {', '.join(str(a['registered']) for a in stages['sfm']['record']['attempts'])} registered)")
                 print("          stage times: " + ", ".join(f"{s} {v['seconds']:.1f} s" for s, v in stages.items())
-                      + f"; total wall {wall:.1f} s; peak RSS {rss:.0f} MiB; mean depth coverage "
+                      + f"; total wall {wall:.1f} s, CPU {cpu:.1f} s; peak RSS {rss:.0f} MiB; mean depth coverage "
                       f"{100 * rep['totals']['mean_depth_coverage']:.1f} %")
                 if gt_dir is not None:
                     a = depth_accuracy(ws, gt_dir)
@@ -220,6 +222,14 @@ def main() -> None:
             f = sfm_figures(rec_d, gt)
             print(f"defaults: registered {f['registered']}/{len(gt)}, median rel. rotation error "
                   f"{f['rot_err_deg']:.4f} deg, reproj {f['reproj_px']:.3f} px, {f['points']} points; SfM {t_d:.1f} s")
+            if not err:
+                ro, rd = rotations(pycolmap.Reconstruction(str(ws / "sparse"))), rotations(rec_d)
+                common = set(ro) & set(rd)
+                e_o = relative_rotation_errors({n: ro[n] for n in common}, gt)
+                e_d = relative_rotation_errors({n: rd[n] for n in common}, gt)
+                if len(e_o):
+                    print(f"on the {len(common)} views both registered: median rel. rotation error ours "
+                          f"{np.median(e_o):.4f} deg, defaults {np.median(e_d):.4f} deg")
     finally:
         if args.work is None:
             shutil.rmtree(work, ignore_errors=True)

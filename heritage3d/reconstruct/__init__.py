@@ -44,6 +44,8 @@ default_conf = {
     "camera_model": "SIMPLE_RADIAL",
     "single_camera": True,         # one camera for all images (falls back per image on mixed sizes)
     "camera_per_folder": False,    # one camera per sub-folder instead
+    "refine_principal_point": False,  # in bundle adjustment (incremental mapper); drifts with
+                                      # narrow fields of view (temple: 18 px off, made it worse)
     "mask_dir": None,              # keypoint masks <mask_dir>/<image name>.png, 0 = ignore
     "matcher": "exhaustive",       # exhaustive | sequential (ordered captures)
     "sequential_overlap": 10,

@@ -45,7 +45,7 @@ class Frame:
     def level(self, bk: "Backend", w: int, h: int, win: int):
         """The locally normalised image (h, w) on the backend's device and its K (3, 3),
         cached because every view serves as a source of several reference views."""
-        key = (w, h, win, bk.device)
+        key = (w, h, win, bk.device, bk.cpu)
         if key not in self._levels:
             H, W = self.image.shape
             img = self.image if (w, h) == (W, H) else cv2.resize(self.image, (w, h), interpolation=cv2.INTER_AREA)
@@ -89,9 +89,9 @@ class Backend:
     """The few array primitives the sweep needs: numpy + OpenCV on the CPU (SIMD box
     filter and remap, several times faster there than torch's), torch on CUDA."""
 
-    def __init__(self, device: str = "cpu"):
+    def __init__(self, device: str = "cpu", torch_ops: bool | None = None):
         self.device = device
-        self.cpu = device == "cpu"
+        self.cpu = device == "cpu" if torch_ops is None else not torch_ops
 
     def asarray(self, a: np.ndarray):
         a = np.ascontiguousarray(a, np.float32)
@@ -246,9 +246,10 @@ def _chunks(n: int, pixels: int, budget: int = 3_000_000) -> int:
 
 
 def estimate_depth(ref: Frame, srcs: list[Frame], near: float, far: float, conf: dict,
-                   device: str = "cpu") -> tuple[np.ndarray, np.ndarray]:
+                   device: str = "cpu", torch_ops: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Depth (H, W) float32 z-depth (0 = no estimate) and NCC score (H, W) of ``ref``
-    from its neighbour frames ``srcs``, searched in [near, far] (scene units)."""
+    from its neighbour frames ``srcs``, searched in [near, far] (scene units).
+    ``torch_ops`` forces the torch code path (the CUDA one) also on the CPU."""
     if not srcs:
         z = np.zeros(ref.image.shape, np.float32)
         return z, z.copy()
@@ -262,7 +263,7 @@ def estimate_depth(ref: Frame, srcs: list[Frame], near: float, far: float, conf:
     inv_near, inv_far = 1.0 / near, 1.0 / far
     step = (inv_near - inv_far) / (D - 1)
 
-    bk = Backend(device)
+    bk = Backend(device, torch_ops)
     with torch.no_grad():
         w, h = levels[0]
         lv = _Level(bk, ref, srcs, w, h, win)

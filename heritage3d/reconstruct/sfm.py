@@ -22,16 +22,23 @@ from ..errors import InputError
 IMAGE_EXTS = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".ppm", ".pgm"}
 
 # Settings of the permissive retry (applied over the user's conf).
+# Retries when too few views register, in order, each only while still too few:
+# 1. the same matches, a more permissive mapper (fast: no new features);
+# 2. also more features (lower SIFT peak threshold, DSP-SIFT) and guided matching.
 # Loose enough for wide baselines and little texture, not so loose that repetitive
 # texture (tiled floors) yields a confident wrong model.
-PERMISSIVE = {
+RELAXED_MAPPER = {
+    "init_min_num_inliers": 50,
+    "init_min_tri_angle": 8.0,
+    "abs_pose_min_num_inliers": 15,
+    "abs_pose_min_inlier_ratio": 0.15,
+    "min_num_matches": 10,
+}
+MORE_FEATURES = {
     "max_num_features": 16384,
     "peak_threshold": 0.004,
     "domain_size_pooling": True,
     "guided_matching": True,
-    "init_min_num_inliers": 50,
-    "init_min_tri_angle": 8.0,
-    "abs_pose_min_num_inliers": 20,
 }
 
 
@@ -127,27 +134,37 @@ def _map(conf: dict, db: Path, images: Path, out: Path) -> dict[int, pycolmap.Re
             go.num_threads = int(conf["num_threads"])
         return pycolmap.global_mapping(db, images, out, options=go)
     op = pycolmap.IncrementalPipelineOptions()
+    op.ba_refine_principal_point = bool(conf["refine_principal_point"])
+    if "min_num_matches" in conf:
+        op.min_num_matches = int(conf["min_num_matches"])
     if conf["num_threads"]:
         op.num_threads = int(conf["num_threads"])
     m = op.mapper
-    for key in ("init_min_num_inliers", "init_min_tri_angle", "abs_pose_min_num_inliers"):
+    for key in ("init_min_num_inliers", "init_min_tri_angle", "abs_pose_min_num_inliers",
+                "abs_pose_min_inlier_ratio"):
         if key in conf:
             setattr(m, key, type(getattr(m, key))(conf[key]))
     op.mapper = m
     return pycolmap.incremental_mapping(db, images, out, options=op)
 
 
-def _attempt(conf: dict, images: Path, names: list[str], mode, work: Path) -> tuple[pycolmap.Reconstruction | None, dict]:
+def _attempt(conf: dict, images: Path, names: list[str], mode, work: Path,
+             reuse_db: Path | None = None) -> tuple[pycolmap.Reconstruction | None, dict]:
+    """One SfM run in ``work``; with ``reuse_db`` the features and matches of an earlier
+    attempt are copied instead of computed again."""
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
     db = work / "database.db"
     times = {}
-    t = time.perf_counter()
-    _extract(conf, db, images, names, mode)
-    times["extract_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    _match(conf, db)
-    times["match_s"] = time.perf_counter() - t
+    if reuse_db is not None:
+        shutil.copy(reuse_db, db)
+    else:
+        t = time.perf_counter()
+        _extract(conf, db, images, names, mode)
+        times["extract_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        _match(conf, db)
+        times["match_s"] = time.perf_counter() - t
     t = time.perf_counter()
     models = _map(conf, db, images, work / "models")
     times["map_s"] = time.perf_counter() - t
@@ -160,28 +177,31 @@ def run_sfm(conf: dict, images: Path, names: list[str], sizes: dict, out: Path) 
     largest model to ``out/sparse/``. Returns a record of what was tried and how it went.
     Raises InputError (nothing kept) when fewer than ``min_registered`` views register."""
     mode = _camera_mode(conf, sizes)
-    attempts, best = [], None
-    plans = [("default", conf)]
+    need = conf["min_registered_fraction"] * len(names)
+    plans = [("default", conf, False)]
     if conf["retry"]:
-        plans.append(("permissive", {**conf, **PERMISSIVE,
-                                     "max_num_features": max(conf["max_num_features"], PERMISSIVE["max_num_features"])}))
-    for i, (label, c) in enumerate(plans):
+        plans += [("relaxed mapper", {**conf, **RELAXED_MAPPER}, True),
+                  ("more features", {**conf, **RELAXED_MAPPER, **MORE_FEATURES,
+                                     "max_num_features": max(conf["max_num_features"], MORE_FEATURES["max_num_features"])},
+                   False)]
+    attempts, best = [], None
+    for i, (label, c, reuse) in enumerate(plans):
+        got = best[0].num_reg_images() if best else 0
         if i > 0:
-            need = conf["min_registered_fraction"] * len(names)
-            if best is not None and best[0].num_reg_images() >= need:
+            if got >= need:
                 break
-            got = best[0].num_reg_images() if best else 0
-            logger.warning("SfM registered %d/%d views (< %.0f %%): retrying with permissive settings "
-                           "(%s)", got, len(names), 100 * conf["min_registered_fraction"],
-                           ", ".join(f"{k}={v}" for k, v in PERMISSIVE.items()))
+            changed = {k: v for k, v in c.items() if conf.get(k) != v}
+            logger.warning("SfM registered %d/%d views (< %.0f %%): retrying with %s (%s)", got, len(names),
+                           100 * conf["min_registered_fraction"], label,
+                           ", ".join(f"{k}={v}" for k, v in changed.items()))
         work = out / f"attempt_{i}"
-        rec, times = _attempt(c, images, names, mode, work)
+        rec, times = _attempt(c, images, names, mode, work, out / "attempt_0" / "database.db" if reuse else None)
         n = rec.num_reg_images() if rec else 0
         attempts.append({"settings": label, "registered": n, "points": rec.num_points3D() if rec else 0,
                          "mean_reprojection_error": rec.compute_mean_reprojection_error() if rec else None,
                          **times})
         logger.info("SfM attempt %r: %d/%d views registered", label, n, len(names))
-        if rec is not None and (best is None or n > best[0].num_reg_images()):
+        if rec is not None and n > got:
             best = (rec, work, label)
     n_best = best[0].num_reg_images() if best else 0
     if n_best < conf["min_registered"]:

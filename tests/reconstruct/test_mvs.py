@@ -115,3 +115,19 @@ def test_filtered_depth_is_accurate(arc):
     radial /= np.linalg.norm(radial, axis=1, keepdims=True)
     cosang = (normals[v, u] * radial).sum(-1)
     assert np.median(cosang) > 0.95
+
+
+def test_torch_path_matches_numpy_path(arc):
+    """The torch code path (used on CUDA) gives the same depths as the numpy/OpenCV one."""
+    import torch
+
+    ref = arc[2][0]
+    srcs = [v[0] for i, v in enumerate(arc) if i != 2]
+    fresh = lambda f: Frame(f.image, f.K, f.R, f.t)  # no shared level cache between paths
+    d_np, _ = estimate_depth(fresh(ref), [fresh(s) for s in srcs], 1.5, 6.0, CONF)
+    d_t, _ = estimate_depth(fresh(ref), [fresh(s) for s in srcs], 1.5, 6.0, CONF,
+                            device="cuda" if torch.cuda.is_available() else "cpu", torch_ops=True)
+    both = (d_np > 0) & (d_t > 0)
+    assert both.mean() > 0.95
+    rel = np.abs(d_np - d_t)[both] / d_np[both]
+    assert np.median(rel) < 1e-3 and (rel < 0.01).mean() > 0.97
