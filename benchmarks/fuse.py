@@ -12,7 +12,7 @@ Mask sets
 - segmenter:  the demo segmenter's predictions (``--segments SEG``, a
               ``heritage3d segment`` output for the scene's images), when given.
 
-Throughput (input depth pixels per second) and peak memory (max RSS of a fresh
+Throughput (input depth pixels per second) and peak memory (VmHWM of a fresh
 process) of ``vote`` fusion are measured for 36 and 100 views.
 
     python benchmarks/fuse.py [--work /tmp/heritage3d_fuse_bench] [--skip-100]
@@ -84,6 +84,18 @@ def _fuse_eval(ws: Path, scene: Path, method: str, masks: dict) -> dict:
             "rotation_deg": rep["cameras"]["rotation_deg_median"]}
 
 
+def peak_memory_mb() -> float:
+    """Peak resident memory of this process since it started (Linux VmHWM; ru_maxrss,
+    which can carry the forking parent's peak, elsewhere)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def _throughput_child(ws: str, annotations: str, q) -> None:
     from heritage3d import fuse
     from heritage3d.labels import load_schema
@@ -94,7 +106,7 @@ def _throughput_child(ws: str, annotations: str, q) -> None:
     res = fuse.fuse_cloud({"method": "vote"}, Path(ws), source, schema)
     dt = time.perf_counter() - t
     q.put({"seconds": dt, "depth_pixels": res["depth_pixels"], "points": len(res["xyz"]),
-           "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})
+           "peak_rss_mb": peak_memory_mb()})
 
 
 def throughput(ws: Path, scene: Path) -> dict:
@@ -109,36 +121,10 @@ def throughput(ws: Path, scene: Path) -> dict:
     return out
 
 
-def table(rows: list[dict], title: str) -> str:
-    lines = [title, f"{'masks':<11}{'method':<7}{'3D mIoU':>8}{'2D mIoU':>8}{'body3D':>8}{'F@1%':>7}"
-                    f"{'acc':>7}{'compl':>7}{'fuse s':>8}"]
-    for r in rows:
-        lines.append(f"{r['masks']:<11}{r['method']:<7}{r['miou3d']:>8.3f}{r['miou2d']:>8.3f}{r['body3d']:>8.3f}"
-                     f"{r['fscore']:>7.3f}{r['accuracy']:>7.3f}{r['completeness']:>7.3f}{r['fuse_s']:>8.1f}")
-    return "\n".join(lines)
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--work", type=Path, default=Path("/tmp/heritage3d_fuse_bench"))
-    ap.add_argument("--scene", type=Path, default=None, help="36-view synth scene (rendered if absent)")
-    ap.add_argument("--scene100", type=Path, default=None, help="100-view synth scene (rendered if absent)")
-    ap.add_argument("--skip-100", action="store_true", help="skip the 100-view throughput run")
-    ap.add_argument("--segments", type=Path, default=None, help="segmenter predictions for the 36-view scene")
-    ap.add_argument("--recon-ws", type=Path, default=None,
-                    help="a reconstruct workspace of the 36-view scene's images (fused with GT masks too)")
-    ap.add_argument("--seed", type=int, default=0, help="corruption seed")
-    ap.add_argument("--json", type=Path, default=None, help="write all figures here")
-    args = ap.parse_args(argv)
-    os.environ.setdefault("TQDM_DISABLE", "1")  # keep the printed figures readable
-
+def accuracy(args, work: Path, scene: Path, ws: Path) -> dict:
+    """The mask-set x method tables and the acceptance lines; returns the figures."""
     from heritage3d.io import read_json, write_json
-    from heritage3d.workspace import workspace_from_gt
 
-    work = args.work
-    work.mkdir(parents=True, exist_ok=True)
-    scene = ensure_scene(args.scene or work / "scene36", 36)
-    ws = workspace_from_gt(scene, work / "ws36", overwrite=True)
     coco = read_json(scene / "gt" / "annotations.json")
     corrupted = work / f"corrupted_seed{args.seed}.json"
     write_json(corrupted, corrupt_annotations(coco, args.seed))
@@ -175,7 +161,40 @@ def main(argv=None) -> int:
         print(f"segmenter masks: 2D mIoU {s['miou2d']:.3f}, 3D mIoU (vote) {s['miou3d']:.3f}")
     else:
         print("segmenter masks: not measured (pass --segments SEG with the demo segmenter's predictions)")
+    return results
 
+
+def table(rows: list[dict], title: str) -> str:
+    lines = [title, f"{'masks':<11}{'method':<7}{'3D mIoU':>8}{'2D mIoU':>8}{'body3D':>8}{'F@1%':>7}"
+                    f"{'acc':>7}{'compl':>7}{'fuse s':>8}"]
+    for r in rows:
+        lines.append(f"{r['masks']:<11}{r['method']:<7}{r['miou3d']:>8.3f}{r['miou2d']:>8.3f}{r['body3d']:>8.3f}"
+                     f"{r['fscore']:>7.3f}{r['accuracy']:>7.3f}{r['completeness']:>7.3f}{r['fuse_s']:>8.1f}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--work", type=Path, default=Path("/tmp/heritage3d_fuse_bench"))
+    ap.add_argument("--scene", type=Path, default=None, help="36-view synth scene (rendered if absent)")
+    ap.add_argument("--scene100", type=Path, default=None, help="100-view synth scene (rendered if absent)")
+    ap.add_argument("--skip-100", action="store_true", help="skip the 100-view throughput run")
+    ap.add_argument("--segments", type=Path, default=None, help="segmenter predictions for the 36-view scene")
+    ap.add_argument("--recon-ws", type=Path, default=None,
+                    help="a reconstruct workspace of the 36-view scene's images (fused with GT masks too)")
+    ap.add_argument("--seed", type=int, default=0, help="corruption seed")
+    ap.add_argument("--throughput-only", action="store_true", help="only the throughput/memory runs")
+    ap.add_argument("--json", type=Path, default=None, help="write all figures here")
+    args = ap.parse_args(argv)
+    os.environ.setdefault("TQDM_DISABLE", "1")  # keep the printed figures readable
+
+    from heritage3d.workspace import workspace_from_gt
+
+    work = args.work
+    work.mkdir(parents=True, exist_ok=True)
+    scene = ensure_scene(args.scene or work / "scene36", 36)
+    ws = workspace_from_gt(scene, work / "ws36", overwrite=True)
+    results = {} if args.throughput_only else accuracy(args, work, scene, ws)
     print("\nthroughput of vote fusion (back-projection + voting; fresh process; this machine's CPUs)")
     tp = {"36": throughput(ws, scene)}
     if not args.skip_100:
@@ -184,7 +203,7 @@ def main(argv=None) -> int:
         tp["100"] = throughput(ws100, scene100)
     for n, r in tp.items():
         print(f"{n:>4} views: {r['depth_pixels'] / 1e6:.1f} M depth px in {r['seconds']:.1f} s = "
-              f"{r['pixels_per_s'] / 1e6:.2f} M px/s, {r['points']} points, peak RSS {r['peak_rss_mb']:.0f} MB")
+              f"{r['pixels_per_s'] / 1e6:.2f} M px/s, {r['points']} points, peak memory {r['peak_rss_mb']:.0f} MB")
     results["throughput"] = tp
     if args.json:
         args.json.write_text(json.dumps(results, indent=1, default=float))
