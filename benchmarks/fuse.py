@@ -137,7 +137,11 @@ def accuracy(args, work: Path, scene: Path, ws: Path) -> dict:
     for name, masks in mask_sets:
         for method in ("vote", "naive"):
             rows.append({"masks": name, **_fuse_eval(ws, scene, method, masks)})
-    print(table(rows, f"GT workspace (exact cameras + GT depth; isolates fusion), {scene}, 36 views 800x600"))
+    from heritage3d.colmap_io import read_views
+
+    views = list(read_views(ws / "dense" / "sparse").values())
+    print(table(rows, f"GT workspace (exact cameras + GT depth; isolates fusion), {scene}, "
+                      f"{len(views)} views {views[0].width}x{views[0].height}"))
     results = {"gt_workspace": rows}
 
     if args.recon_ws:
