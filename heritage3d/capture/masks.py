@@ -137,18 +137,25 @@ def keypoint_mask(mask: np.ndarray, dilate_px: int, shape: str = "mask") -> np.n
     return keep.astype(np.uint8) * 255
 
 
-def statue_masks(source: Path, out_dir: Path, dilate_px: int = 16, images: Path | None = None,
+DEFAULT_MARGIN = 0.2  # of the image's longer side; see dilate_px below
+
+
+def statue_masks(source: Path, out_dir: Path, dilate_px: int | None = None, images: Path | None = None,
                  kind: str = "auto", overwrite: bool = False, shape: str = "mask") -> Path:
     """Write COLMAP keypoint masks ``out_dir/<image name>.png`` (255 keep, 0 ignore) of the
     statue, dilated by ``dilate_px`` pixels, from a seg / labels / binary ``source``
     (``shape="box"``: the statue's bounding box grown by ``dilate_px`` instead).
+    ``dilate_px=None`` takes 20 % of each image's longer side: on the capture
+    benchmark a 16 px margin at 480x360 left too few keypoints (poses 1.0 deg off, the
+    statue's F-score fell from 0.89 to 0.79) while 96 px kept them (0.2 deg, F 0.95).
 
     With ``images`` (the folder SfM will read) there is one mask per image there, named
     after it and sized like it; images without a statue mask get none (all keypoints
     kept, logged). Without ``images`` the source's own masks are converted and named
     ``<stem>.jpg.png``. Returns ``out_dir``."""
     src = MaskSource(source, kind)
-    logger.info("statue masks: %s (%s) %s grown by %d px -> %s", source, src.kind, shape, dilate_px, out_dir)
+    logger.info("statue masks: %s (%s) %s grown by %s -> %s", source, src.kind, shape,
+                f"{dilate_px} px" if dilate_px is not None else f"{DEFAULT_MARGIN:.0%} of the image size", out_dir)
     if images is not None:
         names = list_images(images)
         if not names:
@@ -170,7 +177,8 @@ def statue_masks(source: Path, out_dir: Path, dilate_px: int = 16, images: Path 
             if mask is None:
                 missing += 1
                 continue
-            cv2.imwrite(str(tmp / f"{name}.png"), keypoint_mask(mask, dilate_px, shape))
+            margin = dilate_px if dilate_px is not None else round(DEFAULT_MARGIN * max(mask.shape))
+            cv2.imwrite(str(tmp / f"{name}.png"), keypoint_mask(mask, margin, shape))
     if missing:
         logger.warning("statue masks: %d of %d images have no mask in %s; their keypoints are all kept",
                        missing, len(names), source)

@@ -90,3 +90,14 @@ def test_box_keypoint_mask_is_the_grown_bounding_box():
     assert (keypoint_mask(m, 2, "mask") > 0).sum() < (keep > 0).sum()
     with pytest.raises(InputError, match="mask or box"):
         keypoint_mask(m, 2, "circle")
+
+
+def test_default_margin_is_relative_to_the_image(tmp_path):
+    src = tmp_path / "src"
+    src.mkdir()
+    m = np.zeros((100, 200), bool)
+    m[40:60, 90:110] = True
+    cv2.imwrite(str(src / "a.png"), m.astype(np.uint8) * 255)
+    out = statue_masks(src, tmp_path / "masks")
+    keep = cv2.imread(str(out / "a.jpg.png"), cv2.IMREAD_GRAYSCALE) > 0
+    assert mask_box(keep) == (50, 0, 150, 100)  # grown by 0.2 x 200 = 40 px, clipped to the image
