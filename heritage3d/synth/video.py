@@ -28,6 +28,7 @@ from tqdm import tqdm
 from .. import logger
 from ..coco import image_annotations
 from ..colmap_io import View
+from ..errors import InputError
 from ..geometry import camera_rays, intrinsics, look_at, project
 from ..io import write_json, write_ply
 from ..labels import BACKGROUND, LabelSchema
@@ -172,9 +173,8 @@ class Visitor:
 def render_video(conf, out: Path, schema: LabelSchema, coco_images: list, coco_anns: list) -> dict:
     """Render ``conf.views`` frames of a hand-held orbit into ``out`` (see the module doc);
     returns the record for gt/scene.json."""
-    if not 0 <= conf.blur_fraction <= 0.9:
-        from ..errors import InputError
-        raise InputError(f"--blur-fraction must be between 0 and 0.9, got {conf.blur_fraction}")
+    if not 0 <= conf.blur_fraction <= 0.6:  # bursts of <= 3 blurred frames, 2 sharp ones between
+        raise InputError(f"--blur-fraction must be between 0 and 0.6 in video mode, got {conf.blur_fraction}")
     rng = np.random.default_rng([conf.seed, 0])
     scene, record = make_scene(rng, schema)
     views, facts = video_views(rng, conf, record["top"])
