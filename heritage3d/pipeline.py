@@ -35,10 +35,8 @@ def run(images: Path, workspace: Path, model: Path | None = None, annotations: P
     ws.root.mkdir(parents=True, exist_ok=True)
     logger.info("run %s -> %s (model=%s, annotations=%s)", images, ws.root, model, annotations)
 
-    try:
-        from .reconstruct import main as reconstruct
-    except ImportError:
-        raise InputError("the reconstruct stage is not installed in this heritage3d") from None
+    from .reconstruct import main as reconstruct
+
     reconstruct(conf.get("reconstruct"), images, ws.root, overwrite=overwrite)
 
     segments = None
