@@ -38,18 +38,22 @@ def _synth_once(conf: SynthConfig, out: Path) -> Path:
     return synth(conf, out, overwrite=True)
 
 
+def _key(*parts) -> str:
+    return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:12]
+
+
 def cached_segmenter(cache: Path) -> Path:
     """The demo segmenter's ``model.pth``, trained on first use. The cache key covers the
     recipe, the photo set and the heritage3d version, so a change retrains."""
     from .segment.train import main as train
 
     recipe = yaml.safe_load(RECIPE.read_text())
-    key = hashlib.sha256(json.dumps([recipe, asdict(PHOTOS), __version__], sort_keys=True).encode()).hexdigest()[:12]
+    key = _key(recipe, asdict(PHOTOS), __version__)
     run = cache / f"segmenter-{key}"
     if (run / "model.pth").exists():
         logger.info("demo: cached segmenter %s", run / "model.pth")
         return run / "model.pth"
-    photos = _synth_once(PHOTOS, cache / f"photos-{key}")
+    photos = _synth_once(PHOTOS, cache / f"photos-{_key(asdict(PHOTOS), __version__)}")
     tmp = cache / f".segmenter-{key}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     train(recipe, photos / "images", photos / "train.json", tmp, val_annotations=photos / "val.json")
