@@ -74,11 +74,12 @@ def view_dirs(frames: list[dict]) -> np.ndarray:
     return np.stack([np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), np.sin(el)], 1)
 
 
-def selection_table(scores, truth, count: int, strategies, embedding: str) -> dict[str, list[str]]:
+def selection_table(scores, truth, count: int, strategies, embedding: str, cell_ratio: float) -> dict[str, list[str]]:
     out = {}
     every = view_dirs(truth)
     for strategy in strategies:
-        chosen, info = choose(scores, {"count": count, "strategy": strategy, "embedding": embedding})
+        chosen, info = choose(scores, {"count": count, "strategy": strategy, "embedding": embedding,
+                                       "cell_sharpness_ratio": cell_ratio})
         sel = [truth[scores[k].index] for k in chosen]
         n = len(sel)
         blurred = sum(f["blurred"] for f in sel)
@@ -175,6 +176,7 @@ def main() -> None:
     ap.add_argument("--no-all", action="store_true", help="skip SfM on all frames")
     ap.add_argument("--sfm", nargs="+", default=["nth", "best-of-n", "diverse"], help="strategies to run SfM on")
     ap.add_argument("--embedding", default="isomap", help="diverse: isomap | tsne | pca")
+    ap.add_argument("--cell-ratio", type=float, default=1.0, help="diverse: cell_sharpness_ratio")
     ap.add_argument("--masking", action="store_true", help="also measure background masking (slow)")
     ap.add_argument("--off", type=float, default=0.05, help="off-statue distance in metres")
     ap.add_argument("--dilate", type=int, nargs="+", default=[16, 96], help="keypoint mask margins in pixels")
@@ -202,7 +204,8 @@ def main() -> None:
         print(f"scored {len(scores)} frames from video.mp4 in {time.perf_counter() - t0:.1f} s "
               f"({'statue ROI from GT label masks' if masks else 'whole frames, no masks'}); selecting {args.count}:")
         t0 = time.perf_counter()
-        table = selection_table(scores, truth, args.count, ("nth", "best-of-n", "diverse"), args.embedding)
+        table = selection_table(scores, truth, args.count, ("nth", "best-of-n", "diverse"), args.embedding,
+                                args.cell_ratio)
         print(f"  (selection of all three in {time.perf_counter() - t0:.1f} s)")
         sel = sel or table  # SfM uses the first: with masks unless --no-masks
     if not args.no_sfm:

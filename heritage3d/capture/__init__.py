@@ -36,7 +36,7 @@ default_conf = {
     "count": 100,                    # frames to select
     "strategy": "diverse",           # nth | best-of-n | diverse
     "embedding": "isomap",           # diverse: isomap | tsne | pca
-    "cell_sharpness_ratio": 0.8,     # diverse: per cell, nearest the centroid among this x the sharpest
+    "cell_sharpness_ratio": 1.0,     # diverse: per cell, nearest the centroid among this x the sharpest
     "dims": 2,                       # diverse: embedding dimensions (2 or 3)
     "min_relative_sharpness": 0.5,   # diverse: eligible when >= this x its sharp neighbours (75th pct)
     "duplicate_ratio": 0.3,          # best-of-n: near-duplicate when closer than this x the median gap

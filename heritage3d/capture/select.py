@@ -7,8 +7,7 @@ how much the image border cuts the statue and the statue's area.
 
 ``diverse`` (seed paper 002, "best from all"): embed the descriptors in 2-3 D
 (Isomap, exact t-SNE or PCA), lay a uniform grid whose cell size makes about
-``count`` cells occupied, keep one of the sharpest frames of each cell (the one
-nearest the cell's centroid among those nearly as sharp as the sharpest). Frames
+``count`` cells occupied, keep the sharpest frame of each cell. Frames
 much blurrier than the sharper of their nearest neighbours in descriptor space are
 not eligible, so a cell that only holds blurred frames goes unused rather than
 contributing one. Works on unordered photos.
@@ -258,11 +257,13 @@ def drop_near_duplicates(chosen: list[int], scores: list[FrameScore], ratio: flo
 
 def select_diverse(scores: list[FrameScore], count: int, ok: np.ndarray, method: str = "isomap",
                    dims: int = 2, min_relative_sharpness: float = 0.5,
-                   cell_sharpness_ratio: float = 0.8) -> tuple[list[int], np.ndarray]:
+                   cell_sharpness_ratio: float = 1.0) -> tuple[list[int], np.ndarray]:
     """Diverse sharp frames (see the module doc) -> (chosen positions, embedding (n, dims)).
     In each cell the frame nearest the cell's centroid among those at least
     ``cell_sharpness_ratio`` x as sharp as the cell's sharpest is kept (1.0: the
-    sharpest, paper 002's rule; picking near the centroid spaces the frames more evenly)."""
+    sharpest, paper 002's rule, the default; lower values space the frames more
+    evenly but, on the capture benchmark, gave less accurate poses: sharpness
+    mattered more than even spacing)."""
     sharp = np.array([s.sharpness for s in scores])
     eligible = ok & (relative_sharpness(scores) >= min_relative_sharpness)
     if not eligible.any():
