@@ -1,6 +1,6 @@
 # CPU benchmark recipe (benchmarks/segment.py): the cpu_demo model trained longer,
 # from scratch, on `synth --mode photos --statues 50 --views 4 --size 320x240`
-# (160 training images, 8 epochs = 640 iterations). threads 1: the cores are shared.
+# (160 training images, 10 epochs = 800 iterations). threads 1: the cores are shared.
 backbone: resnet18
 weights: none
 norm: gn
@@ -22,13 +22,13 @@ lr: 0.001
 weight_decay: 0.0001
 warmup_iters: 50
 schedule: cosine
-epochs: 8
+epochs: 10
 batch_size: 2
 clip_grad: 10.0
 hflip: 0.5
-scale_jitter: [0.8, 1.2]
-color_jitter: 0.2
-eval_every: 4
+scale_jitter: null  # off in the best measured CPU run (docs/segment.md)
+color_jitter: 0.1
+eval_every: 5
 device: cpu
 threads: 1
 seed: 0

@@ -1,6 +1,7 @@
 # CPU smoke/demo recipe: ResNet-18-FPN trained from scratch (no downloads) on
 # `heritage3d synth OUT --mode photos --statues 30 --views 4 --size 256x192`.
-# About 5 minutes on 2 free CPU cores; see training/README.md.
+# Measured: 8.9 min with 1 thread on the shared dev machine (load ~7); aimed at ~5 min
+# on 2 free cores (not measured). See docs/segment.md and training/README.md.
 backbone: resnet18
 weights: none
 norm: gn
@@ -26,8 +27,8 @@ epochs: 6
 batch_size: 2
 clip_grad: 10.0
 hflip: 0.5
-scale_jitter: [0.8, 1.2]
-color_jitter: 0.2
+scale_jitter: null  # off in the best measured CPU run (docs/segment.md)
+color_jitter: 0.1
 eval_every: 3
 device: cpu
 threads: 2
