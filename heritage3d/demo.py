@@ -48,7 +48,8 @@ def cached_segmenter(cache: Path) -> Path:
     from .segment.train import main as train
 
     recipe = yaml.safe_load(RECIPE.read_text())
-    key = _key(recipe, asdict(PHOTOS), __version__)
+    # threads and device change the speed of training, not the model
+    key = _key({k: v for k, v in recipe.items() if k not in ("threads", "device")}, asdict(PHOTOS), __version__)
     run = cache / f"segmenter-{key}"
     if (run / "model.pth").exists():
         logger.info("demo: cached segmenter %s", run / "model.pth")
