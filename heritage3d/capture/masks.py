@@ -147,7 +147,7 @@ def statue_masks(source: Path, out_dir: Path, dilate_px: int | None = None, imag
     (``shape="box"``: the statue's bounding box grown by ``dilate_px`` instead).
     ``dilate_px=None`` takes 20 % of each image's longer side: on the capture
     benchmark a 16 px margin at 480x360 left too few keypoints (poses 1.0 deg off, the
-    statue's F-score fell from 0.89 to 0.79) while 96 px kept them (0.2 deg, F 0.95).
+    statue's F-score fell from 0.89 to 0.78) while 96 px kept enough (0.4 deg, F 0.91).
 
     With ``images`` (the folder SfM will read) there is one mask per image there, named
     after it and sized like it; images without a statue mask get none (all keypoints
