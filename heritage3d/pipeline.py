@@ -15,13 +15,16 @@ DEFAULT_FORMATS = ("ply", "las", "stl", "glb")
 
 
 def run(images: Path, workspace: Path, model: Path | None = None, annotations: Path | None = None,
-        conf: dict | None = None, formats=DEFAULT_FORMATS, overwrite: bool = False):
+        conf: dict | None = None, formats=DEFAULT_FORMATS, overwrite: bool = False,
+        mask_background: bool = False, mask_margin: int | None = None):
     """Photos in ``images`` -> indexed model and exports in ``workspace``.
 
     Masks come from the segmenter checkpoint ``model`` (its predictions go to
     ``WS/segments``) or from COCO ``annotations`` of the images (exactly one).
     ``conf`` may hold per-stage dicts under ``reconstruct``, ``segment``, ``fuse``
-    (fuse + index parameters) and ``export``. Returns the part table (pandas
+    (fuse + index parameters) and ``export``. ``mask_background`` segments the photos
+    first and drops SfM keypoints off the statue (masks dilated by ``mask_margin`` px,
+    default 20 % of the longer side). Returns the part table (pandas
     DataFrame, one row per part instance, as in ``WS/model/parts.csv``)."""
     from . import export, fuse
     from .index import read_model
@@ -37,16 +40,26 @@ def run(images: Path, workspace: Path, model: Path | None = None, annotations: P
 
     from .reconstruct import main as reconstruct
 
-    reconstruct(conf.get("reconstruct"), images, ws.root, overwrite=overwrite)
-
-    segments = None
-    if model is not None:
-        from .segment.predict import main as segment
+    def segment(source: Path) -> Path:
+        from .segment.predict import main as predict
         if overwrite or not (ws.segments / "segments.json").exists():
-            segment({**conf.get("segment", {}), "overwrite": overwrite}, Path(model), ws.images, ws.segments)
+            predict({**conf.get("segment", {}), "overwrite": overwrite}, Path(model), source, ws.segments)
         else:
             logger.info("run: %s exists, segment skipped", ws.segments)
-        segments = ws.segments
+        return ws.segments
+
+    rconf = dict(conf.get("reconstruct") or {})
+    segments = None
+    if mask_background:  # the photos' statue masks are needed before SfM
+        from .capture.masks import statue_masks
+        if model is None:
+            raise InputError("--mask-background needs --model (the segmenter's statue class gives the mask)")
+        segments = segment(images)
+        rconf["mask_dir"] = str(statue_masks(segments, ws.root / "keypoint_masks", mask_margin, images=images,
+                                             overwrite=True))
+    reconstruct(rconf, images, ws.root, overwrite=overwrite)
+    if model is not None and segments is None:
+        segments = segment(ws.images)
 
     fuse.main(conf.get("fuse"), ws.root, segments=segments, annotations=annotations, overwrite=overwrite)
     if overwrite or not ws.exports.is_dir() or not any(ws.exports.iterdir()):

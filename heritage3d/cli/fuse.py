@@ -80,14 +80,19 @@ def evaluate(workspace, gt, threshold, json_out):
 @click.option("--annotations", type=_file, default=None, help="COCO masks of the photos instead of a model.")
 @click.option("--method", type=click.Choice(["vote", "naive"]), default="vote", show_default=True)
 @click.option("--format", "formats", default="ply,las,stl,glb", show_default=True)
+@click.option("--mask-background", is_flag=True,
+              help="Segment the photos first and drop SfM keypoints off the statue (needs --model).")
+@click.option("--mask-margin", type=int, default=None,
+              help="Dilation of the statue mask in px (default 20 %% of the image's longer side).")
 @click.option("--overwrite", is_flag=True, help="Redo every stage.")
-def run(images, workspace, model, annotations, method, formats, overwrite):
+def run(images, workspace, model, annotations, method, formats, mask_background, mask_margin, overwrite):
     """reconstruct -> segment -> fuse -> index -> export; prints the part table."""
     from ..pipeline import run as run_pipeline
     from ..pipeline import summary
 
     parts = run_pipeline(images, workspace, model=model, annotations=annotations,
-                         conf={"fuse": {"method": method}}, formats=_csv(formats) or [], overwrite=overwrite)
+                         conf={"fuse": {"method": method}}, formats=_csv(formats) or [], overwrite=overwrite,
+                         mask_background=mask_background, mask_margin=mask_margin)
     click.echo(summary(parts))
 
 

@@ -18,6 +18,13 @@ import click
 @click.option("--camera-per-folder", is_flag=True, help="One camera per sub-folder of IMAGES.")
 @click.option("--mask-dir", type=click.Path(path_type=Path), default=None,
               help="Keypoint masks: <mask-dir>/<image name>.png, 0 = ignore.")
+@click.option("--mask-background", is_flag=True,
+              help="Drop keypoints off the statue: masks made from --masks (a segment folder, label maps or "
+                   "binary masks), dilated by --mask-margin, written to WS/keypoint_masks/.")
+@click.option("--masks", type=click.Path(exists=True, file_okay=False, path_type=Path), default=None,
+              help="Statue masks for --mask-background (default WS/segments).")
+@click.option("--mask-margin", type=int, default=None,
+              help="Dilation of the statue mask in px (default 20 %% of the image's longer side).")
 @click.option("--matcher", type=click.Choice(["exhaustive", "sequential"]), default=None,
               help="Pairs to match (default exhaustive; sequential for ordered captures).")
 @click.option("--mapper", type=click.Choice(["incremental", "global"]), default=None,
@@ -30,13 +37,26 @@ import click
 @click.option("--neighbors", type=int, default=None, help="Source views per depth map (default 8).")
 @click.option("--overwrite", is_flag=True, help="Redo every stage.")
 def reconstruct(images, workspace, max_size, dense_max_size, camera_model, single_camera, camera_per_folder,
-                mask_dir, matcher, mapper, no_retry, stereo, device, neighbors, overwrite):
+                mask_dir, mask_background, masks, mask_margin, matcher, mapper, no_retry, stereo, device, neighbors,
+                overwrite):
     """Structure from motion (pycolmap), undistortion and per-view dense depth maps of the
     photos in IMAGES, written into a COLMAP-compatible workspace; completed stages are
     skipped on a rerun. Prints the SfM/depth diagnostics at the end."""
+    from ..errors import InputError
     from ..io import read_json
     from ..reconstruct import main
     from ..reconstruct.report import table
+
+    if mask_background:
+        from ..capture.masks import statue_masks
+
+        if mask_dir:
+            raise InputError("give --mask-dir or --mask-background, not both")
+        source = masks or Path(workspace) / "segments"
+        if not source.is_dir():
+            raise InputError(f"{source}: no statue masks for --mask-background (run segment or give --masks)")
+        mask_dir = statue_masks(source, Path(workspace) / "keypoint_masks", mask_margin, images=Path(images),
+                                overwrite=True)
 
     conf = {k: v for k, v in {
         "max_image_size": max_size, "dense_max_size": dense_max_size or max_size, "camera_model": camera_model,
