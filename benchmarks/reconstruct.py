@@ -28,7 +28,7 @@ import numpy as np
 import pycolmap
 
 from heritage3d.colmap_io import read_array, read_views
-from heritage3d.geometry import relative_rotation_errors
+from heritage3d.geometry import camera_rays, relative_rotation_errors
 from heritage3d.synth import SynthConfig, gt_depth_path, gt_labels_path, main as synth
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -121,8 +121,7 @@ def depth_accuracy(ws: Path, gt_dir: Path, kind: str = "geometric", names: list[
         e, g = est[n], gt[n]
         depth = read_array(ws / "dense" / "stereo" / "depth_maps" / f"{n}.{kind}.bin")
         H, W = depth.shape
-        u, v = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
-        rays = np.stack([u, v, np.ones_like(u)], -1).reshape(-1, 3) @ np.linalg.inv(e.K).T
+        rays = camera_rays(e.K, W, H).reshape(-1, 3)
         # the pixel's ray in the GT camera (centres coincide after alignment)
         dirs = rays @ e.R @ Rs.T @ g.R.T
         gt_depth = np.load(gt_depth_path(gt_dir, n))

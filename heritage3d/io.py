@@ -12,6 +12,14 @@ from plyfile import PlyData, PlyElement
 
 from .errors import InputError
 
+IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+
+
+def image_names(folder: Path) -> list[str]:
+    """Sorted names of the image files directly in ``folder`` (hidden files skipped)."""
+    return sorted(p.name for p in Path(folder).iterdir()
+                  if p.is_file() and p.suffix.lower() in IMAGE_EXTS and not p.name.startswith("."))
+
 
 def _tmp_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")

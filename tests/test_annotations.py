@@ -2,7 +2,6 @@
 from pathlib import Path
 
 import cv2
-import numpy as np
 from pycocotools.coco import COCO
 
 from heritage3d.labels import load_schema

@@ -23,17 +23,10 @@ from tqdm import tqdm
 
 from .. import logger
 from ..errors import InputError
-from ..io import atomic_dir
+from ..io import IMAGE_EXTS, atomic_dir, image_names
 from ..labels import BACKGROUND
 
 KINDS = ("auto", "seg", "labels", "binary")
-IMAGE_EXTS = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp"}
-
-
-def list_images(folder: Path) -> list[str]:
-    """Sorted names of the image files directly in ``folder``."""
-    return sorted(p.name for p in Path(folder).iterdir()
-                  if p.is_file() and p.suffix.lower() in IMAGE_EXTS and not p.name.startswith("."))
 
 
 class MaskSource:
@@ -157,7 +150,7 @@ def statue_masks(source: Path, out_dir: Path, dilate_px: int | None = None, imag
     logger.info("statue masks: %s (%s) %s grown by %s -> %s", source, src.kind, shape,
                 f"{dilate_px} px" if dilate_px is not None else f"{DEFAULT_MARGIN:.0%} of the image size", out_dir)
     if images is not None:
-        names = list_images(images)
+        names = image_names(images)
         if not names:
             raise InputError(f"{images}: no images")
     else:

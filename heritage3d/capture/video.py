@@ -12,7 +12,7 @@ import numpy as np
 
 from .. import logger
 from ..errors import InputError
-from .masks import list_images
+from ..io import image_names
 
 
 def frame_name(index: int) -> str:
@@ -46,7 +46,7 @@ class FrameSource:
                 raise InputError(f"{self.path}: not a readable video (no frame could be decoded)")
             self.names = None  # known after the first full pass
         else:
-            self.names = list_images(self.path)
+            self.names = image_names(self.path)
             if not self.names:
                 raise InputError(f"{self.path}: folder has no images")
             self.fps = 0.0

@@ -38,13 +38,13 @@ def consistency(ref: DepthView, neighbors: list[DepthView], max_reproj_px: float
     H, W = ref.depth.shape
     d = ref.depth.astype(np.float32)
     u0, v0 = np.meshgrid(np.arange(W, dtype=np.float32) + 0.5, np.arange(H, dtype=np.float32) + 0.5)
-    p = np.stack([u0, v0, np.ones_like(u0)], 0).reshape(3, -1)
+    rays = camera_rays(ref.K, W, H).reshape(-1, 3).T
     count = np.zeros((H, W), np.float32)
     total = d.copy()
     for nb in neighbors:
         R_rel = nb.R @ ref.R.T
         # reference pixel at depth d -> neighbour pixel: q = d * A + b (homogeneous)
-        A = (nb.K @ R_rel @ np.linalg.inv(ref.K) @ p).reshape(3, H, W).astype(np.float32)
+        A = (nb.K @ R_rel @ rays).reshape(3, H, W).astype(np.float32)
         b = (nb.K @ (nb.t - R_rel @ ref.t)).astype(np.float32)
         z = d * A[2] + b[2]
         with np.errstate(divide="ignore", invalid="ignore"):

@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from ..colmap_io import read_views, write_array
 from ..errors import InputError
+from ..geometry import camera_rays
 from ..io import atomic_file
 
 
@@ -159,8 +160,7 @@ class _Level:
     def __init__(self, bk: Backend, ref: Frame, srcs: list[Frame], w: int, h: int, win: int):
         self.bk, self.win, self.w, self.h = bk, win, w, h
         self.ref, K = ref.level(bk, w, h, win)
-        u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
-        rays = np.linalg.inv(K) @ np.stack([u, v, np.ones_like(u)], 0).reshape(3, -1)
+        rays = camera_rays(K, w, h).reshape(-1, 3).T
         self.srcs = []
         for s in srcs:
             img, Ks = s.level(bk, w, h, win)

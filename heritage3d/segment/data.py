@@ -21,12 +21,11 @@ from torch.utils.data import Dataset, Sampler
 from .. import logger
 from ..coco import decode_mask
 from ..errors import InputError
-from ..io import read_json
+from ..io import IMAGE_EXTS, image_names, read_json
 from ..labels import LabelSchema
 from .model import class_names
 from .transforms import boxes_from_masks
 
-IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
 
 def read_coco(path: Path) -> dict:
@@ -159,7 +158,7 @@ class CocoSegmentation(Dataset):
     def target(self, index: int) -> dict:
         im = self.images[index]
         w, h = int(im["width"]), int(im["height"])
-        masks, labels, crowd = [], [], []
+        masks, labels = [], []
         clipped = 0
         for a in self.anns[int(im["id"])]:
             if a.get("iscrowd", 0):
@@ -255,7 +254,7 @@ def list_images(folder: Path, names: list[str] | None = None) -> list[str]:
     if not folder.is_dir():
         raise InputError(f"{folder}: images folder not found")
     if names is None:
-        names = sorted(p.name for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTS)
+        names = image_names(folder)
         if not names:
             raise InputError(f"{folder}: no images ({', '.join(IMAGE_EXTS)})")
         return names

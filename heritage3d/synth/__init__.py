@@ -20,7 +20,6 @@ Output layout (``OUT``)::
 """
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -171,19 +170,24 @@ def _surface_samples(scene: Scene, n: int, rng) -> tuple[np.ndarray, np.ndarray]
     return pts, tri
 
 
+def _write_view(out: Path, v: View, image: np.ndarray, depth: np.ndarray, labels: np.ndarray,
+                schema: LabelSchema, coco_images: list, coco_anns: list) -> None:
+    """Write one rendered view (RGB image, depth, label map) and append its COCO entries."""
+    cv2.imwrite(str(out / "images" / v.name), image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])
+    np.save(gt_depth_path(out / "gt", v.name), depth)
+    cv2.imwrite(str(gt_labels_path(out / "gt", v.name)), labels)
+    image_id = len(coco_images) + 1
+    coco_images.append({"id": image_id, "file_name": v.name, "width": v.width, "height": v.height})
+    coco_anns += image_annotations(labels, image_id, schema, first_id=len(coco_anns) + 1)
+
+
 def _render_views(scene: Scene, views: list[View], out: Path, schema: LabelSchema,
                   coco_images: list, coco_anns: list, desc: str) -> None:
     for v in tqdm(views, desc=desc, unit="view", leave=False):
-        image, depth, labels = scene.render(v)
-        cv2.imwrite(str(out / "images" / v.name), image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])
-        np.save(gt_depth_path(out / "gt", v.name), depth)
-        cv2.imwrite(str(gt_labels_path(out / "gt", v.name)), labels)
-        image_id = len(coco_images) + 1
-        coco_images.append({"id": image_id, "file_name": v.name, "width": v.width, "height": v.height})
-        coco_anns += image_annotations(labels, image_id, schema, first_id=len(coco_anns) + 1)
+        _write_view(out, v, *scene.render(v), schema, coco_images, coco_anns)
 
 
-def _visible_surface(scene: Scene, views: list[View], n: int, rng, schema) -> dict:
+def _visible_surface(scene: Scene, views: list[View], n: int, rng) -> dict:
     pts, tri = _surface_samples(scene, n, rng)
     seen = np.zeros(len(pts), bool)
     for v in views:
@@ -213,7 +217,7 @@ def main(conf: SynthConfig, out: Path, overwrite: bool = False) -> Path:
             _render_views(scene, views, tmp, schema, images, anns, "render")
             write_model(tmp / "gt" / "sparse", views)
             write_ply(tmp / "gt" / "points.ply",
-                      _visible_surface(scene, views, conf.surface_points, rng, schema))
+                      _visible_surface(scene, views, conf.surface_points, rng))
             records = [record]
         elif conf.mode == "video":
             from .video import render_video  # hand-held trajectory with blur, see synth/video.py

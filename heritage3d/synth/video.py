@@ -26,13 +26,12 @@ from scipy.ndimage import gaussian_filter1d
 from tqdm import tqdm
 
 from .. import logger
-from ..coco import image_annotations
 from ..colmap_io import View
 from ..errors import InputError
 from ..geometry import camera_rays, intrinsics, look_at, project
 from ..io import write_json, write_ply
 from ..labels import BACKGROUND, LabelSchema
-from . import _visible_surface, gt_depth_path, gt_labels_path, make_scene, write_model
+from . import _visible_surface, _write_view, make_scene, write_model
 from .statue import box
 
 FPS = 30.0
@@ -194,14 +193,8 @@ def render_video(conf, out: Path, schema: LabelSchema, coco_images: list, coco_a
                 if visitor else 0
             if blurred[i]:
                 image = motion_blur(image, blur_px[i], blur_angle[i])
-            bgr = np.ascontiguousarray(image[..., ::-1])
-            cv2.imwrite(str(out / "images" / v.name), bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])
-            writer.write(bgr)
-            np.save(gt_depth_path(out / "gt", v.name), depth)
-            cv2.imwrite(str(gt_labels_path(out / "gt", v.name)), labels)
-            image_id = len(coco_images) + 1
-            coco_images.append({"id": image_id, "file_name": v.name, "width": v.width, "height": v.height})
-            coco_anns += image_annotations(labels, image_id, schema, first_id=len(coco_anns) + 1)
+            _write_view(out, v, image, depth, labels, schema, coco_images, coco_anns)
+            writer.write(np.ascontiguousarray(image[..., ::-1]))
             uv, z = project(corners, v.K, v.R, v.t)
             inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < v.width) & (uv[:, 1] >= 0) & (uv[:, 1] < v.height)
             outside = float(1 - inside.mean())
@@ -216,7 +209,7 @@ def render_video(conf, out: Path, schema: LabelSchema, coco_images: list, coco_a
     finally:
         writer.release()
     write_model(out / "gt" / "sparse", views)
-    write_ply(out / "gt" / "points.ply", _visible_surface(scene, views, conf.surface_points, rng, schema))
+    write_ply(out / "gt" / "points.ply", _visible_surface(scene, views, conf.surface_points, rng))
     write_json(out / "gt" / "frames.json", {"fps": FPS, "video": "video.mp4", "frames": frames})
     summary = {"frames": n, "blurred": int(blurred.sum()),
                "out_of_frame": sum(f["out_of_frame"] for f in frames),

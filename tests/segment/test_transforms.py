@@ -1,4 +1,3 @@
-import numpy as np
 import torch
 from numpy.testing import assert_allclose
 
