@@ -44,8 +44,12 @@ default_conf = {
     "camera_model": "SIMPLE_RADIAL",
     "single_camera": True,         # one camera for all images (falls back per image on mixed sizes)
     "camera_per_folder": False,    # one camera per sub-folder instead
-    "refine_principal_point": False,  # in bundle adjustment (incremental mapper); drifts with
-                                      # narrow fields of view (temple: 18 px off, made it worse)
+    "refine_principal_point": "auto",  # True | False | auto: freed only in the final refinement,
+                                       # kept where it clearly fits better (temple 0.89 -> 0.32 deg)
+    "refine_factor": 3.0,          # after mapping: drop observations above this x the median track
+    "refine_max_reproj_error": 1.0,  # error (at most this many px) and re-run global BA, a few
+                                     # rounds; 0 = off. COLMAP's 4 px filter keeps tail observations
+                                     # that tilt the poses (synth 0.077 -> 0.029 deg, temple 0.90 -> 0.72)
     "mask_dir": None,              # keypoint masks <mask_dir>/<image name>.png, 0 = ignore
     "matcher": "exhaustive",       # exhaustive | sequential (ordered captures)
     "sequential_overlap": 10,
@@ -53,6 +57,7 @@ default_conf = {
     "retry": True,                 # permissive retry when too few views register
     "min_registered_fraction": 0.9,  # ... "too few" means below this share of the images
     "min_registered": 3,           # fewer registered views is an error
+    "seed": 0,                     # pycolmap's random seed
     # --- dense stereo ---
     "stereo": "cpu",               # cpu (plane sweep, torch/OpenCV) | colmap (PatchMatch, CUDA pycolmap only)
     "device": "auto",              # cpu | cuda | auto, for the plane sweep

@@ -1,7 +1,12 @@
 """Structure from motion with pycolmap: SIFT, matching, mapping, keep the largest model.
 
+The chosen model is then refined (:func:`refine`): observations far out in the
+reprojection-error tail are dropped and global bundle adjustment re-run, a few
+rounds. Mapping itself keeps COLMAP's loose 4 px filter, which registers more views;
+the tight filter only sharpens the poses afterwards.
+
 When a run registers too few views the stage retries once with more permissive
-settings (more features, DSP-SIFT, guided matching, lower initial-pair and
+settings (more features, DSP-SIFT, lower initial-pair and
 registration thresholds) and keeps whichever model registered more views.
 """
 from __future__ import annotations
@@ -24,7 +29,8 @@ IMAGE_EXTS = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".ppm", ".pgm"}
 # Settings of the permissive retry (applied over the user's conf).
 # Retries when too few views register, in order, each only while still too few:
 # 1. the same matches, a more permissive mapper (fast: no new features);
-# 2. also more features (lower SIFT peak threshold, DSP-SIFT) and guided matching.
+# 2. also more features (lower SIFT peak threshold, DSP-SIFT). Guided matching is left
+#    off: on the dino ring it registered 3-5 views where plain matching gave 5 every time.
 # Loose enough for wide baselines and little texture, not so loose that repetitive
 # texture (tiled floors) yields a confident wrong model.
 RELAXED_MAPPER = {
@@ -38,7 +44,6 @@ MORE_FEATURES = {
     "max_num_features": 16384,
     "peak_threshold": 0.004,
     "domain_size_pooling": True,
-    "guided_matching": True,
 }
 
 
@@ -113,7 +118,6 @@ def _extract(conf: dict, db: Path, images: Path, names: list[str], mode) -> None
 
 def _match(conf: dict, db: Path) -> None:
     mo = pycolmap.FeatureMatchingOptions()
-    mo.guided_matching = bool(conf.get("guided_matching", False))
     if conf["num_threads"]:
         mo.num_threads = int(conf["num_threads"])
     vo = pycolmap.TwoViewGeometryOptions()
@@ -134,7 +138,7 @@ def _map(conf: dict, db: Path, images: Path, out: Path) -> dict[int, pycolmap.Re
             go.num_threads = int(conf["num_threads"])
         return pycolmap.global_mapping(db, images, out, options=go)
     op = pycolmap.IncrementalPipelineOptions()
-    op.ba_refine_principal_point = bool(conf["refine_principal_point"])
+    op.ba_refine_principal_point = conf["refine_principal_point"] is True
     if "min_num_matches" in conf:
         op.min_num_matches = int(conf["min_num_matches"])
     if conf["num_threads"]:
@@ -172,11 +176,61 @@ def _attempt(conf: dict, images: Path, names: list[str], mode, work: Path,
     return rec, times
 
 
+def _trim_and_adjust(rec: pycolmap.Reconstruction, conf: dict, free_pp: bool) -> list[dict]:
+    max_err, factor = float(conf["refine_max_reproj_error"]), float(conf["refine_factor"])
+    ba = pycolmap.BundleAdjustmentOptions()
+    ba.refine_principal_point = free_pp
+    ba.print_summary = False
+    rounds = []
+    for _ in range(5):
+        total = sum(p.track.length() for p in rec.points3D.values())
+        median = float(np.median([p.error for p in rec.points3D.values()])) if total else 0.0
+        threshold = min(max_err, max(0.3, factor * median))
+        dropped = pycolmap.ObservationManager(rec).filter_all_points3D(threshold, 1.5)
+        pycolmap.bundle_adjustment(rec, ba)
+        rounds.append({"threshold_px": threshold, "dropped_observations": int(dropped), "observations": int(total),
+                       "free_principal_point": free_pp,
+                       "mean_reprojection_error": rec.compute_mean_reprojection_error()})
+        if dropped < 1e-3 * total:
+            break
+    return rounds
+
+
+def refine(rec: pycolmap.Reconstruction, conf: dict) -> tuple[pycolmap.Reconstruction, list[dict]]:
+    """Trim-and-adjust rounds: drop observations whose reprojection error exceeds
+    ``refine_factor`` x the median track error (clamped to [0.3 px,
+    ``refine_max_reproj_error``]), then global bundle adjustment; at most 5 rounds, until
+    a round drops fewer than 0.1 % of the observations.
+
+    ``refine_principal_point`` "auto" then tries the same with the principal point free
+    and keeps it only where it explains the data clearly better: mean reprojection error
+    at least 1 % lower, every principal point within 5 % of the image size of the centre.
+    (Temple ring, 18 px off-centre: 0.89 -> 0.32 deg; synthetic, centred: the free point
+    drifts 0.75 px and doubles the error; dino: it runs 300 px off.)
+    Returns the refined model (``rec`` or a refined copy) and one record per round."""
+    if float(conf["refine_max_reproj_error"]) <= 0 or float(conf["refine_factor"]) <= 0:
+        return rec, []
+    pp = conf["refine_principal_point"]
+    rounds = _trim_and_adjust(rec, conf, pp is True)
+    if pp != "auto":
+        return rec, rounds
+    trial = pycolmap.Reconstruction(rec)
+    trial_rounds = _trim_and_adjust(trial, conf, True)
+    gain = 1 - trial.compute_mean_reprojection_error() / max(rec.compute_mean_reprojection_error(), 1e-12)
+    shift = max(max(abs(c.principal_point_x - c.width / 2), abs(c.principal_point_y - c.height / 2))
+                / max(c.width, c.height) for c in trial.cameras.values())
+    accepted = gain >= 0.01 and shift <= 0.05
+    logger.info("SfM refinement: free principal point lowers the reprojection error by %.1f %% and moves it "
+                "%.1f %% of the image size: %s", 100 * gain, 100 * shift, "kept" if accepted else "not kept")
+    return (trial, rounds + trial_rounds) if accepted else (rec, rounds)
+
+
 def run_sfm(conf: dict, images: Path, names: list[str], sizes: dict, out: Path) -> dict:
     """Run SfM on ``names`` (relative to ``images``) and write ``out/database.db`` and the
     largest model to ``out/sparse/``. Returns a record of what was tried and how it went.
     Raises InputError (nothing kept) when fewer than ``min_registered`` views register."""
     mode = _camera_mode(conf, sizes)
+    pycolmap.set_random_seed(int(conf["seed"]))  # RANSAC and mapper draws: same photos, same model
     need = conf["min_registered_fraction"] * len(names)
     plans = [("default", conf, False)]
     if conf["retry"]:
@@ -208,6 +262,13 @@ def run_sfm(conf: dict, images: Path, names: list[str], sizes: dict, out: Path) 
         raise InputError(f"{images}: only {n_best} of {len(names)} views registered (need "
                          f"{conf['min_registered']}); do the photos overlap?")
     rec, work, label = best
+    t = time.perf_counter()
+    rec, rounds = refine(rec, conf)
+    if rounds:
+        logger.info("SfM refinement: %d round(s) dropped %d of %d observations (last threshold %.2f px); "
+                    "mean reprojection error %.3f px", len(rounds), sum(r["dropped_observations"] for r in rounds),
+                    rounds[0]["observations"], rounds[-1]["threshold_px"], rounds[-1]["mean_reprojection_error"])
+    refine_s = time.perf_counter() - t
     (out / "sparse").mkdir(parents=True, exist_ok=True)
     rec.write(str(out / "sparse"))
     (work / "database.db").rename(out / "database.db")
@@ -218,6 +279,7 @@ def run_sfm(conf: dict, images: Path, names: list[str], sizes: dict, out: Path) 
     if unregistered:
         logger.warning("%d view(s) did not register: %s", len(unregistered), ", ".join(unregistered))
     return {"camera_mode": mode.name, "chosen": label, "attempts": attempts,
+            "refinement": {"rounds": rounds, "refine_s": refine_s},
             "num_images": len(names), "registered": len(registered), "unregistered": unregistered}
 
 

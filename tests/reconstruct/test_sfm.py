@@ -94,3 +94,46 @@ def test_corrupt_and_mixed_sizes_are_reported(small_scene, tmp_path, caplog):
     assert names == ["view_000.jpg", "view_001.jpg", "view_002.jpg"]
     assert "broken.jpg" in caplog.text
     assert mode == pycolmap.CameraMode.PER_IMAGE and "mixed image sizes" in caplog.text
+
+
+def _rotation_error(rec: pycolmap.Reconstruction, gt: dict) -> float:
+    est = {i.name: i.cam_from_world().rotation.matrix() for i in rec.images.values() if i.has_pose}
+    return float(np.median(relative_rotation_errors(est, {n: v.R for n, v in gt.items()})))
+
+
+def test_refinement_drops_gross_observations_and_keeps_a_centred_principal_point(small_ws, sfm_scene):
+    """Observations moved 0.8 px (inside COLMAP's 4 px filter) are dropped by the
+    trim rounds, the poses come back to the clean model's accuracy, and "auto" leaves
+    the principal point of this centred camera at the centre."""
+    from heritage3d.reconstruct import default_conf
+    from heritage3d.reconstruct.sfm import refine
+
+    gt = read_views(sfm_scene / "gt" / "sparse")
+    clean = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    rec = pycolmap.Reconstruction(clean)
+    rng = np.random.default_rng(0)
+    moved = []
+    for iid, img in rec.images.items():
+        obs = [k for k, p in enumerate(img.points2D) if p.has_point3D()]
+        for k in rng.choice(obs, size=len(obs) // 10, replace=False):
+            rec.image(iid).points2D[k].xy = img.points2D[k].xy + 0.8 * rng.choice([-1, 1], 2)
+            moved.append((iid, k))
+    pycolmap.bundle_adjustment(rec, pycolmap.BundleAdjustmentOptions())
+    before = _rotation_error(rec, gt)
+    out, rounds = refine(rec, {**default_conf})
+    assert rounds and sum(r["dropped_observations"] for r in rounds) > 0.5 * len(moved)
+    kept = sum(out.images[i].points2D[k].has_point3D() for i, k in moved)
+    assert kept < 0.2 * len(moved), f"{kept} of {len(moved)} moved observations kept"
+    after = _rotation_error(out, gt)
+    assert after < before and after < _rotation_error(clean, gt) + 0.02, (before, after)
+    cam = next(iter(out.cameras.values()))
+    assert (cam.principal_point_x, cam.principal_point_y) == (cam.width / 2, cam.height / 2)
+
+
+def test_refinement_off(small_ws):
+    from heritage3d.reconstruct import default_conf
+    from heritage3d.reconstruct.sfm import refine
+
+    rec = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    out, rounds = refine(rec, {**default_conf, "refine_max_reproj_error": 0})
+    assert out is rec and rounds == []
