@@ -29,6 +29,9 @@ import click
               help="Pairs to match (default exhaustive; sequential for ordered captures).")
 @click.option("--mapper", type=click.Choice(["incremental", "global"]), default=None,
               help="SfM mapper (default incremental).")
+@click.option("--principal-point", type=click.Choice(["auto", "fixed", "refine"]), default=None,
+              help="Principal point in the final bundle adjustment: auto (default) frees it only where that "
+                   "clearly fits better, fixed keeps the image centre, refine always frees it (mapping too).")
 @click.option("--no-retry", is_flag=True, help="Do not retry with permissive settings when few views register.")
 @click.option("--stereo", type=click.Choice(["cpu", "colmap"]), default=None,
               help="Dense stereo: cpu plane sweep (default) or COLMAP PatchMatch (CUDA pycolmap only).")
@@ -37,7 +40,7 @@ import click
 @click.option("--neighbors", type=int, default=None, help="Source views per depth map (default 8).")
 @click.option("--overwrite", is_flag=True, help="Redo every stage.")
 def reconstruct(images, workspace, max_size, dense_max_size, camera_model, single_camera, camera_per_folder,
-                mask_dir, mask_background, masks, mask_margin, matcher, mapper, no_retry, stereo, device, neighbors,
+                mask_dir, mask_background, masks, mask_margin, matcher, mapper, principal_point, no_retry, stereo, device, neighbors,
                 overwrite):
     """Structure from motion (pycolmap), undistortion and per-view dense depth maps of the
     photos in IMAGES, written into a COLMAP-compatible workspace; completed stages are
@@ -61,7 +64,9 @@ def reconstruct(images, workspace, max_size, dense_max_size, camera_model, singl
     conf = {k: v for k, v in {
         "max_image_size": max_size, "dense_max_size": dense_max_size or max_size, "camera_model": camera_model,
         "single_camera": single_camera, "camera_per_folder": camera_per_folder or None, "mask_dir": mask_dir,
-        "matcher": matcher, "mapper": mapper, "retry": False if no_retry else None, "stereo": stereo,
+        "matcher": matcher, "mapper": mapper,
+        "refine_principal_point": {"auto": "auto", "fixed": False, "refine": True}.get(principal_point),
+        "retry": False if no_retry else None, "stereo": stereo,
         "device": device, "num_neighbors": neighbors}.items() if v is not None}
     ws = main(conf, images, workspace, overwrite=overwrite)
     click.echo(table(read_json(ws / "report" / "sfm.json")))

@@ -20,3 +20,19 @@ def test_help_lists_options():
     assert res.exit_code == 0
     for opt in ("--max-size", "--mask-dir", "--matcher", "--mapper", "--stereo", "--device", "--overwrite"):
         assert opt in res.output
+
+
+def test_principal_point_option_reaches_the_conf(tmp_path, monkeypatch):
+    import heritage3d.reconstruct as rec
+
+    seen = []
+
+    def fake_main(conf, images, ws, overwrite=False):
+        seen.append(conf)
+        raise rec.InputError("stop here")
+
+    monkeypatch.setattr(rec, "main", fake_main)
+    for choice, value in (("fixed", False), ("refine", True), ("auto", "auto")):
+        res = CliRunner().invoke(main, ["-q", "reconstruct", str(tmp_path), "-w", str(tmp_path / "ws"),
+                                        "--principal-point", choice])
+        assert res.exit_code == 2 and seen[-1]["refine_principal_point"] == value
