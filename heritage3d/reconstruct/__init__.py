@@ -3,7 +3,8 @@
 Stages (each skipped when already complete in the workspace; ``overwrite`` redoes all):
 
 1. ``sfm``: pycolmap SIFT, exhaustive/sequential matching, incremental/global mapping,
-   largest model; automatic permissive retry when too few views register (:mod:`.sfm`).
+   largest model; automatic permissive retry when too few views register; trim-and-adjust
+   refinement of the kept model (:mod:`.sfm`).
 2. ``undistort``: pycolmap.undistort_images into ``dense/`` (:mod:`.undistort`).
 3. ``dense``: CPU (or CUDA) coarse-to-fine plane-sweep stereo per view (:mod:`.mvs`),
    raw maps ``dense/stereo/depth_maps/<name>.photometric.bin`` (resumable per view).
