@@ -205,7 +205,7 @@ def refine(rec: pycolmap.Reconstruction, conf: dict) -> tuple[pycolmap.Reconstru
     ``refine_principal_point`` "auto" then tries the same with the principal point free
     and keeps it only where it explains the data clearly better: mean reprojection error
     at least 1 % lower, every principal point within 5 % of the image size of the centre.
-    (Temple ring, 18 px off-centre: 0.89 -> 0.32 deg; synthetic, centred: the free point
+    (Temple ring, 18 px off-centre: 0.89 -> 0.27 deg; synthetic, centred: the free point
     drifts 0.75 px and doubles the error; dino: it runs 300 px off.)
     Returns the refined model (``rec`` or a refined copy) and one record per round."""
     if float(conf["refine_max_reproj_error"]) <= 0 or float(conf["refine_factor"]) <= 0:

@@ -36,11 +36,15 @@ default_arch = {
     "rpn_batch_size_per_image": 256,
     "box_batch_size_per_image": 512,
     "box_detections_per_img": 100,
+    # > 0: the box head also sees a window this many times the box size around it, so a
+    # hand or leg RoI carries the body beside it (which side of the statue, which way it
+    # faces) that left/right needs; 0: the plain torchvision box head
+    "box_context": 0.0,
 }
 
 # what torchvision's COCO Mask R-CNN weights require
 COCO_ARCH = {"backbone": "resnet50", "norm": "frozen_bn", "fpn_channels": 256, "box_head_dim": 1024,
-             "mask_head_channels": [256, 256, 256, 256], "anchor_sizes": [32, 64, 128, 256, 512]}
+             "mask_head_channels": [256, 256, 256, 256], "anchor_sizes": [32, 64, 128, 256, 512], "box_context": 0.0}
 
 
 def class_names(schema: LabelSchema) -> list[str]:
@@ -78,6 +82,28 @@ def check_arch(arch: dict) -> dict:
     if len(arch["anchor_sizes"]) != 5:
         raise InputError("anchor_sizes needs 5 values (one per FPN level)")
     return arch
+
+
+def _context_pool(scale: float):
+    """torchvision's box RoIAlign, but each RoI's (C, 7, 7) features are stacked with those
+    of a ``scale`` x larger window about the same centre (clipped to the image): (N, 2C, 7, 7).
+    A subclass because MaskRCNN accepts only a MultiScaleRoIAlign there."""
+    from torchvision.ops import MultiScaleRoIAlign
+
+
+    class ContextRoIAlign(MultiScaleRoIAlign):
+        def forward(self, features, proposals, image_shapes):
+            windows = []
+            for boxes, (h, w) in zip(proposals, image_shapes):
+                c = (boxes[:, :2] + boxes[:, 2:]) / 2
+                half = (boxes[:, 2:] - boxes[:, :2]) * (scale / 2)
+                lo = torch.maximum(c - half, boxes.new_zeros(2))
+                hi = torch.minimum(c + half, boxes.new_tensor([w, h]))
+                windows.append(torch.cat([lo, hi], 1))
+            return torch.cat([super().forward(features, proposals, image_shapes),
+                              super().forward(features, windows, image_shapes)], 1)
+
+    return ContextRoIAlign(["0", "1", "2", "3"], 7, 2)
 
 
 def build_model(arch: dict, num_classes: int, backbone_weights: str | None = None):
@@ -118,6 +144,9 @@ def build_model(arch: dict, num_classes: int, backbone_weights: str | None = Non
     anchors = AnchorGenerator(tuple((int(s),) for s in arch["anchor_sizes"]), ((0.5, 1.0, 2.0),) * 5)
     mask_layers = [int(x) for x in arch["mask_head_channels"]]
     head_norm = norm if arch["norm"] == "gn" else None
+    box_pool, box_in = None, ch  # None: torchvision's default RoIAlign
+    if float(arch["box_context"]) > 0:
+        box_pool, box_in = _context_pool(float(arch["box_context"])), 2 * ch
     model = MaskRCNN(
         backbone, num_classes=None, min_size=int(arch["min_size"]), max_size=int(arch["max_size"]),
         rpn_anchor_generator=anchors, rpn_head=RPNHead(ch, 3),
@@ -128,7 +157,7 @@ def build_model(arch: dict, num_classes: int, backbone_weights: str | None = Non
         rpn_batch_size_per_image=int(arch["rpn_batch_size_per_image"]),
         box_batch_size_per_image=int(arch["box_batch_size_per_image"]),
         box_detections_per_img=int(arch["box_detections_per_img"]),
-        box_head=TwoMLPHead(ch * 7 * 7, int(arch["box_head_dim"])),
+        box_roi_pool=box_pool, box_head=TwoMLPHead(box_in * 7 * 7, int(arch["box_head_dim"])),
         box_predictor=FastRCNNPredictor(int(arch["box_head_dim"]), num_classes),
         mask_head=MaskRCNNHeads(ch, mask_layers, 1, norm_layer=head_norm),
         mask_predictor=MaskRCNNPredictor(mask_layers[-1], mask_layers[-1], num_classes),
@@ -171,7 +200,8 @@ def check_schema(ckpt_schema: LabelSchema, schema: LabelSchema, path: Path) -> N
 
 
 def check_same_arch(ckpt_arch: dict, arch: dict, path: Path) -> None:
-    keys = ("backbone", "norm", "fpn_channels", "box_head_dim", "mask_head_channels", "anchor_sizes")
+    keys = ("backbone", "norm", "fpn_channels", "box_head_dim", "mask_head_channels", "anchor_sizes", "box_context")
+    ckpt_arch, arch = {**default_arch, **ckpt_arch}, {**default_arch, **arch}
     diff = [k for k in keys if ckpt_arch.get(k) != arch.get(k)]
     if diff:
         raise InputError(f"{path}: checkpoint architecture differs in "

@@ -1,6 +1,10 @@
-# CPU benchmark recipe (benchmarks/segment.py): the cpu_demo model trained longer,
-# from scratch, on `synth --mode photos --statues 50 --views 4 --size 320x240`
-# (160 training images, 10 epochs = 800 iterations). threads 1: the cores are shared.
+# CPU benchmark recipe (benchmarks/segment.py): ResNet-18-FPN from scratch on
+# `synth --mode photos --statues 50 --views 4 --size 320x240` (160 training photos,
+# 12 epochs = 960 iterations). Measured on the idle 2-core machine: 18.7 min, segm AP50
+# 0.432 (README "Segmentation / Measured"). Changes from the first recipe (0.391 in
+# 800 iterations at 192 px): anchors from 8 px (hands and faces are 8-10 px boxes),
+# the native 240 px working size, 2 threads, and a box head that also sees a 4x window
+# around each box (face AP50 0.23 -> 0.33).
 backbone: resnet18
 weights: none
 norm: gn
@@ -8,8 +12,9 @@ trainable_layers: 5
 fpn_channels: 64
 box_head_dim: 256
 mask_head_channels: [64, 64]
-anchor_sizes: [16, 32, 64, 128, 256]
-image_size: 192
+anchor_sizes: [8, 16, 32, 64, 128]
+box_context: 4.0
+image_size: 240
 rpn_pre_nms_top_n_train: 600
 rpn_post_nms_top_n_train: 300
 rpn_pre_nms_top_n_test: 300
@@ -22,13 +27,13 @@ lr: 0.001
 weight_decay: 0.0001
 warmup_iters: 50
 schedule: cosine
-epochs: 10
+epochs: 12
 batch_size: 2
 clip_grad: 10.0
 hflip: 0.5
-scale_jitter: null  # off in the best measured CPU run (docs/segment.md)
+scale_jitter: null  # off in the best measured CPU run
 color_jitter: 0.1
-eval_every: 5
+eval_every: 4
 device: cpu
-threads: 1
+threads: 2
 seed: 0
