@@ -40,8 +40,8 @@ import click
 @click.option("--neighbors", type=int, default=None, help="Source views per depth map (default 8).")
 @click.option("--overwrite", is_flag=True, help="Redo every stage.")
 def reconstruct(images, workspace, max_size, dense_max_size, camera_model, single_camera, camera_per_folder,
-                mask_dir, mask_background, masks, mask_margin, matcher, mapper, principal_point, no_retry, stereo, device, neighbors,
-                overwrite):
+                mask_dir, mask_background, masks, mask_margin, matcher, mapper, principal_point, no_retry, stereo,
+                device, neighbors, overwrite):
     """Structure from motion (pycolmap), undistortion and per-view dense depth maps of the
     photos in IMAGES, written into a COLMAP-compatible workspace; completed stages are
     skipped on a rerun. Prints the SfM/depth diagnostics at the end."""

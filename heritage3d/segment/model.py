@@ -90,7 +90,6 @@ def _context_pool(scale: float):
     A subclass because MaskRCNN accepts only a MultiScaleRoIAlign there."""
     from torchvision.ops import MultiScaleRoIAlign
 
-
     class ContextRoIAlign(MultiScaleRoIAlign):
         def forward(self, features, proposals, image_shapes):
             windows = []
