@@ -24,7 +24,6 @@ Usage: python benchmarks/capture.py [--frames 300] [--size 480x360] [--count 60]
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import sqlite3
 import tempfile
@@ -36,6 +35,7 @@ import numpy as np
 from heritage3d.capture import FrameSource, MaskSource, choose, score_frames
 from heritage3d.colmap_io import read_views
 from heritage3d.geometry import relative_rotation_errors
+from heritage3d.io import read_json
 from heritage3d.synth import SynthConfig, main as synth
 
 
@@ -107,7 +107,7 @@ def masking(data: Path, names: list[str], work: Path, off: float, dilate: list[i
     from heritage3d import evaluate, fuse, reconstruct
     from heritage3d.capture.masks import statue_masks
     from heritage3d.evaluate import camera_errors
-    from heritage3d.io import read_json, read_ply, write_json
+    from heritage3d.io import read_ply, write_json
 
     images = copy_images(data / "images", names, work / "images")
     coco = read_json(data / "gt" / "annotations.json")
@@ -158,7 +158,6 @@ def masking(data: Path, names: list[str], work: Path, off: float, dilate: list[i
 
 
 def sfm_settings(ws: Path) -> str:
-    from heritage3d.io import read_json
     return read_json(ws / "report" / "stages.json")["sfm"]["record"].get("chosen", "?")
 
 
@@ -192,7 +191,7 @@ def main() -> None:
         synth(SynthConfig(mode="video", views=args.frames, width=w, height=h, seed=args.seed,
                           blur_fraction=args.blur_fraction), data, overwrite=True)
         print(f"rendered {args.frames} frames {w}x{h} in {time.perf_counter() - t0:.0f} s")
-    truth = json.loads((data / "gt" / "frames.json").read_text())["frames"]
+    truth = read_json(data / "gt" / "frames.json")["frames"]
     n = len(truth)
     print(f"synthetic video {data}: {n} frames, {sum(f['blurred'] for f in truth)} blurred, "
           f"{sum(f['out_of_frame'] for f in truth)} out of frame, {sum(f['redundant'] for f in truth)} in slow passages")

@@ -29,6 +29,7 @@ import pycolmap
 
 from heritage3d.colmap_io import read_array, read_views
 from heritage3d.geometry import camera_rays, relative_rotation_errors
+from heritage3d.io import read_json
 from heritage3d.synth import SynthConfig, gt_depth_path, gt_labels_path, main as synth
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -198,11 +199,12 @@ def main() -> None:
             ws = work / f"ws_{key}"
             wall, rss, cpu, err = ours(images, ws)
             print(f"\n== {label}: {len(gt)} GT views")
+            ro = {}
             if err:
                 print(f"ours: FAILED ({err})")
             else:
-                from heritage3d.io import read_json
                 rec = pycolmap.Reconstruction(str(ws / "sparse"))
+                ro = rotations(rec)
                 f = sfm_figures(rec, gt)
                 stages = read_json(ws / "report" / "stages.json")
                 rep = read_json(ws / "report" / "sfm.json")
@@ -221,8 +223,8 @@ def main() -> None:
             f = sfm_figures(rec_d, gt)
             print(f"defaults: registered {f['registered']}/{len(gt)}, median rel. rotation error "
                   f"{f['rot_err_deg']:.4f} deg, reproj {f['reproj_px']:.3f} px, {f['points']} points; SfM {t_d:.1f} s")
-            if not err:
-                ro, rd = rotations(pycolmap.Reconstruction(str(ws / "sparse"))), rotations(rec_d)
+            if ro:
+                rd = rotations(rec_d)
                 common = set(ro) & set(rd)
                 e_o = relative_rotation_errors({n: ro[n] for n in common}, gt)
                 e_d = relative_rotation_errors({n: rd[n] for n in common}, gt)

@@ -36,6 +36,7 @@ def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
                         datefmt="%H:%M:%S")
 
+    from heritage3d.io import read_json
     from heritage3d.segment import evaluate, predict, train
     from heritage3d.synth import SynthConfig, main as synth
 
@@ -60,7 +61,7 @@ def main() -> None:
     load1 = os.getloadavg()
     threads = conf.get("threads")
     metrics = evaluate.main({"device": "cpu", "threads": threads}, model, data / "images", data / "val.json")
-    val_names = [im["file_name"] for im in yaml.safe_load((data / "val.json").read_text())["images"]]
+    val_names = [im["file_name"] for im in read_json(data / "val.json")["images"]]
     t = time.perf_counter()
     predict.main({"device": "cpu", "threads": threads, "overwrite": True}, model, data / "images",
                  run.with_name(run.name + "_segments"), image_names=val_names)

@@ -55,7 +55,7 @@ def run(images: Path, workspace: Path, model: Path | None = None, annotations: P
         if model is None:
             raise InputError("--mask-background needs --model (the segmenter's statue class gives the mask)")
         segments = segment(images)
-        rconf["mask_dir"] = str(statue_masks(segments, ws.root / "keypoint_masks", mask_margin, images=images,
+        rconf["mask_dir"] = str(statue_masks(segments, ws.keypoint_masks, mask_margin, images=images,
                                              overwrite=True))
     reconstruct(rconf, images, ws.root, overwrite=overwrite)
     if model is not None and segments is None:

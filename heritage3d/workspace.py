@@ -6,6 +6,7 @@
 ``WS/dense/stereo/normal_maps/<name>.geometric.bin``   (H, W, 3) camera-frame normals
 ``WS/dense/stereo/consistency_maps/<name>.geometric.bin`` confirming neighbour views
 ``WS/segments/``                                        the segment stage's output
+``WS/keypoint_masks/<name>.png``                        SfM keypoint masks (--mask-background)
 ``WS/model/``                                           the indexed model (fuse)
 ``WS/exports/``                                         export
 ``WS/report/``                                          diagnostics
@@ -61,6 +62,10 @@ class Workspace:
     @property
     def segments(self) -> Path:
         return self.root / "segments"
+
+    @property
+    def keypoint_masks(self) -> Path:
+        return self.root / "keypoint_masks"
 
     @property
     def model(self) -> Path:

@@ -52,14 +52,15 @@ def reconstruct(images, workspace, max_size, dense_max_size, camera_model, singl
 
     if mask_background:
         from ..capture.masks import statue_masks
+        from ..workspace import Workspace
 
         if mask_dir:
             raise InputError("give --mask-dir or --mask-background, not both")
-        source = masks or Path(workspace) / "segments"
+        paths = Workspace(workspace)
+        source = masks or paths.segments
         if not source.is_dir():
             raise InputError(f"{source}: no statue masks for --mask-background (run segment or give --masks)")
-        mask_dir = statue_masks(source, Path(workspace) / "keypoint_masks", mask_margin, images=Path(images),
-                                overwrite=True)
+        mask_dir = statue_masks(source, paths.keypoint_masks, mask_margin, images=Path(images), overwrite=True)
 
     conf = {k: v for k, v in {
         "max_image_size": max_size, "dense_max_size": dense_max_size or max_size, "camera_model": camera_model,

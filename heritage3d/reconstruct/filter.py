@@ -18,7 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..colmap_io import read_array, read_views, write_array
-from ..geometry import camera_rays
+from ..geometry import camera_rays, pixel_grid
 from ..io import atomic_file
 
 
@@ -37,7 +37,7 @@ def consistency(ref: DepthView, neighbors: list[DepthView], max_reproj_px: float
     agreeing depths (H, W) float32; 0 where the reference depth is invalid)."""
     H, W = ref.depth.shape
     d = ref.depth.astype(np.float32)
-    u0, v0 = np.meshgrid(np.arange(W, dtype=np.float32) + 0.5, np.arange(H, dtype=np.float32) + 0.5)
+    u0, v0 = pixel_grid(W, H).astype(np.float32).transpose(2, 0, 1)
     rays = camera_rays(ref.K, W, H).reshape(-1, 3).T
     count = np.zeros((H, W), np.float32)
     total = d.copy()

@@ -24,7 +24,9 @@ from PIL import Image
 from .. import logger
 from ..errors import InputError
 
-IMAGE_EXTS = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".ppm", ".pgm"}
+# what COLMAP's image reader opens (heritage3d.io.IMAGE_EXTS is what OpenCV opens: it has
+# .webp, which COLMAP does not read, and lacks .ppm/.pgm)
+COLMAP_IMAGE_EXTS = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".ppm", ".pgm"}
 
 # Settings of the permissive retry (applied over the user's conf).
 # Retries when too few views register, in order, each only while still too few:
@@ -55,10 +57,10 @@ def list_images(images: Path, mask_dir: Path | None = None) -> tuple[list[str], 
     images = Path(images)
     if not images.is_dir():
         raise InputError(f"{images}: not a folder of images")
-    files = sorted(p for p in images.rglob("*") if p.is_file() and p.suffix.lower() in IMAGE_EXTS
+    files = sorted(p for p in images.rglob("*") if p.is_file() and p.suffix.lower() in COLMAP_IMAGE_EXTS
                    and not any(part.startswith(".") for part in p.relative_to(images).parts))
     if not files:
-        raise InputError(f"{images}: no image files ({', '.join(sorted(IMAGE_EXTS))})")
+        raise InputError(f"{images}: no image files ({', '.join(sorted(COLMAP_IMAGE_EXTS))})")
     names, sizes, bad = [], {}, []
     for p in files:
         try:

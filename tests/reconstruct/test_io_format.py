@@ -1,6 +1,7 @@
 """Our depth/normal/consistency files are COLMAP dense arrays that pycolmap reads back."""
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pycolmap
 from numpy.testing import assert_array_equal
@@ -19,7 +20,7 @@ def test_depth_maps_read_back_by_pycolmap(small_ws):
         assert_array_equal(dm.to_array(), ours)
         assert (ours > 0).mean() > 0.05
         name = path.name[: -len(".geometric.bin")]
-        img_h, img_w = __import__("cv2").imread(str(small_ws / "dense" / "images" / name)).shape[:2]
+        img_h, img_w = cv2.imread(str(small_ws / "dense" / "images" / name)).shape[:2]
         assert ours.shape == (img_h, img_w)
         nm = pycolmap.NormalMap()
         nm.read(str(stereo / "normal_maps" / path.name))
