@@ -184,25 +184,31 @@ def _trim_and_adjust(rec: pycolmap.Reconstruction, conf: dict, free_pp: bool) ->
     ba.refine_principal_point = free_pp
     ba.print_summary = False
     rounds = []
-    for _ in range(5):
+    for r in range(6):
         total = sum(p.track.length() for p in rec.points3D.values())
         median = float(np.median([p.error for p in rec.points3D.values()])) if total else 0.0
-        threshold = min(max_err, max(0.3, factor * median))
+        target = min(max_err, max(0.3, factor * median))
+        # Halve the threshold from max_err down to the target: cutting straight at the
+        # target also drops the good observations that gross ones have pulled off.
+        threshold = max(target, max_err * 0.5 ** r)
         dropped = pycolmap.ObservationManager(rec).filter_all_points3D(threshold, 1.5)
         pycolmap.bundle_adjustment(rec, ba)
         rounds.append({"threshold_px": threshold, "dropped_observations": int(dropped), "observations": int(total),
                        "free_principal_point": free_pp,
                        "mean_reprojection_error": rec.compute_mean_reprojection_error()})
-        if dropped < 1e-3 * total:
+        if threshold <= target and dropped < 1e-3 * total:
             break
     return rounds
 
 
 def refine(rec: pycolmap.Reconstruction, conf: dict) -> tuple[pycolmap.Reconstruction, list[dict]]:
-    """Trim-and-adjust rounds: drop observations whose reprojection error exceeds
-    ``refine_factor`` x the median track error (clamped to [0.3 px,
-    ``refine_max_reproj_error``]), then global bundle adjustment; at most 5 rounds, until
-    a round drops fewer than 0.1 % of the observations.
+    """Trim-and-adjust rounds: drop observations whose reprojection error exceeds a
+    threshold, then global bundle adjustment. The threshold starts at
+    ``refine_max_reproj_error`` and halves each round down to ``refine_factor`` x the
+    median track error (clamped to [0.3 px, ``refine_max_reproj_error``]); at most 6
+    rounds, until a round at that target drops fewer than 0.1 % of the observations.
+    (Same unrefined models, against a single cut at the target: synthetic 0.029 -> 0.027
+    deg, temple 0.254 -> 0.241, Herz-Jesu 0.048 -> 0.049, dino unchanged.)
 
     ``refine_principal_point`` "auto" then tries the same with the principal point free
     and keeps it only where it explains the data clearly better: mean reprojection error
@@ -216,15 +222,22 @@ def refine(rec: pycolmap.Reconstruction, conf: dict) -> tuple[pycolmap.Reconstru
     rounds = _trim_and_adjust(rec, conf, pp is True)
     if pp != "auto":
         return rec, rounds
+    # The gain is measured on the same observations: trimming them further would lower
+    # the error whether or not the principal point helps.
     trial = pycolmap.Reconstruction(rec)
-    trial_rounds = _trim_and_adjust(trial, conf, True)
+    ba = pycolmap.BundleAdjustmentOptions()
+    ba.refine_principal_point = True
+    ba.print_summary = False
+    pycolmap.bundle_adjustment(trial, ba)
     gain = 1 - trial.compute_mean_reprojection_error() / max(rec.compute_mean_reprojection_error(), 1e-12)
     shift = max(max(abs(c.principal_point_x - c.width / 2), abs(c.principal_point_y - c.height / 2))
                 / max(c.width, c.height) for c in trial.cameras.values())
     accepted = gain >= 0.01 and shift <= 0.05
     logger.info("SfM refinement: free principal point lowers the reprojection error by %.1f %% and moves it "
                 "%.1f %% of the image size: %s", 100 * gain, 100 * shift, "kept" if accepted else "not kept")
-    return (trial, rounds + trial_rounds) if accepted else (rec, rounds)
+    if not accepted:
+        return rec, rounds
+    return trial, rounds + _trim_and_adjust(trial, conf, True)
 
 
 def run_sfm(conf: dict, images: Path, names: list[str], sizes: dict, out: Path) -> dict:
