@@ -46,7 +46,7 @@ default_conf = {
     "single_camera": True,         # one camera for all images (falls back per image on mixed sizes)
     "camera_per_folder": False,    # one camera per sub-folder instead
     "refine_principal_point": "auto",  # True | False | auto: freed only in the final refinement,
-                                       # kept where it clearly fits better (temple 0.89 -> 0.27 deg)
+                                       # kept where it clearly fits better (temple 0.86 -> 0.24 deg)
     "refine_factor": 3.0,          # after mapping: drop observations above this x the median track
     "refine_max_reproj_error": 1.0,  # error (at most this many px) and re-run global BA, a few
                                      # rounds; 0 = off. COLMAP's 4 px filter keeps tail observations

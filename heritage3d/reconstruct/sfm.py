@@ -210,11 +210,12 @@ def refine(rec: pycolmap.Reconstruction, conf: dict) -> tuple[pycolmap.Reconstru
     (Same unrefined models, against a single cut at the target: synthetic 0.029 -> 0.027
     deg, temple 0.254 -> 0.241, Herz-Jesu 0.048 -> 0.049, dino unchanged.)
 
-    ``refine_principal_point`` "auto" then tries the same with the principal point free
-    and keeps it only where it explains the data clearly better: mean reprojection error
-    at least 1 % lower, every principal point within 5 % of the image size of the centre.
-    (Temple ring, 18 px off-centre: 0.89 -> 0.27 deg; synthetic, centred: the free point
-    drifts 0.75 px and doubles the error; dino: it runs 300 px off.)
+    ``refine_principal_point`` "auto" then frees the principal point in one bundle
+    adjustment of the trimmed observations and keeps it only where it explains them
+    clearly better: mean reprojection error at least 1 % lower, every principal point
+    within 5 % of the image size of the centre; the trim rounds are then repeated with it
+    free. (Fixed vs auto: temple, 18 px off-centre, 0.86 -> 0.24 deg; Herz-Jesu 0.106 ->
+    0.049; synthetic, centred: 0.0 % gain, declined; dino: it runs 13 % off, declined.)
     Returns the refined model (``rec`` or a refined copy) and one record per round."""
     if float(conf["refine_max_reproj_error"]) <= 0 or float(conf["refine_factor"]) <= 0:
         return rec, []
