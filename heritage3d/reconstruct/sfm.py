@@ -178,11 +178,16 @@ def _attempt(conf: dict, images: Path, names: list[str], mode, work: Path,
     return rec, times
 
 
-def _trim_and_adjust(rec: pycolmap.Reconstruction, conf: dict, free_pp: bool) -> list[dict]:
-    max_err, factor = float(conf["refine_max_reproj_error"]), float(conf["refine_factor"])
+def _ba_options(free_pp: bool) -> pycolmap.BundleAdjustmentOptions:
     ba = pycolmap.BundleAdjustmentOptions()
     ba.refine_principal_point = free_pp
     ba.print_summary = False
+    return ba
+
+
+def _trim_and_adjust(rec: pycolmap.Reconstruction, conf: dict, free_pp: bool) -> list[dict]:
+    max_err, factor = float(conf["refine_max_reproj_error"]), float(conf["refine_factor"])
+    ba = _ba_options(free_pp)
     rounds = []
     for r in range(6):
         total = sum(p.track.length() for p in rec.points3D.values())
@@ -226,10 +231,7 @@ def refine(rec: pycolmap.Reconstruction, conf: dict) -> tuple[pycolmap.Reconstru
     # The gain is measured on the same observations: trimming them further would lower
     # the error whether or not the principal point helps.
     trial = pycolmap.Reconstruction(rec)
-    ba = pycolmap.BundleAdjustmentOptions()
-    ba.refine_principal_point = True
-    ba.print_summary = False
-    pycolmap.bundle_adjustment(trial, ba)
+    pycolmap.bundle_adjustment(trial, _ba_options(free_pp=True))
     gain = 1 - trial.compute_mean_reprojection_error() / max(rec.compute_mean_reprojection_error(), 1e-12)
     shift = max(max(abs(c.principal_point_x - c.width / 2), abs(c.principal_point_y - c.height / 2))
                 / max(c.width, c.height) for c in trial.cameras.values())

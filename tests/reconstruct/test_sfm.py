@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pycolmap
 import pytest
+from numpy.testing import assert_allclose
 
 from heritage3d.colmap_io import read_views
 from heritage3d.errors import InputError
@@ -142,6 +143,33 @@ def test_refinement_drops_gross_observations_and_keeps_a_centred_principal_point
     dev_before, gt_before, dev_after, gt_after = np.mean(figures, axis=0)
     assert dev_after < 0.6 * dev_before, figures
     assert gt_after < gt_before - 0.02 and gt_after < _rotation_error(clean, gt) + 0.1, figures
+
+
+def test_auto_frees_an_off_centre_principal_point(small_ws):
+    """Observations re-made from the session model with the principal point 12 px / -8 px
+    off centre (plus 0.1 px noise), adjusted with it centred: "auto" frees it, keeps it
+    and lands within 2 px of the truth (measured: 1.2 px at most over 3 SfM runs)."""
+    from heritage3d.reconstruct import default_conf
+    from heritage3d.reconstruct.sfm import _ba_options, refine
+
+    rec = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    cam = next(iter(rec.cameras.values()))
+    f, cx, cy, k = cam.params
+    cam.params = [f, cx + 12, cy - 8, k]
+    rng = np.random.default_rng(0)
+    for iid, img in rec.images.items():
+        for i, p in enumerate(img.points2D):
+            if p.has_point3D():
+                rec.image(iid).points2D[i].xy = img.project_point(rec.points3D[p.point3D_id].xyz) + rng.normal(0, 0.1, 2)
+    cam = next(iter(rec.cameras.values()))
+    cam.params = [cam.params[0], cx, cy, cam.params[3]]
+    pycolmap.bundle_adjustment(rec, _ba_options(free_pp=False))
+    centred_error = rec.compute_mean_reprojection_error()
+    out, rounds = refine(rec, {**default_conf})
+    assert any(r["free_principal_point"] for r in rounds)
+    cam = next(iter(out.cameras.values()))
+    assert_allclose([cam.principal_point_x - cx, cam.principal_point_y - cy], [12, -8], atol=2.0)
+    assert out.compute_mean_reprojection_error() < 0.9 * centred_error
 
 
 def test_refinement_off(small_ws):
