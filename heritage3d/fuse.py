@@ -12,6 +12,8 @@ Two methods:
     test against that view's depth map (it is visible there) it adds that view's
     class probabilities, weighted by the cosine of the viewing angle. Label =
     argmax (background winners are dropped, so the room around the statue goes),
+    except that a body winner takes its best part where that part has at least
+    ``part_share`` (0.3) of the part + body votes (see :func:`decide`);
     confidence = the winner's share of the weighted votes, supporting views =
     the views whose own best class is the winner. A mirror check then finds views
     whose left/right labels agree with the consensus far better when swapped (a
@@ -49,6 +51,8 @@ default_conf = {
     "depth_tolerance": 0.01,   # visibility test: |z - depth| < max(this x z, 2 voxels)
     "min_cos": 0.05,           # views more grazing than this do not vote
     "view_chunk": 8,           # views back-projected together (bounds memory)
+    "part_share": 0.3,         # vote: a body point takes its best part when that part has this
+                               # share of the part + body votes (0.5 = plain argmax); see fuse_cloud
     "mirror_check": True,      # vote: detect views with left/right swapped and use them mirrored
     "labels": None,            # label schema file (default: the bundled one)
 }
@@ -505,6 +509,26 @@ def vote(points: np.ndarray, normals: np.ndarray, views: list[ViewData], source:
     return acc, view_class
 
 
+def decide(acc: np.ndarray, part_share: float) -> np.ndarray:
+    """Class index (N,) of each point from its weighted votes acc (N, C), channels
+    background, body, parts: the argmax, except that a body winner takes its best part
+    when that part has at least ``part_share`` of the part + body votes.
+
+    A view that misses a part votes body there, and segmenters (and annotators) miss
+    parts far more often than they invent them, so a part needs only a minority against
+    body. 3D part mIoU, 0.5 (plain argmax) -> 0.3 in benchmarks/fuse.py: CPU segmenters
+    0.088 -> 0.149 and (demo) 0.061 -> 0.116, corrupted masks +0.016 (4 seeds), GT
+    masks -0.003."""
+    cls = acc.argmax(1)
+    if part_share >= 0.5 or acc.shape[1] < 3:
+        return cls
+    best = 2 + acc[:, 2:].argmax(1)
+    votes = acc[np.arange(len(acc)), best]
+    promote = (cls == 1) & (votes > 0) & (votes >= part_share * (votes + acc[:, 1]))
+    cls[promote] = best[promote]
+    return cls
+
+
 def mirror_permutation(schema: LabelSchema) -> np.ndarray:
     """(C,) channel index of each fusion class's mirror partner (left <-> right)."""
     classes = classes_of(schema)
@@ -551,6 +575,8 @@ def fuse_cloud(conf: dict, workspace: Path, source: MaskSource, schema: LabelSch
     conf = {**default_conf, **conf}
     if conf["method"] not in ("vote", "naive"):
         raise InputError(f"--method must be vote or naive, got {conf['method']!r}")
+    if not 0 < float(conf["part_share"]) <= 0.5:
+        raise InputError(f"--part-share must be in (0, 0.5], got {conf['part_share']}")
     ws = Workspace(workspace)
     ws.check_dense()
     t0 = time.perf_counter()
@@ -594,7 +620,7 @@ def fuse_cloud(conf: dict, workspace: Path, source: MaskSource, schema: LabelSch
                 logger.warning("fuse: left/right labels look swapped in %d views (%s); using them mirrored",
                                len(flipped), ", ".join(mirrored))
                 unswap(acc, view_class, res["xyz"], res["normal"], views, source, perm, conf, voxel, flipped)
-        cls = acc.argmax(1)
+        cls = decide(acc, float(conf["part_share"]))
         total = acc.sum(1)
         confidence = np.where(total > 0, acc[np.arange(len(cls)), cls] / np.maximum(total, 1e-12), 0)
         support = np.packbits(view_class == cls[:, None], axis=1)

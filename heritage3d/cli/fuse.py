@@ -23,17 +23,21 @@ def _csv(value: str | None) -> list[str] | None:
               help="vote: occlusion-aware multi-view voting; naive: per-view masks united (baseline).")
 @click.option("--voxel-size", type=float, default=None,
               help="Fusion voxel in scene units (default: one median pixel footprint).")
+@click.option("--part-share", type=float, default=0.3, show_default=True,
+              help="vote: a point the plain vote calls body takes its best part when that part has at "
+                   "least this share of the part + body votes (0.5 = plain argmax; segmenters miss parts "
+                   "more often than they invent them).")
 @click.option("--no-meshes", is_flag=True, help="Skip the per-part Poisson meshes.")
 @click.option("--labels", type=_file, default=None, help="Label schema file (default: bundled).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing WS/model.")
-def fuse(workspace, segments, annotations, method, voxel_size, no_meshes, labels, overwrite):
+def fuse(workspace, segments, annotations, method, voxel_size, part_share, no_meshes, labels, overwrite):
     """Label every 3D point of WORKSPACE from the masks of all views and write the
     indexed model WS/model (points.ply, labels.json, parts.csv/.parquet, clouds/, manifest.json)."""
     from ..fuse import main
     from ..index import read_model
     from ..pipeline import summary
 
-    conf = {"method": method, "voxel_size": voxel_size, "meshes": not no_meshes,
+    conf = {"method": method, "voxel_size": voxel_size, "part_share": part_share, "meshes": not no_meshes,
             "labels": str(labels) if labels else None}
     path = main(conf, workspace, segments=segments, annotations=annotations, overwrite=overwrite)
     click.echo(summary(read_model(path)["parts"]))
@@ -79,19 +83,24 @@ def evaluate(workspace, gt, threshold, json_out):
               help="Segmenter checkpoint (from `heritage3d train`).")
 @click.option("--annotations", type=_file, default=None, help="COCO masks of the photos instead of a model.")
 @click.option("--method", type=click.Choice(["vote", "naive"]), default="vote", show_default=True)
+@click.option("--part-share", type=float, default=0.3, show_default=True,
+              help="vote: a point the plain vote calls body takes its best part when that part has at "
+                   "least this share of the part + body votes (0.5 = plain argmax; segmenters miss parts "
+                   "more often than they invent them).")
 @click.option("--format", "formats", default="ply,las,stl,glb", show_default=True)
 @click.option("--mask-background", is_flag=True,
               help="Segment the photos first and drop SfM keypoints off the statue (needs --model).")
 @click.option("--mask-margin", type=int, default=None,
               help="Dilation of the statue mask in px (default 20 %% of the image's longer side).")
 @click.option("--overwrite", is_flag=True, help="Redo every stage.")
-def run(images, workspace, model, annotations, method, formats, mask_background, mask_margin, overwrite):
+def run(images, workspace, model, annotations, method, part_share, formats, mask_background, mask_margin,
+        overwrite):
     """reconstruct -> segment -> fuse -> index -> export; prints the part table."""
     from ..pipeline import run as run_pipeline
     from ..pipeline import summary
 
     parts = run_pipeline(images, workspace, model=model, annotations=annotations,
-                         conf={"fuse": {"method": method}}, formats=_csv(formats) or [], overwrite=overwrite,
+                         conf={"fuse": {"method": method, "part_share": part_share}}, formats=_csv(formats) or [], overwrite=overwrite,
                          mask_background=mask_background, mask_margin=mask_margin)
     click.echo(summary(parts))
 

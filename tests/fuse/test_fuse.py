@@ -84,6 +84,37 @@ def test_vote_outvotes_swapped_views_naive_does_not(gt_ws, small_scene, tmp_path
     assert read_json(ws / "model" / "manifest.json")["views_mirrored"] == names[::4]
 
 
+def test_a_part_missed_in_most_views_survives_with_a_minority_share(gt_ws, small_scene, tmp_path):
+    """The face mask dropped in 3 of every 5 views (a segmenter's missed detections):
+    those views vote body on the face, so the plain argmax (share 0.5) loses most of it;
+    the default share 0.3 keeps much of it, and the other parts are unchanged."""
+    ws = _copy_ws(gt_ws, tmp_path)
+    coco = read_json(small_scene / "gt" / "annotations.json")
+    face = next(c["id"] for c in coco["categories"] if c["name"] == "face")
+    dropped = {im["id"] for i, im in enumerate(coco["images"]) if i % 5 < 3}
+    missed = {**coco, "annotations": [a for a in coco["annotations"]
+                                      if not (a["category_id"] == face and a["image_id"] in dropped)]}
+    path = write_json(tmp_path / "missed.json", missed)
+    iou = {}
+    for share in (0.5, 0.3):
+        fuse.main({"part_share": share, "meshes": False}, ws, annotations=path, overwrite=True)
+        iou[share] = evaluate.main(None, ws, small_scene)["labels_3d"]["iou"]
+    assert iou[0.5]["face"] < 0.1 and iou[0.3]["face"] > 0.3, iou  # measured 0.0 and 0.38
+    for part in ("left_hand", "right_hand", "left_leg", "right_leg"):
+        assert iou[0.3][part] == pytest.approx(iou[0.5][part], abs=0.03), (part, iou)
+
+
+def test_decide_gives_a_part_with_a_minority_share_over_body():
+    # channels: background, body, face, left_hand
+    acc = np.array([[0, 0.6, 0.4, 0],      # face has 40 % of face + body -> face
+                    [0, 0.8, 0.2, 0],      # 20 % -> body
+                    [0.9, 0.05, 0.05, 0],  # background wins -> stays background
+                    [0, 0.5, 0.3, 0.2],    # best part face: 0.3 / 0.8 -> face
+                    [0, 0, 0, 0]], np.float32)
+    assert fuse.decide(acc, 0.3).tolist() == [2, 1, 0, 2, 0]
+    assert fuse.decide(acc, 0.5).tolist() == acc.argmax(1).tolist()
+
+
 def test_mirror_check_finds_swapped_views():
     perm = np.array([0, 1, 2, 4, 3])  # classes bg, body, face, left, right
     rng = np.random.default_rng(0)
@@ -187,6 +218,8 @@ def test_bad_masks_give_one_line_errors(gt_ws, small_scene, tmp_path):
         fuse.main(None, ws, annotations=write_json(tmp_path / "r.json", renamed))
     with pytest.raises(InputError, match="vote or naive"):
         fuse.main({"method": "magic"}, ws, annotations=small_scene / "gt" / "annotations.json")
+    with pytest.raises(InputError, match=r"--part-share must be in \(0, 0.5\]"):
+        fuse.main({"part_share": 0.7}, ws, annotations=small_scene / "gt" / "annotations.json")
     assert not (ws / "model").exists()
 
 
