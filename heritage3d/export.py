@@ -50,7 +50,10 @@ def part_mesh(xyz: np.ndarray, normals: np.ndarray, spacing: float, depth: int |
     normals (N, 3) at point spacing ``spacing``: screened Poisson (open3d), the
     lowest-density vertices trimmed, the largest piece kept and its holes closed by
     fans. The trim is relaxed (down to none: untrimmed Poisson surfaces are closed)
-    until trimesh says the result is watertight. None when Poisson gives nothing."""
+    until trimesh says the result is watertight. Where even that is not watertight (a
+    few dozen sparse points, such as a small stray instance), the points' convex hull
+    is returned instead: a closed approximation that can still be printed. None when
+    neither gives a surface."""
     import open3d as o3d
     import trimesh
 
@@ -69,10 +72,8 @@ def part_mesh(xyz: np.ndarray, normals: np.ndarray, spacing: float, depth: int |
         mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=depth)
     dens = np.asarray(dens)
     V, F = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
-    if len(F) == 0:
-        return None
     best = None
-    for q in (trim_quantile, trim_quantile / 4, 0.0):
+    for q in (trim_quantile, trim_quantile / 4, 0.0) if len(F) else ():
         keep_v = dens >= np.quantile(dens, q) if q > 0 else np.ones(len(V), bool)
         f = F[keep_v[F].all(1)]
         tm = trimesh.Trimesh(V, f, process=True)
@@ -84,7 +85,14 @@ def part_mesh(xyz: np.ndarray, normals: np.ndarray, spacing: float, depth: int |
         trimesh.repair.fix_normals(tm)
         best = tm
         if tm.is_watertight:
-            break
+            return tm
+    try:
+        hull = trimesh.convex.convex_hull(np.asarray(xyz, np.float64))
+    except Exception:  # noqa: BLE001 - qhull refuses flat or degenerate point sets
+        return best
+    if hull.is_watertight and hull.volume > 0:
+        logger.debug("part mesh: Poisson surface of %d points is not watertight; using their convex hull", len(xyz))
+        return hull
     return best
 
 

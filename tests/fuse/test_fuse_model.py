@@ -117,6 +117,23 @@ def test_stl_parts_are_watertight_and_in_mm(exported, vote_ws):
         assert mesh.extents.max() <= 3 * 1000 * parts.loc[p.stem, ["aabb_x", "aabb_y", "aabb_z"]].max()
 
 
+def test_part_mesh_falls_back_to_the_convex_hull(monkeypatch):
+    """Where Poisson gives no closed surface, the part still gets a watertight mesh: the
+    convex hull of its points (here a unit cube's corners and interior points)."""
+    import open3d as o3d
+
+    from heritage3d.export import part_mesh
+
+    def no_surface(pcd, depth):
+        return o3d.geometry.TriangleMesh(), o3d.utility.DoubleVector()
+
+    monkeypatch.setattr(o3d.geometry.TriangleMesh, "create_from_point_cloud_poisson", no_surface)
+    corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    xyz = np.vstack([corners, np.random.default_rng(0).uniform(0.1, 0.9, (40, 3))])
+    mesh = part_mesh(xyz, np.tile([0.0, 0.0, 1.0], (len(xyz), 1)), 0.1)
+    assert mesh.is_watertight and mesh.volume == pytest.approx(1.0)
+
+
 def test_3mf_and_glb_load(exported):
     import trimesh
 
