@@ -52,7 +52,7 @@ default_conf = {
     "min_cos": 0.05,           # views more grazing than this do not vote
     "view_chunk": 8,           # views back-projected together (bounds memory)
     "part_share": 0.3,         # vote: a body point takes its best part when that part has this
-                               # share of the part + body votes (0.5 = plain argmax); see fuse_cloud
+                               # share of the part + body votes (0.5 = plain argmax); see decide
     "mirror_check": True,      # vote: detect views with left/right swapped and use them mirrored
     "labels": None,            # label schema file (default: the bundled one)
 }
@@ -565,6 +565,16 @@ def unswap(acc, view_class, points, normals, views, source, perm, conf, voxel, s
         view_class[idx, vi] = perm[view_class[idx, vi]]
 
 
+def _checked(conf: dict | None) -> dict:
+    """``conf`` merged over the defaults; a bad value is an InputError."""
+    conf = {**default_conf, **(conf or {})}
+    if conf["method"] not in ("vote", "naive"):
+        raise InputError(f"--method must be vote or naive, got {conf['method']!r}")
+    if not 0 < float(conf["part_share"]) <= 0.5:
+        raise InputError(f"--part-share must be in (0, 0.5], got {conf['part_share']}")
+    return conf
+
+
 def fuse_cloud(conf: dict, workspace: Path, source: MaskSource, schema: LabelSchema) -> dict:
     """Labelled statue cloud of a workspace (no outlier removal / instances yet).
 
@@ -572,11 +582,7 @@ def fuse_cloud(conf: dict, workspace: Path, source: MaskSource, schema: LabelSch
     uint8, label (N,) uint8 label ids, confidence (N,) float32 in [0, 1], views (N,)
     supporting views and support (N, ceil(V/8)) uint8 their bit set, plus `view_names`, `voxel_size`, `missing` (views without
     masks), `depth_pixels` (input pixels) and `timings`."""
-    conf = {**default_conf, **conf}
-    if conf["method"] not in ("vote", "naive"):
-        raise InputError(f"--method must be vote or naive, got {conf['method']!r}")
-    if not 0 < float(conf["part_share"]) <= 0.5:
-        raise InputError(f"--part-share must be in (0, 0.5], got {conf['part_share']}")
+    conf = _checked(conf)
     ws = Workspace(workspace)
     ws.check_dense()
     t0 = time.perf_counter()
@@ -655,7 +661,7 @@ def main(conf: dict | None, workspace: Path, segments: Path | None = None,
     the model exists, unless ``overwrite``."""
     from .index import build_model
 
-    conf = {**default_conf, **(conf or {})}
+    conf = _checked(conf)
     ws = Workspace(workspace)
     if (ws.model / "manifest.json").exists() and not overwrite:
         logger.info("fuse: %s exists, skipped (overwrite to redo)", ws.model)

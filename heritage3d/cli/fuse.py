@@ -11,6 +11,13 @@ _dir = click.Path(exists=True, file_okay=False, path_type=Path)
 _file = click.Path(exists=True, dir_okay=False, path_type=Path)
 
 
+_part_share = click.option(
+    "--part-share", type=float, default=0.3, show_default=True,
+    help="vote: a point the plain vote calls body takes its best part when that part has at least this "
+         "share of the part + body votes (0.5 = plain argmax; segmenters miss parts more often than they "
+         "invent them).")
+
+
 def _csv(value: str | None) -> list[str] | None:
     return [v.strip() for v in value.split(",") if v.strip()] if value else None
 
@@ -23,10 +30,7 @@ def _csv(value: str | None) -> list[str] | None:
               help="vote: occlusion-aware multi-view voting; naive: per-view masks united (baseline).")
 @click.option("--voxel-size", type=float, default=None,
               help="Fusion voxel in scene units (default: one median pixel footprint).")
-@click.option("--part-share", type=float, default=0.3, show_default=True,
-              help="vote: a point the plain vote calls body takes its best part when that part has at "
-                   "least this share of the part + body votes (0.5 = plain argmax; segmenters miss parts "
-                   "more often than they invent them).")
+@_part_share
 @click.option("--no-meshes", is_flag=True, help="Skip the per-part Poisson meshes.")
 @click.option("--labels", type=_file, default=None, help="Label schema file (default: bundled).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing WS/model.")
@@ -83,10 +87,7 @@ def evaluate(workspace, gt, threshold, json_out):
               help="Segmenter checkpoint (from `heritage3d train`).")
 @click.option("--annotations", type=_file, default=None, help="COCO masks of the photos instead of a model.")
 @click.option("--method", type=click.Choice(["vote", "naive"]), default="vote", show_default=True)
-@click.option("--part-share", type=float, default=0.3, show_default=True,
-              help="vote: a point the plain vote calls body takes its best part when that part has at "
-                   "least this share of the part + body votes (0.5 = plain argmax; segmenters miss parts "
-                   "more often than they invent them).")
+@_part_share
 @click.option("--format", "formats", default="ply,las,stl,glb", show_default=True)
 @click.option("--mask-background", is_flag=True,
               help="Segment the photos first and drop SfM keypoints off the statue (needs --model).")
@@ -100,7 +101,8 @@ def run(images, workspace, model, annotations, method, part_share, formats, mask
     from ..pipeline import summary
 
     parts = run_pipeline(images, workspace, model=model, annotations=annotations,
-                         conf={"fuse": {"method": method, "part_share": part_share}}, formats=_csv(formats) or [], overwrite=overwrite,
+                         conf={"fuse": {"method": method, "part_share": part_share}},
+                         formats=_csv(formats) or [], overwrite=overwrite,
                          mask_background=mask_background, mask_margin=mask_margin)
     click.echo(summary(parts))
 

@@ -170,6 +170,9 @@ def test_cli_commands(vote_ws, small_scene, tmp_path):
     assert r.exit_code == 2
     assert r.output.strip().startswith("error:") and "run reconstruct first" in r.output
     assert len(r.output.strip().splitlines()) == 1
+    r = CliRunner().invoke(cli, ["fuse", "-w", str(vote_ws), "--part-share", "0.8", "--annotations",
+                                 str(small_scene / "gt" / "annotations.json")])
+    assert r.exit_code == 2 and r.output.strip() == "error: --part-share must be in (0, 0.5], got 0.8"
     ws = tmp_path / "ws"
     shutil.copytree(vote_ws / "model", ws / "model")
     r = CliRunner().invoke(cli, ["export", str(ws), "--format", "las", "--units", "cm"])
