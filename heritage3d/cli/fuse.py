@@ -12,10 +12,15 @@ _file = click.Path(exists=True, dir_okay=False, path_type=Path)
 
 
 _part_share = click.option(
-    "--part-share", type=float, default=0.3, show_default=True,
+    "--part-share", type=float, default=None,
     help="vote: a point the plain vote calls body takes its best part when that part has at least this "
-         "share of the part + body votes (0.5 = plain argmax; segmenters miss parts more often than they "
-         "invent them).")
+         "share of the part + body votes (default 0.3; 0.5 = plain argmax; segmenters miss parts more "
+         "often than they invent them).")
+
+
+def _given(**conf) -> dict:
+    """The options the user gave; the stage's default_conf supplies the rest."""
+    return {k: v for k, v in conf.items() if v is not None}
 
 
 def _csv(value: str | None) -> list[str] | None:
@@ -41,8 +46,8 @@ def fuse(workspace, segments, annotations, method, voxel_size, part_share, no_me
     from ..index import read_model
     from ..pipeline import summary
 
-    conf = {"method": method, "voxel_size": voxel_size, "part_share": part_share, "meshes": not no_meshes,
-            "labels": str(labels) if labels else None}
+    conf = {"method": method, "voxel_size": voxel_size, "meshes": not no_meshes,
+            "labels": str(labels) if labels else None, **_given(part_share=part_share)}
     path = main(conf, workspace, segments=segments, annotations=annotations, overwrite=overwrite)
     click.echo(summary(read_model(path)["parts"]))
     click.echo(f"wrote {path}")
@@ -101,7 +106,7 @@ def run(images, workspace, model, annotations, method, part_share, formats, mask
     from ..pipeline import summary
 
     parts = run_pipeline(images, workspace, model=model, annotations=annotations,
-                         conf={"fuse": {"method": method, "part_share": part_share}},
+                         conf={"fuse": {"method": method, **_given(part_share=part_share)}},
                          formats=_csv(formats) or [], overwrite=overwrite,
                          mask_background=mask_background, mask_margin=mask_margin)
     click.echo(summary(parts))

@@ -190,7 +190,7 @@ def _trim_and_adjust(rec: pycolmap.Reconstruction, conf: dict, free_pp: bool) ->
     ba = _ba_options(free_pp)
     rounds = []
     for r in range(6):
-        total = sum(p.track.length() for p in rec.points3D.values())
+        total = rec.compute_num_observations()
         median = float(np.median([p.error for p in rec.points3D.values()])) if total else 0.0
         target = min(max_err, max(0.3, factor * median))
         # Halve the threshold from max_err down to the target: cutting straight at the

@@ -117,6 +117,7 @@ def test_refinement_drops_gross_observations_and_keeps_a_centred_principal_point
 
     gt = {n: v.R for n, v in read_views(sfm_scene / "gt" / "sparse").items()}
     clean = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    clean_R = _rotations(clean)
     cam = next(iter(clean.cameras.values()))
     assert (cam.principal_point_x, cam.principal_point_y) == (cam.width / 2, cam.height / 2)
     ba = pycolmap.BundleAdjustmentOptions()
@@ -132,12 +133,12 @@ def test_refinement_drops_gross_observations_and_keeps_a_centred_principal_point
                 rec.image(iid).points2D[k].xy = img.points2D[k].xy + 2.0 * rng.choice([-1, 1], 2)
                 moved.append((iid, k))
         pycolmap.bundle_adjustment(rec, ba)
-        before = (_rotation_error(rec, _rotations(clean)), _rotation_error(rec, gt))
+        before = (_rotation_error(rec, clean_R), _rotation_error(rec, gt))
         out, rounds = refine(rec, {**default_conf})
         assert sum(r["dropped_observations"] for r in rounds) > 0.8 * len(moved)
         kept = sum(out.images[i].points2D[k].has_point3D() for i, k in moved)
         assert kept < 0.15 * len(moved), f"{kept} of {len(moved)} moved observations kept"
-        figures.append(before + (_rotation_error(out, _rotations(clean)), _rotation_error(out, gt)))
+        figures.append(before + (_rotation_error(out, clean_R), _rotation_error(out, gt)))
     # (deviation from the clean model, error vs GT) before and after, in deg. Over 10
     # SfM runs here the means went 0.18-0.24 -> 0.04-0.07 and 0.19-0.26 -> 0.10-0.13.
     dev_before, gt_before, dev_after, gt_after = np.mean(figures, axis=0)
