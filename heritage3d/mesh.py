@@ -22,16 +22,36 @@ def screened_poisson(xyz: np.ndarray, normals: np.ndarray, spacing: float, depth
 
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(xyz, np.float64)))
     n = np.asarray(normals, np.float64)
-    if len(n) != len(xyz) or (np.linalg.norm(n, axis=1) < 0.5).any():
+    missing = np.linalg.norm(n, axis=1) < 0.5 if len(n) == len(xyz) else np.ones(len(xyz), bool)
+    if missing.all():
         pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(16))
         pcd.orient_normals_consistent_tangent_plane(8)
     else:
-        pcd.normals = o3d.utility.Vector3dVector(n)
+        pcd.normals = o3d.utility.Vector3dVector(fill_normals(xyz, n, missing) if missing.any() else n)
     extent = float(np.max(xyz.max(0) - xyz.min(0)))
     depth = depth or int(np.clip(np.ceil(np.log2(max(extent / max(spacing, 1e-12), 2))), 5, max_depth))
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=depth)
     return mesh, np.asarray(dens), depth
+
+
+def fill_normals(xyz: np.ndarray, normals: np.ndarray, missing: np.ndarray) -> np.ndarray:
+    """Normals (N, 3) with the ``missing`` (N,) bool ones estimated from the points
+    (N, 3) (plane of the 16 nearest) and oriented like the given normals of their 8
+    nearest neighbours: a global orientation costs seconds per 100 k points."""
+    from scipy.spatial import cKDTree
+
+    q = xyz[missing]
+    _, nn = cKDTree(xyz).query(q, k=min(16, len(xyz)))
+    nb = xyz[nn.reshape(len(q), -1)]
+    d = nb - nb.mean(1, keepdims=True)
+    est = np.linalg.eigh(np.einsum("mki,mkj->mij", d, d))[1][:, :, 0]  # smallest eigenvalue's vector
+    given = normals[~missing]
+    _, nn = cKDTree(xyz[~missing]).query(q, k=min(8, len(given)))
+    ref = given[nn.reshape(len(q), -1)].sum(1)
+    out = np.array(normals, np.float64)
+    out[missing] = np.where((np.einsum("ij,ij->i", est, ref) < 0)[:, None], -est, est)
+    return out
 
 
 def mesh_stats(mesh) -> tuple[float, float, bool]:

@@ -65,21 +65,33 @@ def _split(F: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     return u[:, 0], u[:, 1], inv.reshape(-1, 3)
 
 
+def _texel_scale(uv_px: np.ndarray, faces: np.ndarray, size: int, padding: int) -> float:
+    """Texels per pixel that fill about 90 % of a size x size atlas with the charts of
+    (uv_px (S, 2), faces (M, 3)): chart area scales with its square, the padding on
+    both sides of the chart outlines linearly. xatlas's own estimate from a resolution
+    overshoots by half and costs two more packings (seconds each at 100 k faces)."""
+    e1, e2 = uv_px[faces[:, 1]] - uv_px[faces[:, 0]], uv_px[faces[:, 2]] - uv_px[faces[:, 0]]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), 1).astype(np.int64)
+    _, first, count = np.unique(e[:, 0] * len(uv_px) + e[:, 1], return_index=True, return_counts=True)
+    rim = e[first[count == 1]]
+    outline = np.linalg.norm(uv_px[rim[:, 0]] - uv_px[rim[:, 1]], axis=1).sum()
+    b, c = 2 * padding * outline, -0.9 * size * size  # area t^2 + b t + c = 0
+    return float((-b + np.sqrt(b * b - 4 * area * c)) / (2 * max(area, 1e-12)))
+
+
 def _pack(uv_px: np.ndarray, faces: np.ndarray, size: int, padding: int):
     """xatlas packing of the charts of a UV mesh (uv_px (S, 2) in pixels, faces (M, 3));
     returns (vmap (U,), faces (M, 3), uv (U, 2) in [0, 1], (width, height) <= size)."""
     import xatlas
 
-    tpu = 0.0
-    for _ in range(6):  # xatlas's own estimate of the scale can overshoot the size a little
+    tpu = _texel_scale(uv_px, faces, size, padding)
+    for _ in range(6):  # the estimate can overshoot the size a little
         atlas = xatlas.Atlas()
         atlas.add_uv_mesh(uv_px.astype(np.float32), faces.astype(np.uint32))
         po = xatlas.PackOptions()
         po.padding, po.bilinear, po.rotate_charts = padding, True, True
-        if tpu:
-            po.texels_per_unit = tpu
-        else:
-            po.resolution = size
+        po.texels_per_unit = tpu
         atlas.generate(pack_options=po)
         w, h = atlas.width, atlas.height
         if max(w, h) <= size and atlas.atlas_count == 1:
