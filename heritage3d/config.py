@@ -2,8 +2,7 @@
 
 A stage declares its options once::
 
-    @dataclass
-    class FuseConfig(Config):
+    class FuseConfig(Config, name="fuse"):
         method: Literal["vote", "naive"] = setting("vote", "vote: occlusion-aware voting; naive: ...")
 
 and gets from :class:`Config`: :meth:`~Config.from_dict` (unknown keys are one-line
@@ -159,12 +158,20 @@ def coerce(value, tp, where: str):
     raise TypeError(f"{where}: unsupported config type {tp!r}")
 
 
-@dataclass
+@typing.dataclass_transform(field_specifiers=(setting,))
 class Config:
-    """Base of the stage configs. Subclasses are dataclasses whose fields are
-    :func:`setting`\\ s; override :meth:`check` for rules across fields or ranges."""
+    """Base of the stage configs. A subclass is made a dataclass of its
+    :func:`setting` fields; ``class FuseConfig(Config, name="fuse")`` names the stage
+    (in messages and in run's --config). Override :meth:`check` for rules across
+    fields or ranges."""
 
-    name: ClassVar[str] = "config"  # the stage's name in messages and in run's --config
+    name: ClassVar[str] = "config"
+
+    def __init_subclass__(cls, name: str | None = None, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if name is not None:
+            cls.name = name
+        dataclass(cls)
 
     @classmethod
     def type_hints(cls) -> dict[str, Any]:

@@ -17,9 +17,8 @@ camera centres matched by image name); then
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar
+
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -33,11 +32,10 @@ from .io import read_ply, write_json
 from .labels import BACKGROUND, BODY, load_schema
 from .workspace import Workspace
 
-@dataclass
-class EvaluateConfig(Config):
+
+class EvaluateConfig(Config, name="evaluate"):
     """Options of ``heritage3d evaluate``."""
 
-    name: ClassVar[str] = "evaluate"
     threshold: float = setting(0.01, "F-score distance as a share of the GT bounding-box diagonal.")
     labels: str | None = setting(None, "Label schema file (default: the bundled one).")
 

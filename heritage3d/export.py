@@ -18,9 +18,8 @@ and written in ``units`` (m, cm or mm).
 from __future__ import annotations
 
 import shutil
-from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar, Literal
+from typing import Literal
 
 import numpy as np
 
@@ -38,11 +37,9 @@ UNITS = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
 RECORD = "export.json"  # in WS/exports: the config, model and files of the export there
 
 
-@dataclass
-class ExportConfig(Config):
+class ExportConfig(Config, name="export"):
     """Options of ``heritage3d export`` (the export stage of ``run``)."""
 
-    name: ClassVar[str] = "export"
     formats: list[str] = setting(["ply"], "Comma-separated: ply, las, stl, 3mf, glb.", option="format")
     parts: list[str] | None = setting(None, "Comma-separated part or label names (default: all).")
     units: Literal["m", "cm", "mm"] = setting("m", "Units of the files written.")

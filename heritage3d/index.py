@@ -22,9 +22,8 @@ from __future__ import annotations
 
 import platform
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar
+
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -38,11 +37,9 @@ from .labels import BODY, LabelSchema
 from .mesh import mesh_stats, part_mesh
 
 
-@dataclass
-class IndexConfig(Config):
+class IndexConfig(Config, name="index"):
     """Options of the index step (outliers, part instances, meshes); set through fuse."""
 
-    name: ClassVar[str] = "index"
     sor_neighbors: int = setting(16, "Statistical outlier removal: neighbours considered.")
     sor_std: float = setting(3.0, "Statistical outlier removal: mean-distance threshold in std devs (0 = off).")
     instance_radius: float = setting(3.0, "Connectivity radius of part instances, in voxels.")

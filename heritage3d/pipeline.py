@@ -11,9 +11,8 @@ also check their own outputs' records (``WS/model/manifest.json``,
 from __future__ import annotations
 
 import zipfile
-from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar
+
 
 from . import logger
 from .config import Config, setting
@@ -31,11 +30,9 @@ STAGES = ("reconstruct", "segment", "fuse", "export")
 RECORD = "run.json"  # in WS/report
 
 
-@dataclass
-class RunConfig(Config):
+class RunConfig(Config, name="run"):
     """Options of ``heritage3d run``: its own, then one section per stage."""
 
-    name: ClassVar[str] = "run"
     formats: list[str] = setting(list(DEFAULT_FORMATS), "Export formats, comma-separated: ply, las, stl, 3mf, glb.",
                                  option="format")
     mask_background: bool = setting(

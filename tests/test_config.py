@@ -1,9 +1,8 @@
 """heritage3d.config: typed stage configs, and every stage refusing a misspelt key in one line."""
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar, Literal
+from typing import Literal
 
 import numpy as np
 import pytest
@@ -12,15 +11,11 @@ from heritage3d.config import Config, changed_keys, digest, setting
 from heritage3d.errors import InputError
 
 
-@dataclass
-class Inner(Config):
-    name: ClassVar[str] = "inner"
+class Inner(Config, name="inner"):
     size: int = setting(3, "A size.")
 
 
-@dataclass
-class Demo(Config):
-    name: ClassVar[str] = "demo"
+class Demo(Config, name="demo"):
     count: int = setting(2, "How many.")
     share: float = setting(0.5, "A share.")
     mode: Literal["a", "b"] = setting("a", "The mode.")

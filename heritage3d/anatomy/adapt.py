@@ -13,9 +13,8 @@ views held out; it is :func:`heritage3d.segment.train.main`. Re-run ``heritage3d
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar
+
 
 from .. import logger
 from ..config import Config, setting
@@ -24,11 +23,10 @@ from ..io import read_json, write_json
 from ..segment.config import TrainConfig
 from ..workspace import Workspace
 
-@dataclass
-class AdaptConfig(Config):
+
+class AdaptConfig(Config, name="adapt"):
     """Options of ``heritage3d adapt``."""
 
-    name: ClassVar[str] = "adapt"
     epochs: int = setting(4, "Fine-tuning epochs.")
     lr_factor: float = setting(0.25, "x the starting model's learning rate.")
     min_score: float = setting(0.5, "Part instances with a lower mean vote confidence are ignored.")

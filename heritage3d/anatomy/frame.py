@@ -32,7 +32,7 @@ sagittal plane
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from typing import ClassVar
+
 
 import numpy as np
 
@@ -40,11 +40,10 @@ from .. import logger
 from ..config import Config, setting
 from ..labels import BODY, LabelSchema
 
-@dataclass
-class FrameConfig(Config):
+
+class FrameConfig(Config, name="frame"):
     """Options of the statue frame (up, front, sagittal plane) estimated during fuse."""
 
-    name: ClassVar[str] = "frame"
     ring_planarity: float = setting(0.5, "Camera centres: smallest / middle singular value below this = a ring.")
     plane_normal_deg: float = setting(25.0, "RANSAC candidates: normals within this of the camera up.")
     plane_max_deg: float = setting(15.0, "An upward plane must be within this of the camera up to win...")

@@ -23,9 +23,8 @@ photo), which CVAT imports for correction.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar
+
 
 import cv2
 import numpy as np
@@ -37,15 +36,14 @@ from ..colmap_io import View, read_array, read_views
 from ..config import Config, setting
 from ..errors import InputError
 from ..geometry import camera_rays
-from ..io import atomic_dir, atomic_file, write_json
+from ..io import atomic_dir, write_json
 from ..labels import BACKGROUND, BODY, LabelSchema, load_schema
 from ..workspace import Workspace
 
-@dataclass
-class PropagateConfig(Config):
+
+class PropagateConfig(Config, name="propagate"):
     """Options of the propagation of the model's labels back into every photo (fuse)."""
 
-    name: ClassVar[str] = "propagate"
     tol_voxels: float = setting(2.5, "A depth pixel takes a model point within this many voxels...")
     tol_depth: float = setting(0.01, "... or this share of its depth, whichever is larger.")
     splat: float = setting(1.0, "Z-buffer squares: this x the voxel footprint in pixels (at least 1 px).")

@@ -26,8 +26,7 @@ side (``front_source = 2d-votes``); without a lateral axis the 2D sides stay.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import ClassVar
+
 
 import numpy as np
 
@@ -36,11 +35,10 @@ from ..config import Config, setting
 from ..labels import LabelSchema
 from .frame import Frame, mirror_pairs
 
-@dataclass
-class SidesConfig(Config):
+
+class SidesConfig(Config, name="sides"):
     """Options of the anatomical left/right decision in 3D (fuse)."""
 
-    name: ClassVar[str] = "sides"
     low_margin: float = setting(0.1, "|margin| below this: low confidence.")
     max_straddle: float = setting(0.25, "Share of points across the sagittal plane above this: low confidence.")
 

@@ -19,8 +19,7 @@ room around the statue. The rule (:func:`find_statue`):
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import ClassVar
+
 
 import numpy as np
 
@@ -28,11 +27,10 @@ from .. import logger
 from ..config import Config, setting
 from .frame import camera_up, upward_plane
 
-@dataclass
-class StatueConfig(Config):
+
+class StatueConfig(Config, name="statue"):
     """Options of finding the statue among its surroundings (fuse, part-only masks)."""
 
-    name: ClassVar[str] = "statue"
     region: float = setting(0.9, "Share of the near cameras' horizontal distance kept around the statue.")
     link: float = setting(3.0, "Connectivity radius, voxels.")
     min_part_share: float = setting(0.02, "A component is statue when it holds this share of the part points.")

@@ -26,9 +26,8 @@ import contextlib
 import os
 import signal
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar
+
 
 from .. import __version__, logger
 from ..config import Config, setting
@@ -39,11 +38,10 @@ from .catalogue import catalogue_dir, catalogued
 from .manifest import Statue, check_inputs, read_collection
 from .tasks import ORDER, THREAD_VARS, run_stage, stages_of, warm_up
 
-@dataclass
-class BatchConfig(Config):
+
+class BatchConfig(Config, name="batch"):
     """Options of ``heritage3d batch``."""
 
-    name: ClassVar[str] = "batch"
     model: str | None = setting(None, "Segmenter for every statue whose manifest row names no model and no "
                                       "annotations.")
     scheduler: str | None = setting(None, "Address of an existing Dask scheduler (tcp://host:8786); default: a "

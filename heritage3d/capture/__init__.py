@@ -17,9 +17,8 @@ from __future__ import annotations
 
 import shutil
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar, Literal
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -35,11 +34,10 @@ from .select import (FrameScore, score_frame, select_best_of_n, select_diverse,
 from .sharpness import sharpness
 from .video import FrameSource
 
-@dataclass
-class CaptureConfig(Config):
+
+class CaptureConfig(Config, name="frames"):
     """Options of ``heritage3d frames``."""
 
-    name: ClassVar[str] = "frames"
     count: int = setting(100, "Frames to select.")
     strategy: Literal["nth", "best-of-n", "diverse"] = setting(
         "diverse", "nth: every n-th frame; best-of-n: sharpest of each n consecutive; diverse: sharpest per cell "

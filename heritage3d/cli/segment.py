@@ -1,9 +1,8 @@
 """Commands of the segmentation stage: ``train``, ``segment``, ``evaluate-seg``."""
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar
+
 
 import click
 
@@ -15,11 +14,9 @@ from .options import configured
 _PATH = click.Path(path_type=Path)
 
 
-@dataclass
-class TrainJob(TrainConfig):
+class TrainJob(TrainConfig, name="train"):
     """``train``'s options plus its paths, so that a --config file can hold a whole run."""
 
-    name: ClassVar[str] = "train"
     images: str | None = setting(None, "Folder of the photos named in the annotations (required).")
     annotations: str | None = setting(None, "COCO instances JSON for training: CVAT, Labelme, synth (required).")
     val_annotations: str | None = setting(None, "COCO JSON for validation (default: --val-split of the "

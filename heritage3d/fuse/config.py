@@ -1,20 +1,17 @@
 """The fuse stage's typed config: fusion and voting, plus the index step's options."""
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import ClassVar, Literal
+from typing import Literal
 
 from ..config import setting
 from ..errors import InputError
 from ..index import IndexConfig
 
 
-@dataclass
-class FuseConfig(IndexConfig):
+class FuseConfig(IndexConfig, name="fuse"):
     """Options of ``heritage3d fuse`` (the fuse stage of ``run``); the index step's
     options (outliers, instances, meshes) are part of it."""
 
-    name: ClassVar[str] = "fuse"
     method: Literal["vote", "naive"] = setting(
         "vote", "vote: occlusion-aware multi-view voting; naive: per-view masks united (baseline).")
     voxel_size: float | None = setting(None, "Fusion voxel in scene units (default: voxel_factor x one median "

@@ -1,18 +1,15 @@
 """The reconstruct stage's typed config: SfM, dense stereo and filtering options."""
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import ClassVar, Literal
+from typing import Literal
 
 from ..config import Config, setting
 from ..errors import InputError
 
 
-@dataclass
-class ReconstructConfig(Config):
+class ReconstructConfig(Config, name="reconstruct"):
     """Options of ``heritage3d reconstruct`` (the first stage of ``run``)."""
 
-    name: ClassVar[str] = "reconstruct"
     # --- SfM (pycolmap; features and matching: docs/features.md) ---
     features: Literal["sift", "aliked", "disk", "xfeat", "union", "auto"] = setting(
         "auto", "sift, aliked, disk, xfeat, union, or auto: SIFT, and only when it registers fewer than "

@@ -2,19 +2,16 @@
 from them at start-up): ``train``, ``segment`` (predict) and ``evaluate-seg``."""
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import ClassVar, Literal
+from typing import Literal
 
 from ..config import Config, setting
 from ..errors import InputError
 from .backbones import BACKBONES
 
 
-@dataclass
-class PredictConfig(Config):
+class PredictConfig(Config, name="segment"):
     """Options of ``heritage3d segment`` (the segment stage of ``run``)."""
 
-    name: ClassVar[str] = "segment"
     score_threshold: float = setting(0.5, "instances.json keeps detections at least this confident.")
     prob_threshold: float = setting(0.05, "Detections at least this confident feed the probability maps.")
     mask_threshold: float = setting(0.5, "Soft-mask value that puts a pixel in an instance mask.")
@@ -31,11 +28,9 @@ class PredictConfig(Config):
             raise InputError(f"batch_size must be at least 1, got {self.batch_size}")
 
 
-@dataclass
-class TrainConfig(Config):
+class TrainConfig(Config, name="train"):
     """Options of ``heritage3d train`` (the model architecture included)."""
 
-    name: ClassVar[str] = "train"
     backbone: Literal[tuple(BACKBONES)] = setting(
         "resnet50", "FPN backbone: EfficientNet-Lite (ImageNet weights packaged) or ResNet.")
     norm: Literal["frozen_bn", "gn"] = setting(
@@ -102,11 +97,9 @@ class TrainConfig(Config):
             raise InputError(f"lr must be positive, got {self.lr}")
 
 
-@dataclass
-class EvaluateSegConfig(Config):
+class EvaluateSegConfig(Config, name="evaluate-seg"):
     """Options of ``heritage3d evaluate-seg``."""
 
-    name: ClassVar[str] = "evaluate-seg"
     batch_size: int = setting(4, "Images per inference batch.", rerun=False)
     device: str = setting("auto", "auto, cpu or cuda.", rerun=False)
     threads: int | None = setting(None, "Torch CPU threads (default: torch's).", rerun=False)

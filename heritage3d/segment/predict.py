@@ -23,7 +23,6 @@ from tqdm import tqdm
 
 from .. import __version__, logger
 from ..coco import encode_mask
-from ..errors import InputError
 from ..io import atomic_dir, write_json
 from ..labels import BACKGROUND, BODY, LabelSchema, load_schema
 from .config import PredictConfig

@@ -20,9 +20,8 @@ fit a pinhole projection.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar, Literal
+from typing import Literal
 
 import numpy as np
 
@@ -34,36 +33,35 @@ from ..workspace import Workspace
 BUDGETS = {"ar": (100_000, 2048), "archive": (None, 4096)}
 MIN_FACES = 1000
 
-@dataclass
-class TextureConfig(Config):
+
+class TextureConfig(Config, name="texture"):
     """Options of ``heritage3d texture``."""
 
-    name: ClassVar[str] = "texture"
     budget: str | int = setting("ar", "ar (~100 k faces, 2048 atlas), archive (full resolution, 4096 atlas) or a "
                                       "face count (>= 1000).")
     texture_size: int | None = setting(None, "Atlas side in pixels (default: from the budget).")
     views_per_face: int = setting(8, "Candidate views per face (the best by quality).")
     method: Literal["mrf", "best"] = setting(
         "mrf", "mrf: graph-cut view selection with seam levelling; best: best view per face, no levelling.")
-    smoothness: float = setting(3.0, "Potts weight per shared edge (data costs are in [0, 1]).", cli=False)
     levelling: bool = setting(True, "Global seam levelling (off with --method best).")
     blending: bool = setting(True, "Local blending at seams (off with --method best).")
     images: str | None = setting(None, "The original photos (full resolution; used when their camera model has "
                                        "no distortion; default: the dense images).")
-    poisson_depth: int | None = setting(None, "Poisson octree depth (default: one cell per fused voxel, 5..10).",
-                                        cli=False)
     trim_quantile: float = setting(0.1, "Poisson vertices of the lowest density share (and far from the points) "
                                         "are removed.", cli=False)
     min_component: float = setting(0.01, "Surface pieces with fewer faces than this share are removed.", cli=False)
+    poisson_depth: int | None = setting(None, "Poisson octree depth (default: one cell per fused voxel, 5..10).",
+                                        cli=False)
     visibility_max_size: int = setting(1600, "Visibility is ray cast at most this many px per side.", cli=False)
     depth_tolerance: float = setting(0.02, "Relative: MVS depth this much nearer occludes the face.", cli=False)
     visibility_tolerance: float = setting(0.005, "Relative: the surface's own depth (+ 2 px of slant).", cli=False)
     min_share: float = setting(0.5, "A view must see this share of a face's 4 test points.", cli=False)
     min_cos: float = setting(0.1, "... at a viewing angle below ~84 degrees.", cli=False)
-    sharpness_weight: float = setting(0.5, "Exponent of relative sharpness in the view quality.", cli=False)
     level_mode: Literal["view", "vertex", "view+vertex"] = setting(
         "view", "Levelling: view (one colour gain per photo, from all its seams), vertex (an offset per seam "
                 "vertex; costs detail where photos differ by texture, not exposure) or both.", cli=False)
+    sharpness_weight: float = setting(0.5, "Exponent of relative sharpness in the view quality.", cli=False)
+    smoothness: float = setting(3.0, "Potts weight per shared edge (data costs are in [0, 1]).", cli=False)
     level_smooth: float = setting(1.0, "Levelling: weight of offset differences along patch edges.", cli=False)
     level_blur_px: float = setting(1.0, "Levelling: Gaussian sigma of the photos sampled at vertices.", cli=False)
     level_robust: float = setting(0.0, "Levelling: drop seam pairs with steps > this x median (0 = keep).",

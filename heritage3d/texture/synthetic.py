@@ -42,7 +42,6 @@ def render(V: np.ndarray, F: np.ndarray, colour: Callable[[np.ndarray], np.ndarr
     s = supersample
     fid, z, bc = cast_view(scene, view, s)
     hit = fid >= 0
-    d = np.zeros(z.shape + (3,))
     from ..geometry import camera_rays
     K = np.diag([s, s, 1.0]) @ view.K
     rays = camera_rays(K, view.width * s, view.height * s) @ view.R

@@ -15,9 +15,8 @@ from __future__ import annotations
 
 import shutil
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar
+
 
 import numpy as np
 from tqdm import tqdm
@@ -31,11 +30,11 @@ from ..workspace import Workspace
 ASSETS = Path(__file__).resolve().parent / "assets"
 MARKER = "data.js"  # a folder holding index.html + this is a viewer we may replace
 
-@dataclass
-class ViewerConfig(Config):
-    """Options of ``heritage3d view``."""
 
-    name: ClassVar[str] = "view"
+class ViewerConfig(Config, name="view"):
+    """Options of ``heritage3d view``: what the page holds (points, photo thumbnails)
+    and how it draws them."""
+
     points: int = setting(1_000_000, "Point budget: larger models are decimated for the browser.")
     photo_size: int = setting(480, "Longer side of the photo thumbnails, px (0 = no photos).")
     frustum_scale: float = setting(0.12, "Frustum depth as a share of the camera's distance to the statue.")
@@ -197,7 +196,7 @@ def main(conf: dict | None, workspace: Path, out: Path | None = None, overwrite:
         stats = build(conf, ws, tmp)
         for name in ("index.html", "viewer.js", "viewer.css"):
             shutil.copyfile(ASSETS / name, tmp / name)
-        shutil.copytree(ASSETS / "three", tmp / "three")
+        shutil.copytree(ASSETS / "vendor" / "three", tmp / "three")
     if report:
         from .report import write_report
         write_report(ws, out / "index.html")

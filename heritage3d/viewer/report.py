@@ -52,7 +52,7 @@ def write_report(ws: Workspace, viewer: Path | None = None) -> Path:
     if sfm.exists():
         t = read_json(sfm).get("totals", {})
         body = _table([{"": k, "value": v if not isinstance(v, list) else ", ".join(map(str, v)) or "-"}
-                       for k, v in t.items()], ["", "value"]) + f"<p><a href=\"sfm.json\">sfm.json</a></p>"
+                       for k, v in t.items()], ["", "value"]) + "<p><a href=\"sfm.json\">sfm.json</a></p>"
     section("Structure from motion", body, "no report/sfm.json (run reconstruct)")
     for png, title in (("sfm_views.png", "SfM diagnostics per view"), ("depth_coverage.png", "Depth coverage")):
         p = here / png

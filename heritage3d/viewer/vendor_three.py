@@ -1,4 +1,4 @@
-"""Maintainer tool: vendor three.js from the npm registry into ``assets/three/``.
+"""Maintainer tool: vendor three.js from the npm registry into ``assets/vendor/three/``.
 
     python -m heritage3d.viewer.vendor_three 0.147.0
 
@@ -24,7 +24,7 @@ FILES = {"build/three.min.js": "three.min.js",
          "examples/js/controls/OrbitControls.js": "OrbitControls.js",
          "examples/js/loaders/GLTFLoader.js": "GLTFLoader.js",
          "LICENSE": "LICENSE"}
-DEST = Path(__file__).resolve().parent / "assets" / "three"
+DEST = Path(__file__).resolve().parent / "assets" / "vendor" / "three"
 
 
 def vendor(version: str, dest: Path = DEST) -> Path:

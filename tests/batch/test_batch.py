@@ -2,7 +2,6 @@
 killed (SIGTERM) after the first statue finishes, restarted, then queried."""
 from __future__ import annotations
 
-from pathlib import Path
 
 import pandas as pd
 import pytest
