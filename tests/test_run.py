@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
@@ -70,3 +71,40 @@ def test_rerun_reuses_refuses_or_recomputes(small_scene, tmp_path, fake_reconstr
     record = json.loads((ws / "report" / "run.json").read_text())
     assert record["fuse"]["config"]["part_share"] == 0.4
     assert set(record["reconstruct"]["inputs"]["images"]["files"]) == {p.name for p in (small_scene / "images").iterdir()}
+
+
+def test_mask_background_segments_the_photos_before_sfm(small_scene, tmp_path, fake_reconstruct, monkeypatch):
+    """``run --mask-background``: the segmenter runs on the original photos first, and SfM
+    gets their statue masks as keypoint masks (here the "segmenter" hands back the GT
+    labels, so the masks have a known answer)."""
+    import shutil
+
+    import cv2
+    import numpy as np
+
+    import heritage3d.pipeline as pipeline
+    import heritage3d.segment.predict as predict
+
+    seen = []
+
+    def fake_predict(conf, model, images, out):
+        seen.append((Path(images), len(fake_reconstruct)))
+        shutil.copytree(small_scene / "gt" / "labels", out)
+        (out / "segments.json").write_text("{}")
+        return out
+
+    monkeypatch.setattr(predict, "main", fake_predict)
+    monkeypatch.setattr(pipeline, "check_model", Path)
+    model = tmp_path / "model.pth"
+    model.write_bytes(b"a checkpoint")
+    ws = tmp_path / "ws"
+    assert pipeline.run(small_scene / "images", ws, model=model, mask_background=True, mask_margin=4,
+                        stages=("segment", "reconstruct")) is None
+    assert seen == [(small_scene / "images", 0)]  # the photos themselves, before SfM
+    assert len(fake_reconstruct) == 1 and fake_reconstruct[0]["mask_dir"] == str(ws / "keypoint_masks")
+    masks = sorted((ws / "keypoint_masks").glob("*.png"))
+    assert len(masks) == len(list((small_scene / "images").iterdir())) == 12
+    m = cv2.imread(str(ws / "keypoint_masks" / "view_000.jpg.png"), cv2.IMREAD_UNCHANGED)
+    lab = cv2.imread(str(small_scene / "gt" / "labels" / "view_000.png"), cv2.IMREAD_UNCHANGED)
+    assert (m[lab != 255] == 255).all() and (m == 0).mean() > 0.5
+    assert set(np.unique(m)) <= {0, 255}

@@ -156,6 +156,7 @@ def _sift(conf: dict, db: Path, folder: Path, names: list[str]) -> None:
     if conf["matcher"] == "sequential":
         po = pycolmap.SequentialPairingOptions()
         po.overlap = int(conf["sequential_overlap"])
+        po.quadratic_overlap = False  # COLMAP's default pairs i+1, i+2, i+4, ... instead of the neighbours
         pycolmap.match_sequential(db, matching_options=mo, pairing_options=po, verification_options=_verify_options(),
                                   device=pycolmap.Device.cpu)
     else:

@@ -11,6 +11,7 @@ def test_mask_background_writes_keypoint_masks(small_scene, tmp_path):
     r = CliRunner().invoke(main, ["reconstruct", str(small_scene / "images"), "-w", str(ws), "--mask-background",
                                   "--masks", str(small_scene / "gt" / "labels"), "--mask-margin", "4",
                                   "--max-size", "64", "--no-retry"])
+    assert r.exit_code == 0, r.output
     m = cv2.imread(str(ws / "keypoint_masks" / "view_000.jpg.png"), cv2.IMREAD_UNCHANGED)
     lab = cv2.imread(str(small_scene / "gt" / "labels" / "view_000.png"), cv2.IMREAD_UNCHANGED)
     assert m is not None, r.output

@@ -1,0 +1,54 @@
+"""The other SfM modes on the 24-view scene: sequential matching (ordered captures) and
+pycolmap's global mapper recover the ground-truth poses."""
+from __future__ import annotations
+
+import sqlite3
+
+import numpy as np
+import pycolmap
+import pytest
+
+from heritage3d.colmap_io import read_views
+from heritage3d.geometry import relative_rotation_errors
+from heritage3d.reconstruct.config import ReconstructConfig
+from heritage3d.reconstruct.sfm import list_images, run_sfm
+
+from .conftest import FAST
+
+
+def _sfm(sfm_scene, tmp_path, **options):
+    conf = ReconstructConfig.resolve({**FAST, "retry": False, **options})
+    names, infos = list_images(sfm_scene / "images")
+    record = run_sfm(conf, sfm_scene / "images", names, infos, tmp_path / "sfm")
+    rec = pycolmap.Reconstruction(str(tmp_path / "sfm" / "sparse"))
+    est = {i.name: i.cam_from_world().rotation.matrix() for i in rec.images.values() if i.has_pose}
+    gt = {n: v.R for n, v in read_views(sfm_scene / "gt" / "sparse").items()}
+    return record, est, relative_rotation_errors(est, gt)
+
+
+def _matched_pairs(db) -> set[tuple[int, int]]:
+    """The image pairs that were matched, as (i, j) view numbers, i < j."""
+    with sqlite3.connect(db) as con:
+        name = dict(con.execute("SELECT image_id, name FROM images"))
+        ids = [divmod(p, 2147483647) for (p,) in con.execute("SELECT pair_id FROM matches")]
+    return {tuple(sorted(int(name[a][5:8]) for a in pair)) for pair in ids}
+
+
+def test_sequential_matching_pairs_the_neighbours_and_poses_are_right(sfm_scene, tmp_path):
+    """Each view is matched with the next ``sequential_overlap`` (COLMAP's default,
+    quadratic overlap, would pair i+1, i+2, i+4, i+8, ...). The 24 views stand in groups
+    of three heights every 45 deg, wider than video frames: with neighbours only, about
+    half register (exhaustive: 22+), and those that do are as accurate as exhaustively."""
+    record, est, err = _sfm(sfm_scene, tmp_path, features="sift", matcher="sequential", sequential_overlap=4)
+    assert _matched_pairs(tmp_path / "sfm" / "database.db") == \
+        {(i, j) for i in range(24) for j in range(i + 1, min(i + 5, 24))}
+    assert len(est) >= 10 and np.median(err) < 0.3, (len(est), np.median(err))
+
+
+def test_global_mapper_recovers_the_poses(sfm_scene, tmp_path, monkeypatch):
+    calls = []
+    real = pycolmap.global_mapping
+    monkeypatch.setattr(pycolmap, "global_mapping", lambda *a, **k: calls.append(1) or real(*a, **k))
+    record, est, err = _sfm(sfm_scene, tmp_path, mapper="global")
+    assert calls == [1]
+    assert len(est) >= 22 and np.median(err) < 0.3, (len(est), np.median(err))
