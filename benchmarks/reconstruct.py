@@ -73,7 +73,7 @@ def projection_rotations(folder: Path) -> dict[str, np.ndarray]:
     out = {}
     for p in sorted(folder.glob("*_P.txt")):
         P = np.loadtxt(p).reshape(3, 4)
-        K, R = cv2.RQDecomp3x3(P[:, :3])[:2]
+        K, R = cv2.RQDecomp3x3(P[:, :3])[1:3]  # (euler angles, upper-triangular K, rotation, ...)
         D = np.diag(np.sign(np.diag(K)))  # positive focal lengths
         R = D @ R
         if np.linalg.det(R) < 0:
