@@ -43,6 +43,9 @@ class ReconstructConfig(Config, name="reconstruct"):
     retry: bool = setting(True, "Register the views still out again with relaxed thresholds, checked.")
     min_registered_fraction: float = setting(0.9, "auto: SIFT registers too few below this share of the photos.")
     min_registered: int = setting(3, "Fewer registered views is an error.")
+    max_disagreement_deg: float = setting(
+        5.0, "auto/union: a model with more views is kept only if its relative rotations agree with SIFT's on "
+             "the views both registered (median, deg); otherwise it is a wrong model.", cli=False)
     seed: int = setting(0, "pycolmap's random seed (mapper, RANSAC, structure-less fallback).")
     # --- dense stereo ---
     stereo: Literal["cpu", "colmap"] = setting(

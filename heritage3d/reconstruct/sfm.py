@@ -8,7 +8,8 @@
    :mod:`.pairs`), ``union`` (the verified matches of SIFT and the learned method
    re-verified together) or ``auto``: SIFT first, and only when fewer than
    ``min_registered_fraction`` of the views register, the learned method and the union
-   on the same images; the model that registers the most views is kept.
+   on the same images; the model that registers the most views is kept, unless its
+   rotations disagree with SIFT's (:func:`choose`).
 3. The last views (``retry``): photos still out are registered again with relaxed
    absolute-pose thresholds; each such pose is kept only if it passes
    :func:`.register.check_new_views` (relaxing alone registered a back view 100 degrees wrong).
@@ -238,6 +239,35 @@ def _map(conf: dict, db: Path, folder: Path, out: Path) -> pycolmap.Reconstructi
     else:
         models = pycolmap.incremental_mapping(db, folder, out, options=_mapper_options(conf))
     return max(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D())) if models else None
+def disagreement(a: pycolmap.Reconstruction, b: pycolmap.Reconstruction | None) -> float | None:
+    """Median difference (deg) of the relative rotations of two models over the pairs of
+    views both registered; None when they share fewer than 3 views."""
+    from ..geometry import relative_rotation_errors
+
+    if b is None:
+        return None
+    rot = [{i.name: i.cam_from_world().rotation.matrix() for i in r.images.values() if i.has_pose} for r in (a, b)]
+    if len(set(rot[0]) & set(rot[1])) < 3:
+        return None
+    return float(np.median(relative_rotation_errors(rot[1], rot[0])))
+
+
+def choose(attempts: list[dict], models: dict, max_disagreement_deg: float) -> str:
+    """The attempt to keep: the most views; on a tie the earlier of sift, learned, union
+    (SIFT is the more accurate on easy scenes, and the union only adds matches where
+    SIFT had too few). A learned or union model whose relative rotations disagree with
+    SIFT's on the views both registered is a wrong model (symmetric statues, repeated
+    texture), whatever its view count: it is marked ``rejected`` and not kept."""
+    for a in attempts:
+        if a["settings"] != "sift" and models.get("sift") is not None:
+            a["disagreement_deg"] = disagreement(models["sift"], models[a["settings"]])
+            if a["disagreement_deg"] is not None and a["disagreement_deg"] > max_disagreement_deg:
+                a["rejected"] = f"rotations disagree with SIFT's by {a['disagreement_deg']:.1f} deg (median)"
+                logger.warning("SfM with %s: %s; not kept", a["settings"], a["rejected"])
+    return max((a for a in attempts if "rejected" not in a),
+               key=lambda a: (a["registered"], -attempts.index(a)))["settings"]
+
+
 def _figures(rec: pycolmap.Reconstruction | None) -> dict:
     return {"registered": rec.num_reg_images() if rec else 0, "points": rec.num_points3D() if rec else 0,
             "mean_reprojection_error": rec.compute_mean_reprojection_error() if rec else None}
@@ -298,9 +328,7 @@ def run_sfm(conf: dict, images: Path, names: list[str], infos: dict, out: Path,
         times["map_s"] = time.perf_counter() - t
         attempts.append({"settings": label, **_figures(models[label]), **times})
         logger.info("SfM with %s: %d/%d views registered", label, attempts[-1]["registered"], len(names))
-    # most views; on a tie the earlier of sift, learned, union (SIFT is the more accurate on
-    # easy scenes, and the union only adds matches where SIFT had too few)
-    label = max((a for a in attempts), key=lambda a: (a["registered"], -attempts.index(a)))["settings"]
+    label = choose(attempts, models, conf["max_disagreement_deg"])
     rec = models[label]
     n_best = rec.num_reg_images() if rec else 0
     if rec is None or n_best < conf["min_registered"]:

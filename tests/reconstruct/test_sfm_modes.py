@@ -1,5 +1,6 @@
 """The other SfM modes on the 24-view scene: sequential matching (ordered captures) and
-pycolmap's global mapper recover the ground-truth poses."""
+pycolmap's global mapper recover the ground-truth poses; auto/union refuse a model that
+disagrees with SIFT's."""
 from __future__ import annotations
 
 import sqlite3
@@ -52,3 +53,25 @@ def test_global_mapper_recovers_the_poses(sfm_scene, tmp_path, monkeypatch):
     record, est, err = _sfm(sfm_scene, tmp_path, mapper="global")
     assert calls == [1]
     assert len(est) >= 22 and np.median(err) < 0.3, (len(est), np.median(err))
+
+
+def test_a_model_that_disagrees_with_sift_is_not_kept(small_ws):
+    """auto/union keep the model with the most views, unless its relative rotations
+    disagree with SIFT's: here every camera of a copy is turned 30 deg about its axis."""
+    from scipy.spatial.transform import Rotation
+
+    from heritage3d.reconstruct.sfm import choose, disagreement
+
+    sift = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    wrong = pycolmap.Reconstruction(sift)
+    for frame in wrong.frames.values():
+        T = frame.rig_from_world
+        R = Rotation.from_euler("z", 30, degrees=True).as_matrix() @ T.rotation.matrix()
+        frame.rig_from_world = pycolmap.Rigid3d(pycolmap.Rotation3d(R), T.translation)
+    assert disagreement(sift, sift) == pytest.approx(0, abs=1e-6)
+    assert disagreement(sift, wrong) > 10
+    attempts = [{"settings": "sift", "registered": 20}, {"settings": "union", "registered": 24}]
+    assert choose([dict(a) for a in attempts], {"sift": sift, "union": sift}, 5.0) == "union"
+    kept = [dict(a) for a in attempts]
+    assert choose(kept, {"sift": sift, "union": wrong}, 5.0) == "sift"
+    assert "disagree with SIFT's" in kept[1]["rejected"]
