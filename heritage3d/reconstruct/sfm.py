@@ -30,6 +30,7 @@ import pycolmap
 
 from .. import logger
 from ..errors import InputError
+from ..geometry import relative_rotation_errors
 from . import images as photos
 from .refine import refine
 from .register import last_views, why_out
@@ -239,11 +240,11 @@ def _map(conf: dict, db: Path, folder: Path, out: Path) -> pycolmap.Reconstructi
     else:
         models = pycolmap.incremental_mapping(db, folder, out, options=_mapper_options(conf))
     return max(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D())) if models else None
+
+
 def disagreement(a: pycolmap.Reconstruction, b: pycolmap.Reconstruction | None) -> float | None:
     """Median difference (deg) of the relative rotations of two models over the pairs of
     views both registered; None when they share fewer than 3 views."""
-    from ..geometry import relative_rotation_errors
-
     if b is None:
         return None
     rot = [{i.name: i.cam_from_world().rotation.matrix() for i in r.images.values() if i.has_pose} for r in (a, b)]
