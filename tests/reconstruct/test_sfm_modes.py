@@ -50,7 +50,8 @@ def test_global_mapper_recovers_the_poses(sfm_scene, tmp_path, monkeypatch):
     calls = []
     real = pycolmap.global_mapping
     monkeypatch.setattr(pycolmap, "global_mapping", lambda *a, **k: calls.append(1) or real(*a, **k))
-    record, est, err = _sfm(sfm_scene, tmp_path, mapper="global")
+    # one thread: with two, one run in three here gave a wrong model (24 views, 16 deg median)
+    record, est, err = _sfm(sfm_scene, tmp_path, mapper="global", num_threads=1)
     assert calls == [1]
     assert len(est) >= 22 and np.median(err) < 0.3, (len(est), np.median(err))
 
