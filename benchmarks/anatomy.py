@@ -113,7 +113,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--json", type=Path, default=None)
     add_markdown_arg(ap)
     args = ap.parse_args(argv)
-    from heritage3d.anatomy.masks import part_only, side_free, swap_sides
+    from heritage3d.anatomy.masks import side_free, swap_sides
     from heritage3d.io import read_json
     from heritage3d.labels import load_schema
 

@@ -115,7 +115,7 @@ def evaluate(name: str, ws: Path, holdout: int, masks=None) -> list[str]:
                      sc["seam_cost"], sc["seam_edges"], sc["seam_mean"], patches(F, ctx.adj, tex.labels), sec,
                      [round(r["psnr"], 2) for r in loo]))
     print(f"leave-one-view-out over views {held.tolist()}:")
-    print(f"| method | LOO PSNR dB | LOO SSIM | seam cost | seam edges | mean jump | patches | time s |")
+    print("| method | LOO PSNR dB | LOO SSIM | seam cost | seam edges | mean jump | patches | time s |")
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r[0]} | {r[1]:.2f} | {r[2]:.4f} | {r[3]:.0f} | {r[4]} | {r[5]:.1f} | {r[6]} | {r[7]:.1f} |")

@@ -20,11 +20,11 @@ from .conftest import FAST
 def _sfm(sfm_scene, tmp_path, **options):
     conf = ReconstructConfig.resolve({**FAST, "retry": False, **options})
     names, infos = list_images(sfm_scene / "images")
-    record = run_sfm(conf, sfm_scene / "images", names, infos, tmp_path / "sfm")
+    run_sfm(conf, sfm_scene / "images", names, infos, tmp_path / "sfm")
     rec = pycolmap.Reconstruction(str(tmp_path / "sfm" / "sparse"))
     est = {i.name: i.cam_from_world().rotation.matrix() for i in rec.images.values() if i.has_pose}
     gt = {n: v.R for n, v in read_views(sfm_scene / "gt" / "sparse").items()}
-    return record, est, relative_rotation_errors(est, gt)
+    return est, relative_rotation_errors(est, gt)
 
 
 def _matched_pairs(db) -> set[tuple[int, int]]:
@@ -40,7 +40,7 @@ def test_sequential_matching_pairs_the_neighbours_and_poses_are_right(sfm_scene,
     quadratic overlap, would pair i+1, i+2, i+4, i+8, ...). The 24 views stand in groups
     of three heights every 45 deg, wider than video frames: with neighbours only, about
     half register (exhaustive: 22+), and those that do are as accurate as exhaustively."""
-    record, est, err = _sfm(sfm_scene, tmp_path, features="sift", matcher="sequential", sequential_overlap=4)
+    est, err = _sfm(sfm_scene, tmp_path, features="sift", matcher="sequential", sequential_overlap=4)
     assert _matched_pairs(tmp_path / "sfm" / "database.db") == \
         {(i, j) for i in range(24) for j in range(i + 1, min(i + 5, 24))}
     assert len(est) >= 10 and np.median(err) < 0.3, (len(est), np.median(err))
@@ -51,7 +51,7 @@ def test_global_mapper_recovers_the_poses(sfm_scene, tmp_path, monkeypatch):
     real = pycolmap.global_mapping
     monkeypatch.setattr(pycolmap, "global_mapping", lambda *a, **k: calls.append(1) or real(*a, **k))
     # one thread: with two, one run in three here gave a wrong model (24 views, 16 deg median)
-    record, est, err = _sfm(sfm_scene, tmp_path, mapper="global", num_threads=1)
+    est, err = _sfm(sfm_scene, tmp_path, mapper="global", num_threads=1)
     assert calls == [1]
     assert len(est) >= 22 and np.median(err) < 0.3, (len(est), np.median(err))
 
