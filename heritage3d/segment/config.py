@@ -9,12 +9,17 @@ from ..errors import InputError
 from .backbones import BACKBONES
 
 
+ZOOM_HELP = ("A second pass over a window around the statue the first pass finds, whose detections replace "
+             "the first's: parts are a few pixels across in a whole photo at the model's working size.")
+
+
 class PredictConfig(Config, name="segment"):
     """Options of ``heritage3d segment`` (the segment stage of ``run``)."""
 
     score_threshold: float = setting(0.5, "instances.json keeps detections at least this confident.")
     prob_threshold: float = setting(0.05, "Detections at least this confident feed the probability maps.")
     mask_threshold: float = setting(0.5, "Soft-mask value that puts a pixel in an instance mask.")
+    zoom: bool = setting(True, ZOOM_HELP)
     batch_size: int = setting(4, "Images per inference batch.", rerun=False)
     device: str = setting("auto", "auto, cpu or cuda.", rerun=False)
     threads: int | None = setting(None, "Torch CPU threads (default: torch's).", rerun=False)
@@ -74,6 +79,8 @@ class TrainConfig(Config, name="train"):
     clip_grad: float = setting(10.0, "Max gradient norm (0: no clipping).", cli=False)
     amp: bool = setting(True, "Mixed precision (CUDA only).", cli=False)
     hflip: float = setting(0.5, "Probability of a mirror flip (left/right labels swapped).", cli=False)
+    statue_crop: float = setting(
+        0.0, "Probability of training on a window around the statue (what segment's zoom pass sees).", cli=False)
     scale_jitter: list[float] | None = setting([0.75, 1.25], "Zoom range [min, max], or null.", cli=False)
     color_jitter: float = setting(0.3, "Brightness/contrast/saturation strength (hue a tenth of it).",
                                   cli=False)
@@ -106,3 +113,4 @@ class EvaluateSegConfig(Config, name="evaluate-seg"):
     labels: str | None = setting(None, "Label schema the model must have been trained for (default: the "
                                        "checkpoint's).")
     mask_threshold: float = setting(0.5, "Soft-mask value that puts a pixel in a mask.")
+    zoom: bool = setting(True, ZOOM_HELP)

@@ -25,8 +25,10 @@ SUMMARY = ("AP", "AP50", "AP75", "APs", "APm", "APl")
 
 
 def detections(model, arch: dict, dataset: CocoSegmentation, device, batch_size: int = 4,
-               mask_threshold: float = 0.5, progress: bool = True) -> list[dict]:
-    """COCO results for every image of ``dataset``, category ids from the dataset's own file."""
+               mask_threshold: float = 0.5, progress: bool = True, zoom: bool = True) -> list[dict]:
+    """COCO results for every image of ``dataset``, category ids from the dataset's own file
+    (``zoom``: with the second pass around the statue, as ``segment`` does)."""
+    statue_label = len(dataset.schema.parts) + 1 if zoom else None
     label_to_cat = {lab: cat for cat, lab in dataset.cat_to_label.items()}
     results = []
     model.eval()
@@ -34,7 +36,7 @@ def detections(model, arch: dict, dataset: CocoSegmentation, device, batch_size:
                       disable=not progress, leave=False):
         ims = dataset.images[start:start + batch_size]
         rgbs = [read_image(dataset.root / im["file_name"]) for im in ims]
-        for im, det in zip(ims, infer(model, rgbs, device, arch)):
+        for im, det in zip(ims, infer(model, rgbs, device, arch, statue_label)):
             for m, lab, s, b in zip(det["masks"], det["labels"], det["scores"], det["boxes"]):
                 if int(lab) not in label_to_cat:  # a class this file has no category for
                     continue
@@ -77,8 +79,8 @@ def coco_metrics(gt_data: dict, results: list[dict], image_ids: list[int]) -> di
 
 
 def evaluate_model(model, arch: dict, dataset: CocoSegmentation, device, batch_size: int = 4,
-                   mask_threshold: float = 0.5, progress: bool = True) -> dict:
-    results = detections(model, arch, dataset, device, batch_size, mask_threshold, progress)
+                   mask_threshold: float = 0.5, progress: bool = True, zoom: bool = True) -> dict:
+    results = detections(model, arch, dataset, device, batch_size, mask_threshold, progress, zoom)
     keep = set(dataset.ids)
     gt = {**dataset.data, "images": [im for im in dataset.data["images"] if int(im["id"]) in keep],
           "annotations": [a for a in dataset.data["annotations"] if int(a["image_id"]) in keep]}
@@ -112,7 +114,8 @@ def main(conf: dict | None, model: Path, images: Path, annotations: Path) -> dic
     ds = CocoSegmentation(Path(images), data, schema, source=str(annotations))
     if not data["annotations"]:
         raise InputError(f"{annotations}: no annotations to evaluate against")
-    metrics = evaluate_model(net, arch, ds, device, int(conf["batch_size"]), float(conf["mask_threshold"]))
+    metrics = evaluate_model(net, arch, ds, device, int(conf["batch_size"]), float(conf["mask_threshold"]),
+                             zoom=conf["zoom"])
     metrics["images"] = len(ds)
     return {k: (round(v, 4) if isinstance(v, float) and np.isfinite(v) else v) for k, v in metrics.items()}
 
@@ -157,7 +160,8 @@ def statue_iou(conf: dict | None, model: Path, images: Path, masks: Path) -> dic
         if gt.shape != rgb.shape[:2]:
             raise InputError(f"{gt_path}: mask is {gt.shape[1]}x{gt.shape[0]} but {name} is "
                              f"{rgb.shape[1]}x{rgb.shape[0]}")
-        pred = predicted_statue(infer(net, [rgb], device, arch)[0], schema)
+        pred = predicted_statue(infer(net, [rgb], device, arch, len(schema.parts) + 1 if conf["zoom"] else None)[0],
+                                schema)
         gt = gt > 0
         union = (pred | gt).sum()
         per_image[name] = round(float((pred & gt).sum() / union), 4) if union else 1.0

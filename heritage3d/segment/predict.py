@@ -42,10 +42,11 @@ def working_scale(h: int, w: int, min_size: int, max_size: int) -> float:
 
 
 @torch.inference_mode()
-def infer(model, images: list[np.ndarray], device, arch: dict) -> list[dict]:
-    """Run the model on RGB uint8 images (H, W, 3) -> per image ``boxes`` (N, 4) x1 y1 x2 y2
-    in full-size pixels, ``labels`` (N,) model labels, ``scores`` (N,), ``masks`` (N, h, w)
-    float32 soft masks at the working size, ``size`` (H, W), ``scale`` (working / full)."""
+def forward(model, images: list[np.ndarray], device, arch: dict) -> list[dict]:
+    """One pass of the model over RGB uint8 images (H, W, 3) -> per image ``boxes`` (N, 4)
+    x1 y1 x2 y2 in full-size pixels, ``labels`` (N,) model labels, ``scores`` (N,),
+    ``masks`` (N, h, w) float32 soft masks at the working size, ``size`` (H, W),
+    ``scale`` (working / full, x and y)."""
     tensors, metas = [], []
     for im in images:
         h, w = im.shape[:2]
@@ -61,6 +62,66 @@ def infer(model, images: list[np.ndarray], device, arch: dict) -> list[dict]:
         res.append({"boxes": boxes, "labels": o["labels"].cpu().numpy(), "scores": o["scores"].float().cpu().numpy(),
                     "masks": o["masks"][:, 0].float().cpu().numpy(), "size": (h, w), "scale": (sx, sy)})
     return res
+
+
+def statue_window(det: dict, statue_label: int, min_score: float = 0.5, margin: float = 0.15,
+                  max_area: float = 0.5, max_zoom: float = 3.0) -> tuple[int, int, int, int] | None:
+    """The window (x0, y0, x1, y1) full-size pixels worth a second, zoomed pass: the most
+    confident statue box, grown by the confident detections that touch it and by
+    ``margin`` of its size on each side, at least 1 / ``max_zoom`` of the photo's width
+    and height (which bounds the zoomed masks' memory), clipped to the photo. None when
+    no statue is found with ``min_score`` or the window covers more than ``max_area`` of
+    the photo (too little zoom to gain)."""
+    h, w = det["size"]
+    ok = det["scores"] >= min_score
+    statue = np.flatnonzero(ok & (det["labels"] == statue_label))
+    if not len(statue):
+        return None
+    x0, y0, x1, y1 = det["boxes"][statue[np.argmax(det["scores"][statue])]]
+    for bx0, by0, bx1, by1 in det["boxes"][ok]:
+        if bx0 <= x1 and bx1 >= x0 and by0 <= y1 and by1 >= y0:  # overlapping or touching
+            x0, y0, x1, y1 = min(x0, bx0), min(y0, by0), max(x1, bx1), max(y1, by1)
+
+    def span(a, b, full):  # grown by the margin, at least full / max_zoom, inside [0, full]
+        half = max((b - a) * (0.5 + margin), full / (2 * max_zoom))
+        c = min(max((a + b) / 2, half), full - half)
+        return max(0, int(c - half)), min(full, int(np.ceil(c + half)))
+
+    (wx0, wx1), (wy0, wy1) = span(x0, x1, w), span(y0, y1, h)
+    if (wx1 - wx0) * (wy1 - wy0) > max_area * h * w:
+        return None
+    return wx0, wy0, wx1, wy1
+
+
+def paste_window(det: dict, window: tuple[int, int, int, int], size: tuple[int, int]) -> dict:
+    """Detections of the crop ``window`` (x0, y0, x1, y1) of a photo of ``size`` (H, W) ->
+    the same detections in the whole photo: boxes shifted, masks (N, h, w) zero-padded to
+    the whole photo at the crop's (finer) working scale."""
+    x0, y0, x1, y1 = window
+    sx, sy = det["scale"]
+    h, w = size
+    ch, cw = max(1, round(h * sy)), max(1, round(w * sx))
+    masks = np.zeros((len(det["masks"]), ch, cw), np.float32)
+    oy, ox = round(y0 * sy), round(x0 * sx)
+    m = det["masks"][:, :ch - oy, :cw - ox]
+    masks[:, oy:oy + m.shape[1], ox:ox + m.shape[2]] = m
+    return {**det, "boxes": det["boxes"] + np.array([x0, y0, x0, y0], np.float32), "masks": masks, "size": (h, w),
+            "scale": (cw / w, ch / h), "window": window}
+
+
+def infer(model, images: list[np.ndarray], device, arch: dict, statue_label: int | None = None) -> list[dict]:
+    """:func:`forward`, then, with ``statue_label`` (the model label of the statue class),
+    a second pass over each photo's :func:`statue_window`, whose detections replace the
+    first pass's (parts are a few pixels across in a whole photo at the working size;
+    zoomed, several times more). -> as :func:`forward`, plus ``window`` where zoomed."""
+    dets = forward(model, images, device, arch)
+    if statue_label is None:
+        return dets
+    windows = {i: win for i, d in enumerate(dets) if (win := statue_window(d, statue_label)) is not None}
+    crops = [images[i][y0:y1, x0:x1] for i, (x0, y0, x1, y1) in windows.items()]
+    for (i, win), det in zip(windows.items(), forward(model, crops, device, arch) if crops else []):
+        dets[i] = paste_window(det, win, dets[i]["size"])
+    return dets
 
 
 def full_mask(soft: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -161,6 +222,7 @@ def main(conf: dict | None, model: Path, images: Path, out: Path, image_names: l
     ids = class_ids(schema)
     n_parts = len(schema.parts)
     label_ids = np.array([BACKGROUND, BODY, *schema.part_ids], np.int32)
+    zoom_label = n_parts + 1 if conf["zoom"] else None
     t0 = time.perf_counter()
     with atomic_dir(out, conf["overwrite"]) as tmp:
         (tmp / "probs").mkdir()
@@ -170,7 +232,7 @@ def main(conf: dict | None, model: Path, images: Path, out: Path, image_names: l
         for start in tqdm(range(0, len(names), bs), desc="segment", unit="batch"):
             batch = names[start:start + bs]
             rgbs = [read_image(images / n) for n in batch]
-            for k, (name, rgb, det) in enumerate(zip(batch, rgbs, infer(net, rgbs, device, arch))):
+            for k, (name, rgb, det) in enumerate(zip(batch, rgbs, infer(net, rgbs, device, arch, zoom_label))):
                 image_id = start + k + 1
                 h, w = det["size"]
                 stem = Path(name).stem

@@ -234,8 +234,8 @@ def main(conf: dict, images: Path, annotations: Path, out: Path, val_annotations
     # a flip turns a left hand into a right hand: the mirror map in model labels
     label_of_id = {cid: i for i, cid in enumerate(class_ids(schema)) if i > 0}
     mirror = {label_of_id[a]: label_of_id[b] for a, b in schema.mirror_map().items() if a in label_of_id}
-    train_ds = CocoSegmentation(images, data, schema, build_transforms(conf, mirror), train_ids,
-                                source=str(annotations))
+    train_ds = CocoSegmentation(images, data, schema, build_transforms(conf, mirror, len(schema.parts) + 1),
+                                train_ids, source=str(annotations))
     if len(train_ds) == 0:
         raise InputError(f"{annotations}: no training images")
     val_ds = CocoSegmentation(images, val_data, schema, None, val_ids, source=val_source) \

@@ -115,6 +115,34 @@ class RandomScale:
         return img.contiguous(), keep_nonempty(target, self.min_pixels)
 
 
+class RandomStatueCrop:
+    """With probability ``p``, crop the photo to a window around the statue: its box grown
+    by a random share in [lo, hi] of its size on each side (clipped to the photo). This is
+    the view of ``segment``'s zoomed second pass, on which the parts are several times
+    larger than in the whole photo. (That pass's window also takes in the plinth; crops
+    of the figure alone, which cut the plinth, measured better on the demo scene than
+    the pass's own window: docs/segment.md.)"""
+
+    def __init__(self, statue_label: int, p: float = 0.5, lo: float = 0.05, hi: float = 0.35,
+                 min_pixels: int = 4):
+        self.statue_label, self.p, self.lo, self.hi, self.min_pixels = statue_label, p, lo, hi, min_pixels
+
+    def __call__(self, image, target):
+        statue = torch.nonzero(target["labels"] == self.statue_label).flatten()
+        if not len(statue) or random.random() >= self.p:
+            return image, target
+        x0, y0, x1, y1 = target["boxes"][statue[random.randrange(len(statue))]].tolist()
+        _, h, w = image.shape
+        grow = lambda size: random.uniform(self.lo, self.hi) * size  # noqa: E731
+        bw, bh = x1 - x0, y1 - y0
+        x0, x1 = max(0, int(x0 - grow(bw))), min(w, round(x1 + grow(bw)))
+        y0, y1 = max(0, int(y0 - grow(bh))), min(h, round(y1 + grow(bh)))
+        target = {**target, "masks": target["masks"][:, y0:y1, x0:x1].contiguous()}
+        target["boxes"] = boxes_from_masks(target["masks"])
+        target["area"] = target["masks"].flatten(1).sum(1).float()
+        return image[:, y0:y1, x0:x1].contiguous(), keep_nonempty(target, self.min_pixels)
+
+
 class ColorJitter:
     """Photometric jitter: brightness, contrast, saturation (factors 1 ± value) and hue (± value)."""
 
@@ -134,12 +162,15 @@ class ColorJitter:
         return image.clamp(0, 1), target
 
 
-def build_transforms(conf: dict, mirror: dict[int, int]) -> Compose | None:
+def build_transforms(conf: dict, mirror: dict[int, int], statue_label: int | None = None) -> Compose | None:
     """The training augmentations from ``conf`` keys ``hflip`` (probability),
-    ``scale_jitter`` ([lo, hi] or null) and ``color_jitter`` (strength or 0)."""
+    ``statue_crop`` (probability; needs the model label ``statue_label``), ``scale_jitter``
+    ([lo, hi] or null) and ``color_jitter`` (strength or 0)."""
     ts = []
     if conf.get("hflip", 0.5):
         ts.append(RandomHorizontalFlip(mirror, float(conf.get("hflip", 0.5))))
+    if conf.get("statue_crop") and statue_label is not None:
+        ts.append(RandomStatueCrop(statue_label, float(conf["statue_crop"])))
     if conf.get("scale_jitter"):
         lo, hi = conf["scale_jitter"]
         ts.append(RandomScale(float(lo), float(hi)))

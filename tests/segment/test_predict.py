@@ -105,3 +105,57 @@ def test_segment_errors(photos, tiny_run, tmp_path):
     with pytest.raises(InputError, match="broken.jpg: cannot decode image"):
         predict.main({"device": "cpu"}, tiny_run[1], bad, tmp_path / "s")
     assert not (tmp_path / "s").exists()  # nothing half-written
+
+
+class _CentreModel:
+    """A stand-in Mask R-CNN: on every input it finds one statue (model label 6, score 0.9)
+    filling the middle half of that input, and records the input sizes it was given."""
+
+    def __init__(self):
+        self.seen = []
+
+    def __call__(self, tensors):
+        import torch
+
+        outs = []
+        for t in tensors:
+            h, w = t.shape[1:]
+            self.seen.append((h, w))
+            masks = torch.zeros((1, 1, h, w))
+            masks[..., h // 4:3 * h // 4, w // 4:3 * w // 4] = 1
+            outs.append({"boxes": torch.tensor([[w / 4, h / 4, 3 * w / 4, 3 * h / 4]]), "labels": torch.tensor([6]),
+                         "scores": torch.tensor([0.9]), "masks": masks})
+        return outs
+
+
+def test_zoom_pass_runs_on_the_statue_window_and_maps_back():
+    arch = {"min_size": 100, "max_size": 200}
+    photo = np.zeros((300, 400, 3), np.uint8)
+    model = _CentreModel()
+    det = predict.infer(model, [photo], "cpu", arch, statue_label=6)[0]
+    # first pass at 1/3: statue x 100..300, y 75..225 -> window grown by 15 % a side
+    assert det["window"] == (70, 52, 330, 248)
+    assert model.seen == [(100, 133), (100, 133)]  # the 260 x 196 window, at its own working size
+    assert_allclose(det["boxes"], [[70 + 260 / 4, 52 + 196 / 4, 70 + 3 * 260 / 4, 52 + 3 * 196 / 4]], atol=1.5)
+    full = predict.full_mask(det["masks"][0], det["size"]) > 0.5
+    ys, xs = np.nonzero(full)
+    assert_allclose([xs.min(), xs.max() + 1, ys.min(), ys.max() + 1], [135, 265, 101, 199], atol=3)
+    # without the statue label: one pass, as before
+    model.seen.clear()
+    one = predict.infer(model, [photo], "cpu", arch)[0]
+    assert "window" not in one and len(model.seen) == 1
+
+
+def test_statue_window_skips_when_little_to_gain():
+    det = {"size": (300, 400), "boxes": np.array([[10, 10, 390, 290], [100, 100, 120, 120]], np.float32),
+           "labels": np.array([6, 1]), "scores": np.array([0.9, 0.9])}
+    assert predict.statue_window(det, 6) is None  # the statue fills the photo
+    det["boxes"][0] = [180, 130, 220, 170]
+    det["scores"][0] = 0.3
+    assert predict.statue_window(det, 6) is None  # no confident statue
+    det["scores"][0] = 0.9
+    # a small statue: grown by its touching hand (100..120 does not touch 180..220: not grown),
+    # then to a third of the photo at least, centred on it
+    x0, y0, x1, y1 = predict.statue_window(det, 6)
+    assert (x0 + x1) / 2 == 200 and (y0 + y1) / 2 == 150
+    assert x1 - x0 >= 400 / 3 and y1 - y0 >= 300 / 3

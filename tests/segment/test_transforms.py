@@ -82,3 +82,31 @@ def test_color_jitter_changes_the_colours_within_its_range_and_only_the_image():
 
 def test_build_transforms_off():
     assert build_transforms({"hflip": 0, "scale_jitter": None, "color_jitter": 0}, {}) is None
+
+
+def test_statue_crop_keeps_the_statue():
+    from heritage3d.segment.transforms import RandomStatueCrop
+
+    schema = load_schema()
+    statue, hand, plinth = len(schema.parts) + 1, class_names(schema).index("left_hand"), \
+        class_names(schema).index("plinth")
+    masks = torch.zeros((4, 100, 200), dtype=torch.uint8)
+    masks[0, 20:60, 50:100] = 1  # statue
+    masks[1, 30:40, 55:65] = 1  # its hand
+    masks[2, 60:80, 40:110] = 1  # its plinth: cut by the window
+    masks[3, 10:20, 150:190] = 1  # something far away: outside
+    target = {"masks": masks, "boxes": boxes_from_masks(masks), "labels": torch.tensor([statue, hand, plinth, 1]),
+              "area": masks.flatten(1).sum(1).float(), "iscrowd": torch.zeros(4, dtype=torch.int64)}
+    image = torch.rand(3, 100, 200)
+    out, t = RandomStatueCrop(statue, p=1.0, lo=0.2, hi=0.2)(image, target)
+    # margins 0.2 x (50, 40) = (10, 8): x 40..110, y 12..68
+    assert tuple(out.shape) == (3, 56, 70)
+    assert_allclose(out, image[:, 12:68, 40:110])
+    assert t["labels"].tolist() == [statue, hand, plinth]
+    assert t["boxes"].tolist() == [[10, 8, 60, 48], [15, 18, 25, 28], [0, 48, 70, 56]]
+    assert t["area"].tolist() == [2000, 100, 560]
+    same, t0 = RandomStatueCrop(statue, p=0.0)(image, target)  # p = 0: untouched
+    assert same is image and t0 is target
+    keep = {k: v[1:] for k, v in target.items()}  # no statue: untouched
+    same, t0 = RandomStatueCrop(statue, p=1.0)(image, keep)
+    assert same is image and t0 is keep
