@@ -68,8 +68,9 @@ def train_timed(conf: dict, photos: Path, run: Path) -> tuple[Path, float]:
 
 
 def inference_speed(model: Path, images: list[Path], threads) -> float:
-    """Images per second of ``segment``'s inference (model forward + full-size masks) on
-    photos resized to 800 px on their longer side."""
+    """Images per second of ``segment``'s inference (both passes: the zoomed second pass is
+    on by default; model forward + full-size masks) on photos resized to 800 px on their
+    longer side."""
     import cv2
     import numpy as np
     import torch
@@ -77,7 +78,8 @@ def inference_speed(model: Path, images: list[Path], threads) -> float:
     from heritage3d.segment.model import load_model
     from heritage3d.segment.predict import full_mask, infer
 
-    net, _, arch = load_model(model)
+    net, schema, arch = load_model(model)
+    statue_label = len(schema.parts) + 1
     rgbs = []
     for p in images:
         im = cv2.imread(str(p))[..., ::-1]
@@ -85,10 +87,10 @@ def inference_speed(model: Path, images: list[Path], threads) -> float:
         rgbs.append(np.ascontiguousarray(cv2.resize(im, (round(im.shape[1] * s), round(im.shape[0] * s)))))
     if threads:
         torch.set_num_threads(int(threads))
-    infer(net, rgbs[:1], "cpu", arch)  # warm-up
+    infer(net, rgbs[:1], "cpu", arch, statue_label)  # warm-up
     t = time.perf_counter()
     for im in rgbs:
-        det = infer(net, [im], "cpu", arch)[0]
+        det = infer(net, [im], "cpu", arch, statue_label)[0]
         for m in det["masks"]:
             full_mask(m, det["size"])
     return len(rgbs) / (time.perf_counter() - t)

@@ -10,7 +10,8 @@ from .backbones import BACKBONES
 
 
 ZOOM_HELP = ("A second pass over a window around the statue the first pass finds, whose detections replace "
-             "the first's: parts are a few pixels across in a whole photo at the model's working size.")
+             "the first's (parts are a few pixels across in a whole photo at the model's working size); default: "
+             "when the model was trained with statue crops.")
 
 
 class PredictConfig(Config, name="segment"):
@@ -19,7 +20,7 @@ class PredictConfig(Config, name="segment"):
     score_threshold: float = setting(0.5, "instances.json keeps detections at least this confident.")
     prob_threshold: float = setting(0.05, "Detections at least this confident feed the probability maps.")
     mask_threshold: float = setting(0.5, "Soft-mask value that puts a pixel in an instance mask.")
-    zoom: bool = setting(True, ZOOM_HELP)
+    zoom: bool | None = setting(None, ZOOM_HELP)
     batch_size: int = setting(4, "Images per inference batch.", rerun=False)
     device: str = setting("auto", "auto, cpu or cuda.", rerun=False)
     threads: int | None = setting(None, "Torch CPU threads (default: torch's).", rerun=False)
@@ -113,4 +114,4 @@ class EvaluateSegConfig(Config, name="evaluate-seg"):
     labels: str | None = setting(None, "Label schema the model must have been trained for (default: the "
                                        "checkpoint's).")
     mask_threshold: float = setting(0.5, "Soft-mask value that puts a pixel in a mask.")
-    zoom: bool = setting(True, ZOOM_HELP)
+    zoom: bool | None = setting(None, ZOOM_HELP)

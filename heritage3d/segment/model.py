@@ -269,6 +269,15 @@ def load_checkpoint(path: Path) -> tuple[dict, LabelSchema]:
     return ckpt, schema_from_dict(ckpt["schema"], f"{path} (schema)")
 
 
+def zoom_label(path: Path, schema: LabelSchema, zoom: bool | None) -> int | None:
+    """The model label of the statue class when inference should take the zoomed second
+    pass (``predict.infer``): ``zoom``, or when None, whether the checkpoint was trained
+    with statue crops (a model that never saw such windows does worse on them)."""
+    if zoom is None:
+        zoom = float((_load(path).get("args") or {}).get("statue_crop") or 0) > 0
+    return len(schema.parts) + 1 if zoom else None
+
+
 def load_model(path: Path, schema: LabelSchema | None = None, device: str = "cpu"):
     """A ready-to-run model from ``model.pth``/``checkpoint.pth`` -> (model in eval mode,
     schema, arch). ``schema`` given: refuse a checkpoint trained for other labels."""

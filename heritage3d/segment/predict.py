@@ -27,7 +27,7 @@ from ..io import atomic_dir, write_json
 from ..labels import BACKGROUND, BODY, LabelSchema, load_schema
 from .config import PredictConfig
 from .data import list_images, read_image
-from .model import class_ids, load_model, resolve_device
+from .model import class_ids, load_model, resolve_device, zoom_label
 
 default_conf = PredictConfig.defaults()  # derived, for reading only
 
@@ -222,7 +222,7 @@ def main(conf: dict | None, model: Path, images: Path, out: Path, image_names: l
     ids = class_ids(schema)
     n_parts = len(schema.parts)
     label_ids = np.array([BACKGROUND, BODY, *schema.part_ids], np.int32)
-    zoom_label = n_parts + 1 if conf["zoom"] else None
+    statue_label = zoom_label(model_path, schema, conf["zoom"])
     t0 = time.perf_counter()
     with atomic_dir(out, conf["overwrite"]) as tmp:
         (tmp / "probs").mkdir()
@@ -232,7 +232,7 @@ def main(conf: dict | None, model: Path, images: Path, out: Path, image_names: l
         for start in tqdm(range(0, len(names), bs), desc="segment", unit="batch"):
             batch = names[start:start + bs]
             rgbs = [read_image(images / n) for n in batch]
-            for k, (name, rgb, det) in enumerate(zip(batch, rgbs, infer(net, rgbs, device, arch, zoom_label))):
+            for k, (name, rgb, det) in enumerate(zip(batch, rgbs, infer(net, rgbs, device, arch, statue_label))):
                 image_id = start + k + 1
                 h, w = det["size"]
                 stem = Path(name).stem

@@ -236,6 +236,8 @@ def main(conf: dict, images: Path, annotations: Path, out: Path, val_annotations
     mirror = {label_of_id[a]: label_of_id[b] for a, b in schema.mirror_map().items() if a in label_of_id}
     train_ds = CocoSegmentation(images, data, schema, build_transforms(conf, mirror, len(schema.parts) + 1),
                                 train_ids, source=str(annotations))
+    # validated as segment will run it: zoomed when trained on statue crops
+    zoom_statue = len(schema.parts) + 1 if conf["statue_crop"] else None
     if len(train_ds) == 0:
         raise InputError(f"{annotations}: no training images")
     val_ds = CocoSegmentation(images, val_data, schema, None, val_ids, source=val_source) \
@@ -316,7 +318,7 @@ def main(conf: dict, images: Path, annotations: Path, out: Path, val_annotations
                 row.update({f"val_{k}": v for k, v in validation_losses(model, val_loader, device).items()})
                 if epoch % max(1, int(conf["eval_every"])) == 0 or epoch == int(conf["epochs"]):
                     row.update(evaluate_model(model, arch, val_ds, device, int(conf["batch_size"]),
-                                              progress=conf["progress"]))
+                                              progress=conf["progress"], statue_label=zoom_statue))
         except InputError as exc:
             raise _unwrap(exc) from None
         row["seconds"] = time.perf_counter() - te

@@ -159,3 +159,19 @@ def test_statue_window_skips_when_little_to_gain():
     x0, y0, x1, y1 = predict.statue_window(det, 6)
     assert (x0 + x1) / 2 == 200 and (y0 + y1) / 2 == 150
     assert x1 - x0 >= 400 / 3 and y1 - y0 >= 300 / 3
+
+
+def test_zoom_follows_the_training_unless_set(tiny_run, tmp_path):
+    import torch
+
+    from heritage3d.segment.model import zoom_label
+
+    schema = load_schema()
+    statue = len(schema.parts) + 1
+    model = tiny_run[1]
+    assert zoom_label(model, schema, None) is None  # trained without statue crops: one pass
+    assert zoom_label(model, schema, True) == statue and zoom_label(model, schema, False) is None
+    ckpt = torch.load(model, weights_only=True)
+    ckpt["args"]["statue_crop"] = 0.5
+    torch.save(ckpt, tmp_path / "cropped.pth")
+    assert zoom_label(tmp_path / "cropped.pth", schema, None) == statue
