@@ -52,7 +52,8 @@ class ReconstructConfig(Config, name="reconstruct"):
         "cpu", "Dense stereo: cpu plane sweep, or COLMAP PatchMatch (CUDA pycolmap only).")
     device: Literal["cpu", "cuda", "auto"] = setting("auto", "Device of the plane sweep.", rerun=False)
     dense_max_size: int = setting(1600, "Undistorted images and depth maps: longest side in px.")
-    num_neighbors: int = setting(8, "Source views per depth map.", option="neighbors")
+    num_neighbors: int = setting(6, "Source views per depth map (8 was 20 % slower, no more accurate).",
+                                 option="neighbors")
     coarse_size: int = setting(200, "Longest side of the coarsest sweep level in px.")
     num_planes: int = setting(64, "Inverse-depth planes of the coarse sweep.")
     ncc_window: int = setting(5, "NCC window side in px (every level).")
