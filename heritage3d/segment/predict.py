@@ -260,7 +260,7 @@ def main(conf: dict | None, model: Path, images: Path, out: Path, image_names: l
             "version": __version__, "model": str(model_path.resolve()), "arch": arch,
             "schema": schema.to_dict(), "label_ids": label_ids.tolist(),
             "score_threshold": conf["score_threshold"], "prob_threshold": conf["prob_threshold"],
-            "mask_threshold": conf["mask_threshold"], "device": str(device),
+            "mask_threshold": conf["mask_threshold"], "zoom": statue_label is not None, "device": str(device),
             "images": [{**r, "probs": f"probs/{Path(r['file_name']).stem}.npz",
                         "preview": f"preview/{Path(r['file_name']).stem}.png"} for r in records],
             "instances": len(results), "seconds": round(elapsed, 2)})

@@ -71,6 +71,7 @@ def test_segment_writes_the_contract(photos, tiny_run, tmp_path):
         assert (seg / "preview" / f"{stem}.png").is_file()
     man = json.loads((seg / "segments.json").read_text())
     assert man["label_ids"] == [255, 0, 1, 2, 3, 4, 5, 7] and len(man["images"]) == 2
+    assert man["zoom"] is False  # the tiny model was trained without statue crops
     # the results load into pycocotools
     from heritage3d.segment.evaluate import coco_metrics
     gt = {"images": images, "annotations": [], "categories": load_schema().categories()}
