@@ -12,14 +12,16 @@ z-depth; "statue pixels" are those whose ray hits the statue (GT label != 255).
 
 Datasets: ``synth`` (procedural statue, 36 views), ``temple``/``dino`` (Middlebury sparse
 rings), ``herzjesu`` (Strecha), ``buddha`` (AliceVision subset, estimated cameras) and
-``wide``: the sparse wide-baseline case, 7 portrait 1080x1920 views of the scanned Lucy
+``kermit`` and ``et`` (Bundler's
+plush-figure examples, 640x480; kermit with Bundler's own reconstruction as the reference
+cameras, et with none: registered views only), ``wide``: the sparse wide-baseline case, 7 portrait 1080x1920 views of the scanned Lucy
 statue rendered with outdoor-like randomised surroundings and lighting, 30-60 deg apart over
 about 250 deg of azimuth (synth's ring cameras turned to fixed azimuths).
 
 ``--sfm-methods sift,aliked,...`` also runs the SfM stage alone with each ``--features``
 value and prints registered views, median relative rotation error and time per method.
 
-Usage: python benchmarks/reconstruct.py [--datasets synth,temple,dino,herzjesu,buddha,wide]
+Usage: python benchmarks/reconstruct.py [--datasets synth,temple,dino,herzjesu,buddha,kermit,et,wide]
        [--views 36] [--size 800x600] [--work DIR] [--sfm-methods M,...] [--sfm-only] [--markdown]
 """
 from __future__ import annotations
@@ -80,6 +82,22 @@ def projection_rotations(folder: Path) -> dict[str, np.ndarray]:
             R = -R
         name = p.name[: -len("_P.txt")] + "._c.png"
         out[name] = R
+    return out
+
+
+def bundler_rotations(bundle: Path, names: list[str]) -> dict[str, np.ndarray]:
+    """Bundler v0.3 ``bundle.out`` (per camera ``f k1 k2``, R in 3 rows, t; cameras in the
+    order of the sorted image names; f = 0: not registered) -> world-to-camera R in
+    COLMAP's convention (Bundler's cameras look down -z with y up: R_colmap = diag(1, -1,
+    -1) R_bundler)."""
+    lines = [ln for ln in bundle.read_text().split("\n") if ln.strip() and not ln.startswith("#")]
+    n = int(lines[0].split()[0])
+    flip = np.diag([1.0, -1.0, -1.0])
+    out = {}
+    for i, name in enumerate(names[:n]):
+        rows = [list(map(float, ln.split())) for ln in lines[1 + 5 * i:6 + 5 * i]]
+        if rows[0][0] > 0:
+            out[name] = flip @ np.array(rows[1:4])
     return out
 
 
@@ -265,6 +283,16 @@ def datasets(args, work: Path):
                 print(f"{name}: skipped ({folder} absent)")
                 continue
             yield "alicevision buddha subset (2736x1540, estimated cameras)", folder, projection_rotations(folder), None
+        elif name in ("kermit", "et"):
+            folder = SHARED / f"bundler_{'ET' if name == 'et' else name}"
+            if not folder.exists():
+                print(f"{name}: skipped ({folder} absent)")
+                continue
+            bundle = folder / "results.example" / "bundle.out"
+            names = sorted(p.name for p in folder.glob("*.jpg"))
+            gt = bundler_rotations(bundle, names) if bundle.exists() else {}
+            yield (f"bundler {name} (640x480, {'Bundler' if gt else 'no'} reference cameras)", folder, gt,
+                   None)
         elif name == "wide":
             if not (SHARED / "mesh_stanford_lucy_decimated").exists():
                 print(f"{name}: skipped (no Lucy scan in {SHARED})")
