@@ -156,9 +156,14 @@ def test_click_a_camera_shows_its_photo(page):
     click_canvas(page, round(xy[0]), round(xy[1]))
     pick = page.execute_script("return window.h3d.lastPick")
     assert pick["kind"] == "camera" and pick["index"] == xy[3]
-    ok = page.execute_script("const im = document.getElementById('photo'); "
-                             "return im && im.complete && im.naturalWidth > 0")
-    assert ok, "the photo thumbnail did not load from file://"
+    from selenium.common.exceptions import TimeoutException
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    try:  # the image loads asynchronously: on a loaded machine it took longer than the click
+        WebDriverWait(page, 20).until(lambda d: d.execute_script(
+            "const im = document.getElementById('photo'); return im && im.complete && im.naturalWidth > 0"))
+    except TimeoutException:
+        raise AssertionError("the photo thumbnail did not load from file://") from None
 
 
 def test_textured_glb_is_drawn(browser, model_ws, tmp_path):
