@@ -68,18 +68,18 @@ def train_timed(conf: dict, photos: Path, run: Path) -> tuple[Path, float]:
 
 
 def inference_speed(model: Path, images: list[Path], threads) -> float:
-    """Images per second of ``segment``'s inference (both passes: the zoomed second pass is
-    on by default; model forward + full-size masks) on photos resized to 800 px on their
-    longer side."""
+    """Images per second of ``segment``'s inference as it runs by default (model forward,
+    with the zoomed second pass for models trained with statue crops, + full-size masks)
+    on photos resized to 800 px on their longer side."""
     import cv2
     import numpy as np
     import torch
 
-    from heritage3d.segment.model import load_model
+    from heritage3d.segment.model import load_model, zoom_label
     from heritage3d.segment.predict import full_mask, infer
 
     net, schema, arch = load_model(model)
-    statue_label = len(schema.parts) + 1
+    statue_label = zoom_label(net, schema, None)
     rgbs = []
     for p in images:
         im = cv2.imread(str(p))[..., ::-1]

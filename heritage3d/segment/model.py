@@ -269,24 +269,32 @@ def load_checkpoint(path: Path) -> tuple[dict, LabelSchema]:
     return ckpt, schema_from_dict(ckpt["schema"], f"{path} (schema)")
 
 
-def zoom_label(path: Path, schema: LabelSchema, zoom: bool | None) -> int | None:
-    """The model label of the statue class when inference should take the zoomed second
-    pass (``predict.infer``): ``zoom``, or when None, whether the checkpoint was trained
-    with statue crops (a model that never saw such windows does worse on them)."""
+def statue_label(schema: LabelSchema) -> int:
+    """The model label of the whole-object statue class (the last of :func:`class_names`)."""
+    return len(schema.parts) + 1
+
+
+def zoom_label(model, schema: LabelSchema, zoom: bool | None) -> int | None:
+    """The statue's model label when inference should take the zoomed second pass
+    (``predict.infer``), else None: ``zoom``, or when None, whether ``model`` (from
+    :func:`load_model`) was trained with statue crops (a model that never saw such
+    windows does worse on them)."""
     if zoom is None:
-        zoom = float((_load(path).get("args") or {}).get("statue_crop") or 0) > 0
-    return len(schema.parts) + 1 if zoom else None
+        zoom = float(model.train_args.get("statue_crop") or 0) > 0
+    return statue_label(schema) if zoom else None
 
 
 def load_model(path: Path, schema: LabelSchema | None = None, device: str = "cpu"):
     """A ready-to-run model from ``model.pth``/``checkpoint.pth`` -> (model in eval mode,
-    schema, arch). ``schema`` given: refuse a checkpoint trained for other labels."""
+    schema, arch); ``model.train_args`` holds the training options it was saved with (empty
+    when none). ``schema`` given: refuse a checkpoint trained for other labels."""
     ckpt, ckpt_schema = load_checkpoint(path)
     if schema is not None:
         check_schema(ckpt_schema, schema, path)
     arch = check_arch(ckpt["arch"])
     model = build_model(arch, len(class_names(ckpt_schema)))
     load_state(model, ckpt["model"], path)
+    model.train_args = dict(ckpt.get("args") or {})
     return model.to(device).eval(), ckpt_schema, arch
 
 

@@ -165,14 +165,14 @@ def test_statue_window_skips_when_little_to_gain():
 def test_zoom_follows_the_training_unless_set(tiny_run, tmp_path):
     import torch
 
-    from heritage3d.segment.model import zoom_label
+    from heritage3d.segment.model import load_model, zoom_label
 
     schema = load_schema()
     statue = len(schema.parts) + 1
-    model = tiny_run[1]
+    model = load_model(tiny_run[1])[0]
     assert zoom_label(model, schema, None) is None  # trained without statue crops: one pass
     assert zoom_label(model, schema, True) == statue and zoom_label(model, schema, False) is None
-    ckpt = torch.load(model, weights_only=True)
+    ckpt = torch.load(tiny_run[1], weights_only=True)
     ckpt["args"]["statue_crop"] = 0.5
     torch.save(ckpt, tmp_path / "cropped.pth")
-    assert zoom_label(tmp_path / "cropped.pth", schema, None) == statue
+    assert zoom_label(load_model(tmp_path / "cropped.pth")[0], schema, None) == statue
