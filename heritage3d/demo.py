@@ -28,10 +28,12 @@ def main(out: Path, model: Path | None = None, cache: Path | None = None, conf: 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     logger.info("demo -> %s (model=%s)", out, model)
+    # a scene rendered anew (first demo, or the statues changed) makes the old workspace stale
+    stale = not default.render_is_current(out / "scene")
     scene = default.synth_once(SCENE, out / "scene")
     model = Path(model) if model else default.segmenter(cache)
     print(f"segmenter: {model}")
-    parts = run(scene / "images", out / "workspace", model=model, conf=conf)
+    parts = run(scene / "images", out / "workspace", model=model, conf=conf, overwrite=stale)
     report = evaluate(None, out / "workspace", scene / "gt")
     print("\nParts of the indexed model (workspace/model/parts.csv):")
     print(summary(parts))

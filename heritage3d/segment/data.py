@@ -119,7 +119,11 @@ class CocoSegmentation(Dataset):
 
     image: float32 (3, H, W) in [0, 1]. target: boxes (N, 4) float32 x1 y1 x2 y2 pixel
     edges, labels (N,) int64 model labels, masks (N, H, W) uint8, area (N,), iscrowd (N,),
-    image_id (int). Crowd annotations are left out of training targets.
+    image_id (int). Crowd annotations (``iscrowd`` 1) stay in the target with their label
+    negated: Mask R-CNN then leaves the proposals that match them out of the box, class and
+    mask losses, as neither objects nor background, so an uncertain
+    region teaches nothing. (Left out, as torchvision's references do, it would be taught
+    as background.)
     """
 
     def __init__(self, images: Path, annotations: Path | dict, schema: LabelSchema, transforms=None,
@@ -161,8 +165,6 @@ class CocoSegmentation(Dataset):
         masks, labels = [], []
         clipped = 0
         for a in self.anns[int(im["id"])]:
-            if a.get("iscrowd", 0):
-                continue
             seg = a["segmentation"]
             if isinstance(seg, list):
                 seg, was = _clip_polygons(seg, w, h)
@@ -177,16 +179,18 @@ class CocoSegmentation(Dataset):
             if m.shape != (h, w) or not m.any():
                 continue
             masks.append(m)
-            labels.append(self.cat_to_label[int(a["category_id"])])
+            label = self.cat_to_label[int(a["category_id"])]
+            labels.append(-label if a.get("iscrowd", 0) else label)
         if clipped and not self._warned:
             logger.warning("%s: polygons outside the image were clipped (first in %s)",
                            self.source, im["file_name"])
             self._warned = True
         mt = torch.from_numpy(np.stack(masks).astype(np.uint8)) if masks else \
             torch.zeros((0, h, w), dtype=torch.uint8)
-        return {"boxes": boxes_from_masks(mt), "labels": torch.tensor(labels, dtype=torch.int64),
+        labels = torch.tensor(labels, dtype=torch.int64)
+        return {"boxes": boxes_from_masks(mt), "labels": labels,
                 "masks": mt, "area": mt.flatten(1).sum(1).float(),
-                "iscrowd": torch.zeros(len(labels), dtype=torch.int64), "image_id": int(im["id"])}
+                "iscrowd": (labels < 0).to(torch.int64), "image_id": int(im["id"])}
 
     def __getitem__(self, index: int):
         im = self.images[index]

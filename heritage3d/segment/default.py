@@ -44,11 +44,19 @@ def photo_config():
     return SynthConfig(mode="photos", statues=40, views=4, width=320, height=240, seed=1000, dr_fraction=0.0)
 
 
+def render_is_current(out: Path) -> bool:
+    """Whether ``out`` holds a complete render (synth writes atomically) of today's statues."""
+    from ..synth import STATUE_VERSION
+
+    record = Path(out) / "gt" / "scene.json"
+    return record.exists() and json.loads(record.read_text()).get("statue_version") == STATUE_VERSION
+
+
 def synth_once(conf, out: Path) -> Path:
-    """Render ``conf`` into ``out`` unless a complete render is there (synth writes atomically)."""
+    """Render ``conf`` into ``out`` unless :func:`render_is_current`."""
     from ..synth import main as synth
 
-    if (out / "gt" / "annotations.json").exists():
+    if render_is_current(out):
         logger.info("reusing the render %s", out)
         return out
     return synth(conf, out, overwrite=True)
@@ -70,6 +78,7 @@ def fine_tune_conf(conf: dict, cache: Path | None = None) -> dict:
 
 def segmenter(cache: Path | None = None) -> Path:
     """Path of the default segmenter's ``model.pth``, trained (and cached) on first use."""
+    from ..synth import STATUE_VERSION
     from .train import main as train
 
     cache = Path(cache) if cache else default_cache()
@@ -77,14 +86,15 @@ def segmenter(cache: Path | None = None) -> Path:
     photos_conf = photo_config()
     schema = load_schema(recipe.get("labels")).to_dict()
     # threads and device change the speed of training, not the model
+    made_by = (__version__, STATUE_VERSION)
     key = _key({k: v for k, v in recipe.items() if k not in ("threads", "device")}, asdict(photos_conf),
-               schema, __version__)
+               schema, *made_by)
     run = cache / f"segmenter-{key}"
     if (run / "model.pth").exists():
         logger.info("default segmenter: %s", run / "model.pth")
         return run / "model.pth"
     logger.warning("default segmenter: training it once (about 10 min on 2 CPU cores) into %s", run)
-    photos = synth_once(photos_conf, cache / f"photos-{_key(asdict(photos_conf), schema, __version__)}")
+    photos = synth_once(photos_conf, cache / f"photos-{_key(asdict(photos_conf), schema, *made_by)}")
     tmp = cache / f".segmenter-{key}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     train(recipe, photos / "images", photos / "train.json", tmp, val_annotations=photos / "val.json")

@@ -72,8 +72,9 @@ def hflip(image: torch.Tensor, target: dict, mirror: dict[int, int]):
     if "masks" in target:
         target["masks"] = target["masks"].flip(-1)
     if "labels" in target:
-        target["labels"] = torch.tensor([mirror.get(int(x), int(x)) for x in target["labels"]],
-                                        dtype=torch.int64)
+        # ignored instances carry negated labels (data.CocoSegmentation): mirror the label
+        target["labels"] = torch.tensor([mirror.get(x, x) if x >= 0 else -mirror.get(-x, -x)
+                                         for x in map(int, target["labels"])], dtype=torch.int64)
     return image.flip(-1), target
 
 

@@ -46,6 +46,7 @@ from ..labels import LabelSchema, load_schema
 from . import randomise as dr
 from .meshes import ScannedMesh, load_meshes
 from .randomise import active
+from .statue import STATUE_VERSION
 from .scene import gt_depth_path, gt_labels_path, make_scene, render_views, visible_surface
 
 MODES = ("scene", "photos", "video")
@@ -281,9 +282,10 @@ def main(conf: SynthConfig, out: Path, overwrite: bool = False) -> Path:
                     [a for a in anns if a["image_id"] in keep], schema))
         write_json(tmp / "gt" / "annotations.json", coco_dataset(images, anns, schema))
         write_json(tmp / "gt" / "scene.json", {"config": asdict(conf), "scenes": records,
-                                               "labels": schema.to_dict()})
+                                               "labels": schema.to_dict(),
+                                               "statue_version": STATUE_VERSION})
     logger.info("synth: %d images in %.1f s", len(images), time.perf_counter() - t0)
     return out
 
 
-__all__ = ["SynthConfig", "config_from_dict", "main", "gt_depth_path", "gt_labels_path"]
+__all__ = ["STATUE_VERSION", "SynthConfig", "config_from_dict", "main", "gt_depth_path", "gt_labels_path"]

@@ -13,6 +13,9 @@ import open3d as o3d
 from ..labels import BODY, LabelSchema
 
 MATERIALS = ("stone", "marble", "bronze", "terracotta")
+# bumped when the procedural statue changes, so cached renders and the default segmenter
+# trained on them are made anew (segment/default.py); recorded in gt/scene.json
+STATUE_VERSION = 2
 
 
 @dataclass
@@ -129,6 +132,41 @@ def box(center, size, label=BODY) -> Mesh:
                 np.full(len(tri), label, np.uint8))
 
 
+def head(center, R, scale: float, face: int, rng: np.random.Generator) -> list[Mesh]:
+    """A head whose front and back differ as on a carved statue: brow, eyes, nose, lips and
+    chin on the face; ears; a cap of curls over the back and top (body). Without these the
+    head is an ellipsoid that looks the same from behind, and a segmenter trained on it calls
+    the back of the head "face", which leaves the 3D stage no way to tell the statue's front.
+    Head frame: +y is where the face looks, +z up; ``scale`` 1 is a 1.7 m statue."""
+    def piece(offset, radii, label=BODY, res=12):
+        return ellipsoid(center + R @ (np.asarray(offset) * scale), np.asarray(radii) * scale, R, label, res)
+
+    skull = ellipsoid(center, np.array([0.072, 0.084, 0.098]) * scale, R, res=40)
+    local = (skull.vertices - center) @ R
+    front = local[skull.triangles].mean(1)
+    front_n = front / np.linalg.norm(front, axis=1, keepdims=True)
+    skull.labels[(front_n[:, 1] > 0.45) & (front_n[:, 2] < 0.75)] = face
+    parts = [skull,
+             piece([0, 0.086, -0.008], [0.012, 0.022, 0.028], face, 16),        # nose
+             piece([0, 0.068, 0.026], [0.048, 0.014, 0.011], face),             # brow
+             piece([-0.026, 0.071, 0.012], [0.011, 0.008, 0.008], face),        # eyes
+             piece([0.026, 0.071, 0.012], [0.011, 0.008, 0.008], face),
+             piece([0, 0.077, -0.046], [0.021, 0.009, 0.008], face),            # lips
+             piece([0, 0.066, -0.076], [0.028, 0.022, 0.02], face),             # chin
+             piece([-0.072, -0.004, 0.0], [0.011, 0.02, 0.03]),                 # ears
+             piece([0.072, -0.004, 0.0], [0.011, 0.02, 0.03]),
+             piece([0, -0.018, 0.014], [0.076, 0.08, 0.094], res=32)]            # hair
+    # curls: small bumps on the hair cap, behind the ears and above the brow
+    a = rng.uniform(0, 2 * np.pi, 48)
+    el = rng.uniform(-0.35, 1.25, 48)
+    d = np.stack([np.cos(el) * np.sin(a), np.cos(el) * np.cos(a), np.sin(el)], 1)
+    d = d[(d[:, 1] < 0.25) | (d[:, 2] > 0.55)]
+    for u in d:
+        parts.append(piece(np.array([0, -0.018, 0.014]) + u * [0.076, 0.08, 0.094],
+                           [0.013] * 3, res=6))
+    return parts
+
+
 def build_statue(p: StatueParams, schema: LabelSchema) -> Mesh:
     """Mesh of the statue and its plinth in world coordinates; plinth base at z = 0."""
     ids = {n: schema[n].id for n in ("face", "left_hand", "right_hand", "left_leg", "right_leg")}
@@ -159,14 +197,7 @@ def build_statue(p: StatueParams, schema: LabelSchema) -> Mesh:
     parts.append(capsule([0, 0, shoulder_z - 0.02], neck_top, 0.04 * H / 1.7 * g))
     Rh = _rot("z", p.head_yaw_deg) @ _rot("x", p.head_pitch_deg)
     head_c = neck_top + Rh @ np.array([0, 0.01, 0.06 * H])
-    head = ellipsoid(head_c, np.array([0.072, 0.084, 0.098]) * H / 1.7, Rh, res=40)
-    local = (head.vertices - head_c) @ Rh  # head frame: +y is where the face looks
-    front = local[head.triangles].mean(1)
-    front_n = front / np.linalg.norm(front, axis=1, keepdims=True)
-    head.labels[(front_n[:, 1] > 0.45) & (front_n[:, 2] < 0.75)] = ids["face"]
-    nose = ellipsoid(head_c + Rh @ (np.array([0, 0.082, -0.005]) * H / 1.7),
-                     np.array([0.012, 0.02, 0.025]) * H / 1.7, Rh, ids["face"], res=16)
-    parts += [head, nose]
+    parts += head(head_c, Rh, H / 1.7, ids["face"], np.random.default_rng(p.texture_seed))
     # arms: upper arm and forearm are body, the hand at the wrist is labelled
     for k, (side, sx) in enumerate((("left", -1.0), ("right", 1.0))):
         shoulder = np.array([sx * 0.23 * g * H / 1.7, 0, shoulder_z])

@@ -46,6 +46,16 @@ def test_category_ids_matched_by_name_not_id(tmp_path):
     assert t["labels"].tolist() == [3] and t["boxes"].tolist() == [[5.0, 5.0, 15.0, 15.0]]
 
 
+def test_crowd_instances_stay_with_negated_labels(tmp_path):
+    cats = [{"id": 10, "name": "statue"}, {"id": 11, "name": "right_hand"}]
+    anns = [{"id": 1, "image_id": 1, "category_id": 10, "segmentation": [[2, 2, 30, 2, 30, 25, 2, 25]]},
+            {"id": 2, "image_id": 1, "category_id": 11, "iscrowd": 1,
+             "segmentation": [[5, 5, 15, 5, 15, 15, 5, 15]]}]
+    _, t = CocoSegmentation(tmp_path, _coco(tmp_path, cats, anns), load_schema())[0]
+    assert t["labels"].tolist() == [7, -3] and t["iscrowd"].tolist() == [0, 1]
+    assert t["boxes"][1].tolist() == [5.0, 5.0, 15.0, 15.0]
+
+
 def test_unknown_category_is_named(tmp_path):
     cats = [{"id": 1, "name": "statue"}, {"id": 2, "name": "tail"}, {"id": 3, "name": "wing"}]
     with pytest.raises(InputError, match="tail, wing"):

@@ -45,6 +45,21 @@ def test_model_with_context_runs_and_trains_a_step():
     assert set(out[0]) >= {"boxes", "labels", "scores", "masks"}
 
 
+def test_proposals_on_an_ignored_instance_are_neither_objects_nor_background():
+    # data.CocoSegmentation negates the label of a crowd instance
+    arch = {**default_arch, "backbone": "resnet18", "norm": "gn", "trainable_layers": 5, "fpn_channels": 16,
+            "box_head_dim": 32, "mask_head_channels": [16], "min_size": 64, "max_size": 96}
+    heads = build_model(arch, 8).roi_heads
+    gt = {"boxes": torch.tensor([[0.0, 0.0, 20.0, 20.0], [40.0, 40.0, 60.0, 60.0]]),
+          "labels": torch.tensor([2, -3]), "masks": torch.zeros(2, 64, 64, dtype=torch.uint8)}
+    proposals = [torch.tensor([[1.0, 1.0, 20.0, 20.0], [41.0, 40.0, 60.0, 61.0], [0.0, 40.0, 20.0, 60.0]])]
+    torch.manual_seed(0)
+    kept, _, labels, _ = heads.select_training_samples(proposals, [gt])
+    got = {tuple(b.tolist()): int(c) for b, c in zip(kept[0], labels[0])}
+    # the ignored box and its near copy are not sampled; the real part is, and the empty region is background
+    assert got == {(1.0, 1.0, 20.0, 20.0): 2, (0.0, 0.0, 20.0, 20.0): 2, (0.0, 40.0, 20.0, 60.0): 0}
+
+
 def test_old_checkpoint_arch_without_context_matches_the_default():
     old = {k: v for k, v in default_arch.items() if k != "box_context"}
     check_same_arch(old, dict(default_arch), "model.pth")

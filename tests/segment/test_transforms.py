@@ -36,6 +36,8 @@ def test_hflip_swaps_left_right_labels_and_boxes():
     assert t2["boxes"].tolist() == [[12.0, 2.0, 17.0, 5.0], [1.0, 6.0, 5.0, 9.0], [9.0, 0.0, 11.0, 2.0]]
     assert torch.equal(boxes_from_masks(t2["masks"]), t2["boxes"])
     assert torch.equal(im2[:, :, 0], image[:, :, -1])
+    # an ignored (negated) left hand becomes an ignored right hand
+    assert hflip(image, {**target, "labels": torch.tensor([-L, R, -F])}, mirror)[1]["labels"].tolist() == [-R, L, -F]
     # legs swap too, statue stays
     names_m = {names[a]: names[b] for a, b in mirror.items()}
     assert names_m["left_leg"] == "right_leg" and names_m["statue"] == "statue"
