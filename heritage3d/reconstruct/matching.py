@@ -102,12 +102,47 @@ def write_matches(db, matches: dict[tuple[str, str], np.ndarray]) -> None:
 
 def verify(db_path: Path, pairs: list[tuple[str, str]], options=None) -> None:
     """pycolmap's geometric verification (two-view geometries, inlier matches) of ``pairs``
-    with ``options`` (a pycolmap.TwoViewGeometryOptions; default: pycolmap's)."""
+    with ``options`` (a pycolmap.TwoViewGeometryOptions; default: pycolmap's), written into
+    the database at ``db_path``.
+
+    It runs on a scratch copy in which every photo has a camera of its own (the same
+    parameters): with the photos sharing one camera, as ours do for the mapper, COLMAP took
+    19.9 s to verify the 630 pairs of the 36-view demo scene and verified 339 of them; with
+    a camera each, 1.4 s and 354 (docs/reconstruct.md)."""
     import pycolmap
-    pairs_file = Path(db_path).with_suffix(".pairs.txt")
+    db_path = Path(db_path)
+    scratch = db_path.with_suffix(".verify.db")
+    scratch.unlink(missing_ok=True)
+    src, dst = pycolmap.Database.open(db_path), pycolmap.Database.open(scratch)
+    images = {img.name: img for img in src.read_all_images()}
+    wanted = {tuple(sorted((images[a].image_id, images[b].image_id))) for a, b in pairs}
+    used = {i for pair in wanted for i in pair}
+    for img in images.values():
+        if img.image_id not in used:
+            continue
+        cam = src.read_camera(img.camera_id)
+        cam.camera_id = img.image_id
+        dst.write_camera(cam, use_camera_id=True)
+        dst.write_image(pycolmap.Image(name=img.name, camera_id=img.image_id, image_id=img.image_id),
+                        use_image_id=True)
+        dst.write_keypoints(img.image_id, src.read_keypoints(img.image_id))
+    for i, j in wanted:
+        if src.exists_matches(i, j):
+            dst.write_matches(i, j, src.read_matches(i, j))
+    dst.close()
+    pairs_file = db_path.with_suffix(".pairs.txt")
     pairs_file.write_text("".join(f"{a} {b}\n" for a, b in pairs))
-    pycolmap.verify_matches(db_path, pairs_file, options=options or pycolmap.TwoViewGeometryOptions())
+    pycolmap.verify_matches(scratch, pairs_file, options=options or pycolmap.TwoViewGeometryOptions())
     pairs_file.unlink()
+    dst = pycolmap.Database.open(scratch)
+    for pid, geometry in zip(*dst.read_two_view_geometries()):
+        i, j = pycolmap.pair_id_to_image_pair(pid)
+        if src.exists_two_view_geometry(i, j):
+            src.delete_two_view_geometry(i, j)
+        src.write_two_view_geometry(i, j, geometry)
+    dst.close()
+    src.close()
+    scratch.unlink()
 
 
 def verified_matches(db) -> dict[tuple[str, str], np.ndarray]:

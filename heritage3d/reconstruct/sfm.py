@@ -153,17 +153,22 @@ def _sift(conf: dict, db: Path, folder: Path, names: list[str]) -> None:
     pycolmap.extract_features(db, folder, image_names=names, reader_options=ro, extraction_options=eo,
                               device=pycolmap.Device.cpu)
     mo = pycolmap.FeatureMatchingOptions()
+    mo.skip_geometric_verification = True  # matching.verify does it, faster
     if conf["num_threads"]:
         mo.num_threads = int(conf["num_threads"])
     if conf["matcher"] == "sequential":
         po = pycolmap.SequentialPairingOptions()
         po.overlap = int(conf["sequential_overlap"])
         po.quadratic_overlap = False  # COLMAP's default pairs i+1, i+2, i+4, ... instead of the neighbours
-        pycolmap.match_sequential(db, matching_options=mo, pairing_options=po, verification_options=_verify_options(),
-                                  device=pycolmap.Device.cpu)
+        pycolmap.match_sequential(db, matching_options=mo, pairing_options=po, device=pycolmap.Device.cpu)
     else:
-        pycolmap.match_exhaustive(db, matching_options=mo, verification_options=_verify_options(),
-                                  device=pycolmap.Device.cpu)
+        pycolmap.match_exhaustive(db, matching_options=mo, device=pycolmap.Device.cpu)
+    from . import matching
+    d = pycolmap.Database.open(db)
+    names = {img.image_id: img.name for img in d.read_all_images()}
+    pairs = [tuple(names[i] for i in pycolmap.pair_id_to_image_pair(pid)) for pid in d.read_all_matches()[0]]
+    d.close()
+    matching.verify(db, pairs, _verify_options())
 
 
 def _learned(conf: dict, method: str, db: Path, folder: Path, names: list[str]) -> dict:

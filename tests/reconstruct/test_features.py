@@ -14,7 +14,7 @@ from heritage3d.colmap_io import read_views
 from heritage3d.errors import InputError
 from heritage3d.reconstruct import default_conf, features
 from heritage3d.reconstruct.images import FULL_FRAME_DIAGONAL_MM, PhotoInfo
-from heritage3d.reconstruct.sfm import _import, _learned, list_images, run_sfm
+from heritage3d.reconstruct.sfm import _import, _learned, _sift, list_images, run_sfm
 
 SMALL = {"xfeat": {"max_keypoints": 1024}, "aliked": {"max_keypoints": 1024}, "disk": {"max_keypoints": 1024}}
 
@@ -25,6 +25,35 @@ def _pair_folder(sfm_scene, tmp_path, names):
     for n in names:
         shutil.copy(sfm_scene / "images" / n, imgs / n)
     return imgs
+
+
+def _rotation_error_deg(R, R_gt) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(R.T @ R_gt) - 1) / 2, -1, 1))))
+
+
+def test_sift_pairs_are_verified_for_photos_that_share_a_camera(sfm_scene, tmp_path):
+    """matching.verify runs COLMAP's verification on a scratch copy with a camera per photo
+    (much faster) and writes the geometries back: the shared-camera database keeps its one
+    camera, gets every overlapping pair verified with the GT relative rotation (within
+    1 deg), and no scratch file stays."""
+    names = ["view_000.jpg", "view_001.jpg", "view_002.jpg"]
+    gt = read_views(sfm_scene / "gt" / "sparse")
+    imgs = _pair_folder(sfm_scene, tmp_path, names)
+    f35 = gt[names[0]].K[0, 0] * FULL_FRAME_DIAGONAL_MM / np.hypot(560, 420)  # the GT focal as the EXIF prior
+    infos = {n: PhotoInfo((560, 420), focal35_mm=f35) for n in names}
+    db = tmp_path / "d.db"
+    conf = {**default_conf, "max_num_features": 2048}
+    _import(conf, db, imgs, infos, "exif")
+    _sift(conf, db, imgs, names)
+    d = pycolmap.Database.open(db)
+    assert d.num_cameras() == 1
+    ids = {i.name: i.image_id for i in d.read_all_images()}
+    for a, b in [(names[0], names[1]), (names[1], names[2])]:
+        g = d.read_two_view_geometry(ids[a], ids[b])
+        assert len(g.inlier_matches) >= 100
+        assert _rotation_error_deg(g.cam2_from_cam1.rotation.matrix(), gt[b].R @ gt[a].R.T) < 1.0
+    d.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.db", "imgs"]
 
 
 @pytest.mark.parametrize("method", ["xfeat", "aliked", pytest.param("disk", marks=pytest.mark.slow)])
@@ -51,8 +80,7 @@ def test_learned_pair_recovers_relative_pose(method, sfm_scene, tmp_path):
     assert len(g.inlier_matches) >= 100
     R_gt = gt[b].R @ gt[a].R.T
     t_gt = gt[b].t - R_gt @ gt[a].t
-    R = g.cam2_from_cam1.rotation.matrix()
-    err = np.degrees(np.arccos(np.clip((np.trace(R.T @ R_gt) - 1) / 2, -1, 1)))
+    err = _rotation_error_deg(g.cam2_from_cam1.rotation.matrix(), R_gt)
     assert err < 1.0, f"{method}: relative rotation off by {err:.2f} deg"
     t = g.cam2_from_cam1.translation
     ang = np.degrees(np.arccos(np.clip(t @ t_gt / np.linalg.norm(t) / np.linalg.norm(t_gt), -1, 1)))
