@@ -118,37 +118,49 @@ def normals_from_depth(depth: np.ndarray, K: np.ndarray, radius: int = 2,
     plane for the statue frame)."""
     depth = _check("depth", depth, (None, None))
     H, W = depth.shape
-    P = (camera_rays(K, W, H) * depth[..., None]).astype(np.float32)
+    # float32, per-channel arithmetic (reductions over a last axis of 3 are slow), closed-form
+    # rays, no boolean indexing: the float64 (H, W, 3) version took 60 % of the filter's time
+    Ki = np.linalg.inv(K).astype(np.float32)
+    u = np.arange(W, dtype=np.float32) + 0.5
+    v = (np.arange(H, dtype=np.float32) + 0.5)[:, None]
+    rx, ry = Ki[0, 0] * u + Ki[0, 1] * v + Ki[0, 2], Ki[1, 0] * u + Ki[1, 1] * v + Ki[1, 2]  # ray (rx, ry, 1)
+    z = depth.astype(np.float32)
     valid = depth > 0
     m = valid.astype(np.float32)
     k = (2 * radius + 1,) * 2
     wsum = cv2.boxFilter(m, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
-    Ps = cv2.boxFilter(P * m[..., None], -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    Ps = cv2.boxFilter(np.dstack([rx * z * m, ry * z * m, z * m]), -1, k, normalize=False,
+                       borderType=cv2.BORDER_CONSTANT)
     with np.errstate(invalid="ignore", divide="ignore"):
-        Ps = np.where(wsum[..., None] > 0, Ps / wsum[..., None], np.nan)
+        Ps /= np.where(wsum > 0, wsum, np.nan)[..., None]  # mean points, nan without any
 
-    def diff(axis: int) -> np.ndarray:
-        fwd = np.roll(Ps, -radius, axis)
-        bwd = np.roll(Ps, radius, axis)
-        d = fwd - bwd
-        d = np.where(np.isfinite(d), d, np.where(np.isfinite(fwd - Ps), fwd - Ps, bwd - Ps))
-        return d
+    def diff(axis: int) -> list[np.ndarray]:
+        """Central difference of the mean points over +-radius along axis (0 rows, 1
+        columns), one-sided where one side has none (off the image or no valid depth)."""
+        fwd, bwd = np.full_like(Ps, np.nan), np.full_like(Ps, np.nan)
+        lo, hi = [slice(None)] * 3, [slice(None)] * 3
+        lo[axis], hi[axis] = slice(None, -radius), slice(radius, None)
+        fwd[tuple(lo)], bwd[tuple(hi)] = Ps[tuple(hi)], Ps[tuple(lo)]
+        has_f, has_b = np.isfinite(fwd[..., 2])[..., None], np.isfinite(bwd[..., 2])[..., None]
+        d = np.where(has_f, fwd, Ps) - np.where(has_b, bwd, Ps)
+        return [d[..., c] for c in range(3)]
 
-    n = np.cross(diff(1), diff(0))
-    norm = np.linalg.norm(n, axis=-1, keepdims=True)
-    ok = valid & np.isfinite(norm[..., 0]) & (norm[..., 0] > 0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        n = n / norm
+    (a0, a1, a2), (b0, b1, b2) = diff(1), diff(0)
+    nx, ny, nz = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+    ok = valid & np.isfinite(norm) & (norm > 0)
     # where no surface can be fitted (a lone pixel): face the camera along the ray
-    ray = P / np.maximum(np.linalg.norm(P, axis=-1, keepdims=True), 1e-12)
-    n = np.where(ok[..., None], n, -ray)
-    flip = (n * P).sum(-1) > 0
-    n[flip] *= -1
-    n[~valid] = 0
+    inv_ray = 1.0 / np.sqrt(rx * rx + ry * ry + 1.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(ok, 1.0 / norm, 0.0).astype(np.float32)
+    n = [np.where(ok, c * scale, -r * inv_ray) for c, r in ((nx, rx), (ny, ry), (nz, 1.0))]
+    # facing the camera (n . ray < 0), and 0 where the depth is invalid
+    sign = np.where(n[0] * rx + n[1] * ry + n[2] > 0, -1.0, 1.0).astype(np.float32) * valid
+    n = np.stack([c * sign for c in n], -1).astype(np.float32)
     if max_jump is not None:
         k = np.ones((4 * radius + 1,) * 2, np.uint8)
         d = depth.astype(np.float32)
         lo = cv2.erode(np.where(valid, d, 0).astype(np.float32), k, borderType=cv2.BORDER_CONSTANT, borderValue=0)
         hi = cv2.dilate(d, k, borderType=cv2.BORDER_CONSTANT, borderValue=0)
         n[(lo <= 0) | (hi - lo > max_jump * d)] = 0
-    return n.astype(np.float32)
+    return n

@@ -30,3 +30,19 @@ def test_without_max_jump_the_silhouette_gets_tilted_normals():
     assert (np.linalg.norm(n, axis=-1) > 0.99).all()  # every valid pixel has a unit normal
     tilt = np.degrees(np.arccos(np.clip(-n[5:15, 14:16, 2], -1, 1)))
     assert tilt.min() > 10  # averaged across the step: what max_jump is for
+
+
+def test_a_sphere_gets_its_normals_up_to_the_image_border():
+    """The differences are one-sided at the border (they once wrapped around to the
+    opposite edge, which on a curved surface tilted the border pixels' normals)."""
+    K = intrinsics(60, 60, 20, 15)
+    c, r = np.array([0.0, 0.0, 3.0]), 2.0  # a sphere filling the view
+    rays = geometry.camera_rays(K, 40, 30)
+    b, a = rays @ c, (rays * rays).sum(-1)
+    s = (b - np.sqrt(b * b - a * (c @ c - r * r))) / a  # nearest hit, ray z = 1 so s is depth
+    depth = s.astype(np.float32)
+    truth = rays * s[..., None] - c
+    truth /= np.linalg.norm(truth, axis=-1, keepdims=True)
+    n = geometry.normals_from_depth(depth, K)
+    err = np.degrees(np.arccos(np.clip((n * truth).sum(-1), -1, 1)))
+    assert n.dtype == np.float32 and err.max() < 3.0, err.max()

@@ -14,6 +14,7 @@ camera z). Images are (H, W) float32 grey in [0, 1]; K is (3, 3) for that size.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
@@ -24,8 +25,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pycolmap
-import torch
-import torch.nn.functional as F
 from tqdm import tqdm
 
 from ..colmap_io import read_views, write_array
@@ -58,7 +57,10 @@ class Frame:
             else:
                 img = self.image if (w, h) == (W, H) else cv2.resize(self.image, (w, h), interpolation=cv2.INTER_AREA)
                 norm, K = _normalise(img, win), np.diag([w / W, h / H, 1.0]) @ self.K
-            self._levels[key] = (norm if device is None else torch.from_numpy(norm).to(device), K)
+            if device is not None:
+                import torch
+                norm = torch.from_numpy(norm).to(device)
+            self._levels[key] = (norm, K)
         return self._levels[key]
 
     def release(self) -> None:
@@ -157,6 +159,9 @@ def _sweep_torch(ref: Frame, srcs: list[Frame], w: int, h: int, win: int, hyps: 
                  inv0: np.ndarray | None, best_k: int, device: str, budget: int = 3_000_000):
     """The same sweep as :func:`_sweep_cpu` in torch on whole images (CUDA; on the CPU only
     to test it), hypotheses in chunks of about ``budget`` pixels."""
+    import torch
+    import torch.nn.functional as F
+
     ref_img, maps = _source_maps(ref, srcs, w, h, win, device)
     t = lambda a: torch.as_tensor(np.asarray(a, np.float32), device=device)
     xs, ys = t(np.arange(w))[None, None], t(np.arange(h))[None, :, None]
@@ -187,6 +192,15 @@ def _sweep_torch(ref: Frame, srcs: list[Frame], w: int, h: int, win: int, hyps: 
     return tuple(a.float().cpu().numpy() for a in (idx, off, best))
 
 
+def _no_grad(sweep):
+    """torch.no_grad() for the torch sweep; nothing for the CPU one, which does not import
+    torch (worker processes of run_dense start in 0.2 s instead of 2.8 s without it)."""
+    if sweep.func is _sweep_torch:
+        import torch
+        return torch.no_grad()
+    return contextlib.nullcontext()
+
+
 def estimate_depth(ref: Frame, srcs: list[Frame], near: float, far: float, conf: dict,
                    device: str = "cpu", torch_ops: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Depth (H, W) float32 z-depth (0 = no estimate) and NCC score (H, W) of ``ref``
@@ -209,7 +223,7 @@ def estimate_depth(ref: Frame, srcs: list[Frame], near: float, far: float, conf:
     else:
         sweep = partial(_sweep_cpu, threads=int(conf.get("num_threads") or 0) or os.cpu_count() or 1)
 
-    with torch.no_grad():
+    with _no_grad(sweep):
         w, h = levels[0]
         planes = np.linspace(inv_far, inv_near, D).astype(np.float32)
         idx, off, score = sweep(ref, srcs, w, h, win, planes, None, best_k)
@@ -239,10 +253,10 @@ def load_frame(path: Path, view) -> Frame:
     return Frame(img.astype(np.float32) / 255.0, view.K, view.R, view.t)
 
 
-def run_dense(conf: dict, dense: Path, plan: dict[str, dict], device: str) -> int:
-    """Raw depth of every view in ``plan`` ({name: {"neighbors": [...], "near", "far"}})
-    into ``dense/stereo/depth_maps/<name>.photometric.bin``; views whose file exists are
-    skipped (resume). Returns the number of views computed."""
+def _depth_maps(conf: dict, dense: Path, plan: dict[str, dict], names: list[str], device: str,
+                bar=None) -> int:
+    """Raw depth maps of ``names`` (in this order, so that neighbouring views share the
+    frame cache), each written atomically; ``bar`` (tqdm) counts them. Returns how many."""
     views = read_views(dense / "sparse")
     cache: OrderedDict[str, Frame] = OrderedDict()
     keep = max(4 * int(conf["num_neighbors"]), 16)
@@ -255,16 +269,62 @@ def run_dense(conf: dict, dense: Path, plan: dict[str, dict], device: str) -> in
         cache.move_to_end(name)
         return cache[name]
 
-    done = 0
+    out_dir = dense / "stereo" / "depth_maps"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if int(conf.get("num_threads") or 0) == 1:
+        cv2.setNumThreads(1)  # also in a forked worker, before any OpenCV call there
+    for name in names:
+        p = plan[name]
+        depth, _ = estimate_depth(frame(name), [frame(n) for n in p["neighbors"]], p["near"], p["far"], conf, device)
+        with atomic_file(out_dir / f"{name}.photometric.bin") as tmp:
+            write_array(depth, tmp)
+        if bar is not None:
+            bar.update()
+    return len(names)
+
+
+def _can_start_workers() -> bool:
+    """Whether worker processes may be started here: not from a daemonic process (a Dask
+    worker may not have children), and only when the caller's ``__main__`` will not run
+    again in them. Workers are spawned, not forked (forked from a caller whose OpenCV or
+    torch thread pools were running, they hung), and a spawned worker re-imports the
+    caller's main script: one without a ``__main__`` guard would run again in each."""
+    import multiprocessing as mp
+    import sys
+
+    if mp.current_process().daemon:
+        return False
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    if path is None or getattr(main, "__spec__", None) is not None:
+        return True  # interactive, or python -m: nothing runs again
+    try:
+        return "__main__" in Path(path).read_text(errors="ignore")
+    except OSError:
+        return False
+
+
+def run_dense(conf: dict, dense: Path, plan: dict[str, dict], device: str) -> int:
+    """Raw depth of every view in ``plan`` ({name: {"neighbors": [...], "near", "far"}})
+    into ``dense/stereo/depth_maps/<name>.photometric.bin``; views whose file exists are
+    skipped (resume). Returns the number of views computed.
+
+    On the CPU with several threads, the views are split into runs of consecutive names
+    swept by one worker process each, one thread per process: two threads on the strips
+    of one view spent 25 % of their CPU time contending for the interpreter (demo scene:
+    19.4 s wall, 32.5 s CPU, against 26.1 s with one thread; docs/reconstruct.md)."""
     out_dir = dense / "stereo" / "depth_maps"
     todo = [n for n in sorted(plan) if not (out_dir / f"{n}.photometric.bin").exists()]
-    for name in tqdm(todo, desc="depth", unit="view", disable=None):
-        p = plan[name]
-        srcs = [frame(n) for n in p["neighbors"]]
-        depth, _ = estimate_depth(frame(name), srcs, p["near"], p["far"], conf, device)
-        path = out_dir / f"{name}.photometric.bin"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_file(path) as tmp:
-            write_array(depth, tmp)
-        done += 1
-    return done
+    workers = min(int(conf.get("num_threads") or 0) or os.cpu_count() or 1, len(todo))
+    with tqdm(total=len(todo), desc="depth", unit="view", disable=None) as bar:
+        if device != "cpu" or workers < 2 or not _can_start_workers():  # threads on the strips
+            return _depth_maps(conf, dense, plan, todo, device, bar)
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        runs = [list(r) for r in np.array_split(np.array(todo, dtype=object), workers) if len(r)]
+        one = {**conf, "num_threads": 1}
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+            for done in as_completed([pool.submit(_depth_maps, one, dense, plan, r, device) for r in runs]):
+                bar.update(done.result())
+    return len(todo)

@@ -193,3 +193,44 @@ def test_flying_pixels_against_a_brute_force_median():
         med = vals[(len(vals) - 1) // 2]
         assert got[r, c] == (depth[r, c] if abs(depth[r, c] - med) <= 0.02 * med else 0), (r, c)
     assert got[10, 10] == 0 and got[20, 5] == 0 and (got[depth == 0] == 0).all()
+
+
+def test_worker_processes_write_the_same_depth_maps_as_one_process(small_ws, tmp_path):
+    """run_dense with 2 threads sweeps runs of views in 2 spawned worker processes; the
+    depth maps are bit for bit those of one process."""
+    from heritage3d.colmap_io import read_array
+    from heritage3d.reconstruct import _plan
+    from heritage3d.reconstruct.mvs import _can_start_workers, run_dense
+
+    from .conftest import FAST
+
+    conf = {**default_conf, **FAST}
+    plan = dict(sorted(_plan(conf, small_ws).items())[:5])
+    assert _can_start_workers()  # pytest's main module has its guard
+    maps = {}
+    for threads in (1, 2):
+        dense = tmp_path / f"threads{threads}"
+        dense.mkdir()
+        for sub in ("images", "sparse"):
+            (dense / sub).symlink_to(small_ws / "dense" / sub)
+        assert run_dense({**conf, "num_threads": threads}, dense, plan, "cpu") == 5
+        maps[threads] = {p.name: read_array(p) for p in (dense / "stereo" / "depth_maps").glob("*.bin")}
+    assert len(maps[1]) == 5 and maps[1].keys() == maps[2].keys()
+    for name, depth in maps[1].items():
+        np.testing.assert_array_equal(depth, maps[2][name])
+        assert (depth > 0).mean() > 0.2
+
+
+@pytest.mark.parametrize("source,ok", [("run()\n", False), ("if __name__ == '__main__':\n    run()\n", True)])
+def test_workers_only_where_the_main_script_will_not_run_again(tmp_path, monkeypatch, source, ok):
+    import sys
+    import types
+
+    from heritage3d.reconstruct.mvs import _can_start_workers
+
+    script = tmp_path / "script.py"
+    script.write_text(source)
+    main = types.ModuleType("__main__")
+    main.__file__, main.__spec__ = str(script), None
+    monkeypatch.setitem(sys.modules, "__main__", main)
+    assert _can_start_workers() is ok
