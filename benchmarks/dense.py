@@ -5,7 +5,7 @@ The scene (36 views 800x600 by default, ``heritage3d synth``) and its reconstruc
 workspace are made once into ``--work`` and reused; each run then redoes only the two
 stages in ``--work/run``, which links the workspace's undistorted images and cameras and
 has a fresh ``stereo/`` folder, so every run measures the same input. Printed per stage: wall
-seconds, CPU seconds of this process (on a shared machine CPU / cores bounds the idle
+seconds, CPU seconds of this process and its worker processes (on a shared machine CPU / cores bounds the idle
 wall time) and the load average; then the accuracy of the raw (photometric) and the
 filtered (geometric) depth maps against the GT (``benchmarks/reconstruct.py``'s
 ``depth_accuracy``: share of statue pixels within 1 % of the GT depth, share with a
@@ -61,12 +61,20 @@ def run_folder(ws: Path, run: Path) -> Path:
     return run
 
 
+def _cpu() -> float:
+    """CPU seconds of this process and its finished children (dense sweeps in worker processes)."""
+    import resource
+
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + kids.ru_utime + kids.ru_stime
+
+
 def timed(fn, *args):
-    """(result, wall s, CPU s of this process, load average before)."""
+    """(result, wall s, CPU s of this process and its children, load average before)."""
     load = os.getloadavg()[0]
-    t, c = time.perf_counter(), time.process_time()
+    t, c = time.perf_counter(), _cpu()
     out = fn(*args)
-    return out, time.perf_counter() - t, time.process_time() - c, load
+    return out, time.perf_counter() - t, _cpu() - c, load
 
 
 def run_stages(ws: Path, conf: dict) -> dict:

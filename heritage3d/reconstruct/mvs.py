@@ -194,7 +194,7 @@ def _sweep_torch(ref: Frame, srcs: list[Frame], w: int, h: int, win: int, hyps: 
 
 def _no_grad(sweep):
     """torch.no_grad() for the torch sweep; nothing for the CPU one, which does not import
-    torch (worker processes of run_dense start in 0.2 s instead of 2.8 s without it)."""
+    torch (a worker process of run_dense then starts in 0.4 s instead of 2.8 s)."""
     if sweep.func is _sweep_torch:
         import torch
         return torch.no_grad()
@@ -271,8 +271,6 @@ def _depth_maps(conf: dict, dense: Path, plan: dict[str, dict], names: list[str]
 
     out_dir = dense / "stereo" / "depth_maps"
     out_dir.mkdir(parents=True, exist_ok=True)
-    if int(conf.get("num_threads") or 0) == 1:
-        cv2.setNumThreads(1)  # also in a forked worker, before any OpenCV call there
     for name in names:
         p = plan[name]
         depth, _ = estimate_depth(frame(name), [frame(n) for n in p["neighbors"]], p["near"], p["far"], conf, device)
@@ -281,6 +279,12 @@ def _depth_maps(conf: dict, dense: Path, plan: dict[str, dict], names: list[str]
         if bar is not None:
             bar.update()
     return len(names)
+
+
+def _worker(conf: dict, dense: Path, plan: dict[str, dict], names: list[str], device: str) -> int:
+    """:func:`_depth_maps` in a worker process: one thread there, OpenCV's included."""
+    cv2.setNumThreads(1)
+    return _depth_maps({**conf, "num_threads": 1}, dense, plan, names, device)
 
 
 def _can_start_workers() -> bool:
@@ -323,8 +327,7 @@ def run_dense(conf: dict, dense: Path, plan: dict[str, dict], device: str) -> in
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         runs = [list(r) for r in np.array_split(np.array(todo, dtype=object), workers) if len(r)]
-        one = {**conf, "num_threads": 1}
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            for done in as_completed([pool.submit(_depth_maps, one, dense, plan, r, device) for r in runs]):
+            for done in as_completed([pool.submit(_worker, conf, dense, plan, r, device) for r in runs]):
                 bar.update(done.result())
     return len(todo)

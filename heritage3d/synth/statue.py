@@ -141,6 +141,7 @@ def head(center, R, scale: float, face: int, rng: np.random.Generator) -> list[M
     def piece(offset, radii, label=BODY, res=12):
         return ellipsoid(center + R @ (np.asarray(offset) * scale), np.asarray(radii) * scale, R, label, res)
 
+    hair_c, hair_r = np.array([0, -0.018, 0.014]), np.array([0.076, 0.08, 0.094])
     skull = ellipsoid(center, np.array([0.072, 0.084, 0.098]) * scale, R, res=40)
     local = (skull.vertices - center) @ R
     front = local[skull.triangles].mean(1)
@@ -155,15 +156,13 @@ def head(center, R, scale: float, face: int, rng: np.random.Generator) -> list[M
              piece([0, 0.066, -0.076], [0.028, 0.022, 0.02], face),             # chin
              piece([-0.072, -0.004, 0.0], [0.011, 0.02, 0.03]),                 # ears
              piece([0.072, -0.004, 0.0], [0.011, 0.02, 0.03]),
-             piece([0, -0.018, 0.014], [0.076, 0.08, 0.094], res=32)]            # hair
+             piece(hair_c, hair_r, res=32)]                                    # hair
     # curls: small bumps on the hair cap, behind the ears and above the brow
     a = rng.uniform(0, 2 * np.pi, 48)
     el = rng.uniform(-0.35, 1.25, 48)
     d = np.stack([np.cos(el) * np.sin(a), np.cos(el) * np.cos(a), np.sin(el)], 1)
     d = d[(d[:, 1] < 0.25) | (d[:, 2] > 0.55)]
-    for u in d:
-        parts.append(piece(np.array([0, -0.018, 0.014]) + u * [0.076, 0.08, 0.094],
-                           [0.013] * 3, res=6))
+    parts += [piece(hair_c + u * hair_r, [0.013] * 3, res=6) for u in d]
     return parts
 
 
