@@ -116,21 +116,23 @@ def last_views(conf: dict, rec: pycolmap.Reconstruction, db: Path, folder: Path,
                                      "seconds": round(time.perf_counter() - t, 2)}
 
 
-def why_out(db: Path, rec: pycolmap.Reconstruction, out: list[str], rejected: dict) -> dict[str, dict]:
-    """For each unregistered photo: its best verified pairs (inliers, whether the partner
-    is registered) and a reason."""
+def why_out(db: Path, registered: set[str], out: list[str], rejected: dict) -> dict[str, dict]:
+    """For each unregistered photo of ``out``: its best verified pairs (inliers, whether the
+    partner is among the ``registered`` names) and a reason."""
     table = pair_table(db)
-    reg = {img.name for img in rec.images.values() if img.has_pose}
     res = {}
     for n in out:
-        best = [{"image": o, "inliers": k, "registered": o in reg} for o, k, _ in table.get(n, [])[:3]]
+        pairs = table.get(n, [])
+        best = [{"image": o, "inliers": k, "registered": o in registered} for o, k, _ in pairs[:3]]
+        linked = next(((o, k) for o, k, _ in pairs if o in registered and k > 0), None)
         if n in rejected:
             why = rejected[n]
-        elif not best or best[0]["inliers"] == 0:
+        elif not pairs or pairs[0][1] == 0:
             why = "no verified pair with any other photo"
-        elif not any(b["registered"] for b in best):
+        elif linked is None:
             why = "its verified pairs are with photos that did not register either (a separate group)"
         else:
-            why = f"too few inliers to registered photos for the mapper (best {best[0]['inliers']})"
+            why = (f"the mapper could not register it from its pairs with registered photos (best: "
+                   f"{linked[0]}, {linked[1]} inliers)")
         res[n] = {"why": why, "best_pairs": best}
     return res

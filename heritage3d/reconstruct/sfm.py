@@ -354,7 +354,7 @@ def run_sfm(conf: dict, images: Path, names: list[str], infos: dict, out: Path,
     refine_s = time.perf_counter() - t
     registered = {img.name for img in rec.images.values() if img.has_pose}
     unregistered = [n for n in names if n not in registered]
-    why = why_out(db, rec, unregistered, last.get("rejected", {}))
+    why = why_out(db, registered, unregistered, last.get("rejected", {}))
     (out / "sparse").mkdir(parents=True, exist_ok=True)
     rec.write(str(out / "sparse"))
     db.rename(out / "database.db")

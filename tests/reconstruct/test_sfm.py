@@ -190,3 +190,29 @@ def test_refinement_off(small_ws):
     rec = pycolmap.Reconstruction(str(small_ws / "sparse"))
     out, rounds = refine(rec, {**default_conf, "refine_max_reproj_error": 0})
     assert out is rec and rounds == []
+
+
+def test_why_a_photo_stayed_out_names_its_best_pair_with_a_registered_photo(tmp_path):
+    """report/sfm.json's reasons, from the verified pairs of a small database: a photo
+    whose best pair is with another unregistered photo still names its best pair with a
+    registered one (the wide-baseline set's view_002: 427 inliers with view_001, out
+    too, and 222 with view_003, registered)."""
+    from heritage3d.reconstruct.register import why_out
+
+    db_path = tmp_path / "d.db"
+    db = pycolmap.Database.open(db_path)
+    cam = db.write_camera(pycolmap.Camera.create_from_model_name(1, "SIMPLE_RADIAL", 500.0, 640, 480))
+    ids = {n: db.write_image(pycolmap.Image(name=n, camera_id=cam)) for n in "abcdef"}
+    for (x, y), k in {("a", "b"): 300, ("c", "d"): 427, ("c", "a"): 222, ("d", "e"): 50}.items():
+        g = pycolmap.TwoViewGeometry()
+        g.config = pycolmap.TwoViewGeometryConfiguration.UNCALIBRATED
+        g.inlier_matches = np.stack([np.arange(k), np.arange(k)], 1).astype(np.uint32)
+        db.write_two_view_geometry(ids[x], ids[y], g)
+    db.close()
+    why = why_out(db_path, {"a", "b"}, ["c", "d", "e", "f"], {"e": "relaxed pose rejected: test"})
+    assert why["c"]["why"].endswith("(best: a, 222 inliers)")
+    assert [p["image"] for p in why["c"]["best_pairs"]] == ["d", "a"]
+    assert [p["registered"] for p in why["c"]["best_pairs"]] == [False, True]
+    assert "separate group" in why["d"]["why"]
+    assert why["e"]["why"] == "relaxed pose rejected: test"
+    assert why["f"]["why"] == "no verified pair with any other photo"
