@@ -79,7 +79,7 @@ def inference_speed(model: Path, images: list[Path], threads) -> float:
     from heritage3d.segment.predict import full_mask, infer
 
     net, schema, arch = load_model(model)
-    statue_label = zoom_label(net, schema, None)
+    statue_label = zoom_label(net.train_args, schema, None)
     rgbs = []
     for p in images:
         im = cv2.imread(str(p))[..., ::-1]

@@ -100,10 +100,10 @@ def write_matches(db, matches: dict[tuple[str, str], np.ndarray]) -> None:
         db.write_matches(i, j, np.ascontiguousarray(m, np.uint32))
 
 
-def verify(db_path: Path, pairs: list[tuple[str, str]], options=None) -> None:
+def verify(db_path: Path, pairs: list[tuple[str, str]] | None = None, options=None) -> None:
     """pycolmap's geometric verification (two-view geometries, inlier matches) of ``pairs``
-    with ``options`` (a pycolmap.TwoViewGeometryOptions; default: pycolmap's), written into
-    the database at ``db_path``.
+    (None: every pair with raw matches) with ``options`` (a pycolmap.TwoViewGeometryOptions;
+    default: pycolmap's), written into the database at ``db_path``.
 
     It runs on a scratch copy in which every photo has a camera of its own (the same
     parameters): with the photos sharing one camera, as ours do for the mapper, COLMAP took
@@ -115,8 +115,14 @@ def verify(db_path: Path, pairs: list[tuple[str, str]], options=None) -> None:
     scratch.unlink(missing_ok=True)
     src, dst = pycolmap.Database.open(db_path), pycolmap.Database.open(scratch)
     images = {img.name: img for img in src.read_all_images()}
-    wanted = {tuple(sorted((images[a].image_id, images[b].image_id))) for a, b in pairs}
-    used = {i for pair in wanted for i in pair}
+    if pairs is None:  # every matched pair, its matches read once
+        names = {img.image_id: name for name, img in images.items()}
+        raw = {pycolmap.pair_id_to_image_pair(pid): m for pid, m in zip(*src.read_all_matches())}
+        pairs = [(names[i], names[j]) for i, j in raw]
+    else:
+        ids = [tuple(sorted((images[a].image_id, images[b].image_id))) for a, b in pairs]
+        raw = {p: src.read_matches(*p) for p in ids if src.exists_matches(*p)}
+    used = {i for pair in raw for i in pair}
     for img in images.values():
         if img.image_id not in used:
             continue
@@ -126,9 +132,8 @@ def verify(db_path: Path, pairs: list[tuple[str, str]], options=None) -> None:
         dst.write_image(pycolmap.Image(name=img.name, camera_id=img.image_id, image_id=img.image_id),
                         use_image_id=True)
         dst.write_keypoints(img.image_id, src.read_keypoints(img.image_id))
-    for i, j in wanted:
-        if src.exists_matches(i, j):
-            dst.write_matches(i, j, src.read_matches(i, j))
+    for (i, j), m in raw.items():
+        dst.write_matches(i, j, m)
     dst.close()
     pairs_file = db_path.with_suffix(".pairs.txt")
     pairs_file.write_text("".join(f"{a} {b}\n" for a, b in pairs))

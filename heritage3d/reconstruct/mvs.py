@@ -192,10 +192,10 @@ def _sweep_torch(ref: Frame, srcs: list[Frame], w: int, h: int, win: int, hyps: 
     return tuple(a.float().cpu().numpy() for a in (idx, off, best))
 
 
-def _no_grad(sweep):
+def _no_grad(use_torch: bool):
     """torch.no_grad() for the torch sweep; nothing for the CPU one, which does not import
     torch (a worker process of run_dense then starts in 0.4 s instead of 2.8 s)."""
-    if sweep.func is _sweep_torch:
+    if use_torch:
         import torch
         return torch.no_grad()
     return contextlib.nullcontext()
@@ -218,12 +218,13 @@ def estimate_depth(ref: Frame, srcs: list[Frame], near: float, far: float, conf:
     win, best_k, D = int(conf["ncc_window"]), int(conf["best_k"]), int(conf["num_planes"])
     inv_near, inv_far = 1.0 / near, 1.0 / far
     step = (inv_near - inv_far) / (D - 1)
-    if device != "cpu" if torch_ops is None else torch_ops:
+    use_torch = device != "cpu" if torch_ops is None else torch_ops
+    if use_torch:
         sweep = partial(_sweep_torch, device=device)
     else:
         sweep = partial(_sweep_cpu, threads=int(conf.get("num_threads") or 0) or os.cpu_count() or 1)
 
-    with _no_grad(sweep):
+    with _no_grad(use_torch):
         w, h = levels[0]
         planes = np.linspace(inv_far, inv_near, D).astype(np.float32)
         idx, off, score = sweep(ref, srcs, w, h, win, planes, None, best_k)

@@ -164,11 +164,7 @@ def _sift(conf: dict, db: Path, folder: Path, names: list[str]) -> None:
     else:
         pycolmap.match_exhaustive(db, matching_options=mo, device=pycolmap.Device.cpu)
     from . import matching
-    d = pycolmap.Database.open(db)
-    names = {img.image_id: img.name for img in d.read_all_images()}
-    pairs = [tuple(names[i] for i in pycolmap.pair_id_to_image_pair(pid)) for pid in d.read_all_matches()[0]]
-    d.close()
-    matching.verify(db, pairs, _verify_options())
+    matching.verify(db, None, _verify_options())
 
 
 def _learned(conf: dict, method: str, db: Path, folder: Path, names: list[str]) -> dict:

@@ -114,7 +114,7 @@ def main(conf: dict | None, model: Path, images: Path, annotations: Path) -> dic
     if not data["annotations"]:
         raise InputError(f"{annotations}: no annotations to evaluate against")
     metrics = evaluate_model(net, arch, ds, device, int(conf["batch_size"]), float(conf["mask_threshold"]),
-                             statue_label=zoom_label(net, schema, conf["zoom"]))
+                             statue_label=zoom_label(net.train_args, schema, conf["zoom"]))
     metrics["images"] = len(ds)
     return {k: (round(v, 4) if isinstance(v, float) and np.isfinite(v) else v) for k, v in metrics.items()}
 
@@ -149,7 +149,7 @@ def statue_iou(conf: dict | None, model: Path, images: Path, masks: Path) -> dic
         torch.set_num_threads(int(conf["threads"]))
     device = resolve_device(conf["device"])
     net, schema, arch = load_model(Path(model), load_schema(conf["labels"]) if conf["labels"] else None, device)
-    statue_label = zoom_label(net, schema, conf["zoom"])
+    statue_label = zoom_label(net.train_args, schema, conf["zoom"])
     per_image = {}
     for name in tqdm(names, desc="statue IoU", unit="image"):
         gt_path = masks / by_stem[Path(name).stem]

@@ -274,13 +274,13 @@ def statue_label(schema: LabelSchema) -> int:
     return len(schema.parts) + 1
 
 
-def zoom_label(model, schema: LabelSchema, zoom: bool | None) -> int | None:
+def zoom_label(train_args: dict, schema: LabelSchema, zoom: bool | None) -> int | None:
     """The statue's model label when inference should take the zoomed second pass
-    (``predict.infer``), else None: ``zoom``, or when None, whether ``model`` (from
-    :func:`load_model`) was trained with statue crops (a model that never saw such
-    windows does worse on them)."""
+    (``predict.infer``), else None: ``zoom``, or when None, whether the model was trained
+    with statue crops (``train_args``: its training options, e.g. ``model.train_args``
+    from :func:`load_model`; a model that never saw such windows does worse on them)."""
     if zoom is None:
-        zoom = float(model.train_args.get("statue_crop") or 0) > 0
+        zoom = float(train_args.get("statue_crop") or 0) > 0
     return statue_label(schema) if zoom else None
 
 

@@ -222,7 +222,7 @@ def main(conf: dict | None, model: Path, images: Path, out: Path, image_names: l
     ids = class_ids(schema)
     n_parts = len(schema.parts)
     label_ids = np.array([BACKGROUND, BODY, *schema.part_ids], np.int32)
-    statue_label = zoom_label(net, schema, conf["zoom"])
+    statue_label = zoom_label(net.train_args, schema, conf["zoom"])
     t0 = time.perf_counter()
     with atomic_dir(out, conf["overwrite"]) as tmp:
         (tmp / "probs").mkdir()

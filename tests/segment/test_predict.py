@@ -169,10 +169,10 @@ def test_zoom_follows_the_training_unless_set(tiny_run, tmp_path):
 
     schema = load_schema()
     statue = len(schema.parts) + 1
-    model = load_model(tiny_run[1])[0]
-    assert zoom_label(model, schema, None) is None  # trained without statue crops: one pass
-    assert zoom_label(model, schema, True) == statue and zoom_label(model, schema, False) is None
+    args = load_model(tiny_run[1])[0].train_args
+    assert zoom_label(args, schema, None) is None  # trained without statue crops: one pass
+    assert zoom_label(args, schema, True) == statue and zoom_label(args, schema, False) is None
     ckpt = torch.load(tiny_run[1], weights_only=True)
     ckpt["args"]["statue_crop"] = 0.5
     torch.save(ckpt, tmp_path / "cropped.pth")
-    assert zoom_label(load_model(tmp_path / "cropped.pth")[0], schema, None) == statue
+    assert zoom_label(load_model(tmp_path / "cropped.pth")[0].train_args, schema, None) == statue
