@@ -24,7 +24,8 @@ model, fuse again; 2D part mIoU of the masks (evaluate's ``masks_2d``, the photo
 against their GT label maps) and 3D part mIoU before / after.
 
     python benchmarks/anatomy.py [--work /tmp/heritage3d_anatomy] [--seeds 10] [--views 24]
-        [--size 400x300] [--sides 3d|2d] [--part-only] [--adapt-model M [--adapt-epochs 4]] [--json out.json]
+        [--size 400x300] [--sides 3d|2d] [--part-only] [--adapt-model M [--adapt-epochs 4] [--adapt-min-score S]]
+        [--json out.json]
         [--markdown [FILE]]    (also write this benchmark's section of docs/benchmarks.md)
 """
 from __future__ import annotations
@@ -109,6 +110,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--gt-masks", action="store_true", help="only the GT-mask fusions of the 36-view scene")
     ap.add_argument("--adapt-model", type=Path, default=None)
     ap.add_argument("--adapt-epochs", type=int, default=4)
+    ap.add_argument("--adapt-min-score", type=float, default=None, help="adapt's min_score (default: adapt's)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", type=Path, default=None)
     add_markdown_arg(ap)
@@ -272,7 +274,8 @@ def adapt_run(args, schema) -> dict:
 
     res["before"] = measure(args.adapt_model, "before")
     t = time.perf_counter()
-    model = adapt({"epochs": args.adapt_epochs, "threads": args.threads, "overwrite": True},
+    extra = {} if args.adapt_min_score is None else {"min_score": args.adapt_min_score}
+    model = adapt({"epochs": args.adapt_epochs, "threads": args.threads, "overwrite": True, **extra},
                   Path(res["before"]["ws"]), args.adapt_model, args.work / "adapt_run")
     res["adapt_seconds"] = time.perf_counter() - t
     res["after"] = measure(model, "after")

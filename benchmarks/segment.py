@@ -75,11 +75,11 @@ def inference_speed(model: Path, images: list[Path], threads) -> float:
     import numpy as np
     import torch
 
-    from heritage3d.segment.model import load_model, zoom_label
+    from heritage3d.segment.model import load_model, zoom_labels
     from heritage3d.segment.predict import full_mask, infer
 
     net, schema, arch = load_model(model)
-    statue_label = zoom_label(net.train_args, schema, None)
+    zoom = zoom_labels(net.train_args, schema, None)
     rgbs = []
     for p in images:
         im = cv2.imread(str(p))[..., ::-1]
@@ -87,10 +87,10 @@ def inference_speed(model: Path, images: list[Path], threads) -> float:
         rgbs.append(np.ascontiguousarray(cv2.resize(im, (round(im.shape[1] * s), round(im.shape[0] * s)))))
     if threads:
         torch.set_num_threads(int(threads))
-    infer(net, rgbs[:1], "cpu", arch, statue_label)  # warm-up
+    infer(net, rgbs[:1], "cpu", arch, *zoom)  # warm-up
     t = time.perf_counter()
     for im in rgbs:
-        det = infer(net, [im], "cpu", arch, statue_label)[0]
+        det = infer(net, [im], "cpu", arch, *zoom)[0]
         for m in det["masks"]:
             full_mask(m, det["size"])
     return len(rgbs) / (time.perf_counter() - t)

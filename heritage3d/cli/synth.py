@@ -49,6 +49,8 @@ from .common import parse_size
               help="Posts, barriers and visitors in front of the statue. Default: on in photos mode.")
 @click.option("--dr-fraction", type=float, default=1.0, show_default=True,
               help="Photos mode: share of statues rendered with the randomisation on; the rest are plain.")
+@click.option("--bust-fraction", type=float, default=0.0, show_default=True,
+              help="Photos mode: share of views framed on the head and shoulders, from any side.")
 @click.option("--labels", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Label schema file (default: the bundled heritage3d/labels.yaml).")
 @click.option("--overwrite", is_flag=True, help="Replace a non-empty OUT.")
@@ -57,7 +59,7 @@ from .common import parse_size
 @click.pass_context
 def synth(ctx, out, mode, views, statues, size, seed, handheld, blur_fraction, moving_object, meshes, regions,
           scanned_fraction, only_meshes, exclude_meshes, backgrounds, dr_materials, dr_lighting, dr_backgrounds,
-          dr_camera, dr_occluders, dr_fraction, labels, overwrite, config_file):
+          dr_camera, dr_occluders, dr_fraction, bust_fraction, labels, overwrite, config_file):
     """Render a synthetic statue dataset into OUT: images/ and gt/ (cameras as a COLMAP
     model, z-depth, label maps, COCO annotations, labelled visible surface)."""
     from ..synth import SynthConfig, main
@@ -77,7 +79,8 @@ def synth(ctx, out, mode, views, statues, size, seed, handheld, blur_fraction, m
                        scanned_fraction=scanned_fraction, only_meshes=tuple(only_meshes),
                        exclude_meshes=tuple(exclude_meshes), backgrounds=tuple(str(b) for b in backgrounds),
                        dr_materials=dr_materials, dr_lighting=dr_lighting, dr_backgrounds=dr_backgrounds,
-                       dr_camera=dr_camera, dr_occluders=dr_occluders, dr_fraction=dr_fraction)
+                       dr_camera=dr_camera, dr_occluders=dr_occluders, dr_fraction=dr_fraction,
+                       bust_fraction=bust_fraction)
     if config_file is not None:  # the file's values, except where the command line gave one
         fields = {"size": ("width", "height")}
         keep = {f for p in given for f in fields.get(p, (p,))}

@@ -12,6 +12,8 @@ from .backbones import BACKBONES
 ZOOM_HELP = ("A second pass over a window around the statue the first pass finds, whose detections replace "
              "the first's (parts are a few pixels across in a whole photo at the model's working size); default: "
              "when the model was trained with statue crops.")
+HEAD_ZOOM_HELP = ("With the zoomed pass, a third over a window around the most confident face it finds, whose faces replace "
+                  "those found there (a head a few pixels across looks like a face from behind too).")
 
 
 class PredictConfig(Config, name="segment"):
@@ -21,6 +23,7 @@ class PredictConfig(Config, name="segment"):
     prob_threshold: float = setting(0.05, "Detections at least this confident feed the probability maps.")
     mask_threshold: float = setting(0.5, "Soft-mask value that puts a pixel in an instance mask.")
     zoom: bool | None = setting(None, ZOOM_HELP)
+    head_zoom: bool = setting(True, HEAD_ZOOM_HELP)
     batch_size: int = setting(4, "Images per inference batch.", rerun=False)
     device: str = setting("auto", "auto, cpu or cuda.", rerun=False)
     threads: int | None = setting(None, "Torch CPU threads (default: torch's).", rerun=False)
@@ -115,3 +118,4 @@ class EvaluateSegConfig(Config, name="evaluate-seg"):
                                        "checkpoint's).")
     mask_threshold: float = setting(0.5, "Soft-mask value that puts a pixel in a mask.")
     zoom: bool | None = setting(None, ZOOM_HELP)
+    head_zoom: bool = setting(True, HEAD_ZOOM_HELP)

@@ -16,7 +16,7 @@ from ..errors import InputError
 from ..labels import BACKGROUND, BODY, LabelSchema, load_schema
 from .config import EvaluateSegConfig
 from .data import CocoSegmentation, coco_api, read_coco, read_image
-from .model import class_names, load_model, resolve_device, zoom_label
+from .model import class_names, load_model, resolve_device, zoom_labels
 from .predict import full_mask, infer, label_map, probability_maps
 
 default_conf = EvaluateSegConfig.defaults()  # derived, for reading only
@@ -25,9 +25,10 @@ SUMMARY = ("AP", "AP50", "AP75", "APs", "APm", "APl")
 
 
 def detections(model, arch: dict, dataset: CocoSegmentation, device, batch_size: int = 4,
-               mask_threshold: float = 0.5, progress: bool = True, statue_label: int | None = None) -> list[dict]:
+               mask_threshold: float = 0.5, progress: bool = True,
+               zoom: tuple[int | None, int | None] = (None, None)) -> list[dict]:
     """COCO results for every image of ``dataset``, category ids from the dataset's own file
-    (``statue_label``: with the zoomed second pass around the statue, see ``predict.infer``)."""
+    (``zoom``: the model labels of the zoomed passes, see ``model.zoom_labels``)."""
     label_to_cat = {lab: cat for cat, lab in dataset.cat_to_label.items()}
     results = []
     model.eval()
@@ -35,7 +36,7 @@ def detections(model, arch: dict, dataset: CocoSegmentation, device, batch_size:
                       disable=not progress, leave=False):
         ims = dataset.images[start:start + batch_size]
         rgbs = [read_image(dataset.root / im["file_name"]) for im in ims]
-        for im, det in zip(ims, infer(model, rgbs, device, arch, statue_label)):
+        for im, det in zip(ims, infer(model, rgbs, device, arch, *zoom)):
             for m, lab, s, b in zip(det["masks"], det["labels"], det["scores"], det["boxes"]):
                 if int(lab) not in label_to_cat:  # a class this file has no category for
                     continue
@@ -78,8 +79,9 @@ def coco_metrics(gt_data: dict, results: list[dict], image_ids: list[int]) -> di
 
 
 def evaluate_model(model, arch: dict, dataset: CocoSegmentation, device, batch_size: int = 4,
-                   mask_threshold: float = 0.5, progress: bool = True, statue_label: int | None = None) -> dict:
-    results = detections(model, arch, dataset, device, batch_size, mask_threshold, progress, statue_label)
+                   mask_threshold: float = 0.5, progress: bool = True,
+                   zoom: tuple[int | None, int | None] = (None, None)) -> dict:
+    results = detections(model, arch, dataset, device, batch_size, mask_threshold, progress, zoom)
     keep = set(dataset.ids)
     gt = {**dataset.data, "images": [im for im in dataset.data["images"] if int(im["id"]) in keep],
           "annotations": [a for a in dataset.data["annotations"] if int(a["image_id"]) in keep]}
@@ -114,7 +116,7 @@ def main(conf: dict | None, model: Path, images: Path, annotations: Path) -> dic
     if not data["annotations"]:
         raise InputError(f"{annotations}: no annotations to evaluate against")
     metrics = evaluate_model(net, arch, ds, device, int(conf["batch_size"]), float(conf["mask_threshold"]),
-                             statue_label=zoom_label(net.train_args, schema, conf["zoom"]))
+                             zoom=zoom_labels(net.train_args, schema, conf["zoom"], conf["head_zoom"]))
     metrics["images"] = len(ds)
     return {k: (round(v, 4) if isinstance(v, float) and np.isfinite(v) else v) for k, v in metrics.items()}
 
@@ -149,7 +151,7 @@ def statue_iou(conf: dict | None, model: Path, images: Path, masks: Path) -> dic
         torch.set_num_threads(int(conf["threads"]))
     device = resolve_device(conf["device"])
     net, schema, arch = load_model(Path(model), load_schema(conf["labels"]) if conf["labels"] else None, device)
-    statue_label = zoom_label(net.train_args, schema, conf["zoom"])
+    zoom = zoom_labels(net.train_args, schema, conf["zoom"], conf["head_zoom"])
     per_image = {}
     for name in tqdm(names, desc="statue IoU", unit="image"):
         gt_path = masks / by_stem[Path(name).stem]
@@ -160,7 +162,7 @@ def statue_iou(conf: dict | None, model: Path, images: Path, masks: Path) -> dic
         if gt.shape != rgb.shape[:2]:
             raise InputError(f"{gt_path}: mask is {gt.shape[1]}x{gt.shape[0]} but {name} is "
                              f"{rgb.shape[1]}x{rgb.shape[0]}")
-        pred = predicted_statue(infer(net, [rgb], device, arch, statue_label)[0], schema)
+        pred = predicted_statue(infer(net, [rgb], device, arch, *zoom)[0], schema)
         gt = gt > 0
         union = (pred | gt).sum()
         per_image[name] = round(float((pred & gt).sum() / union), 4) if union else 1.0

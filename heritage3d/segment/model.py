@@ -274,14 +274,19 @@ def statue_label(schema: LabelSchema) -> int:
     return len(schema.parts) + 1
 
 
-def zoom_label(train_args: dict, schema: LabelSchema, zoom: bool | None) -> int | None:
-    """The statue's model label when inference should take the zoomed second pass
-    (``predict.infer``), else None: ``zoom``, or when None, whether the model was trained
-    with statue crops (``train_args``: its training options, e.g. ``model.train_args``
-    from :func:`load_model`; a model that never saw such windows does worse on them)."""
+def zoom_labels(train_args: dict, schema: LabelSchema, zoom: bool | None,
+                head_zoom: bool = True) -> tuple[int | None, int | None]:
+    """The model labels (statue, face) of the zoomed passes ``predict.infer`` should take,
+    None for a pass not taken: the statue pass with ``zoom``, or when None, when the model
+    was trained with statue crops (``train_args``: its training options, e.g.
+    ``model.train_args`` from :func:`load_model`; a model that never saw such windows does
+    worse on them); the head pass with the statue pass, ``head_zoom`` and a face class."""
     if zoom is None:
         zoom = float(train_args.get("statue_crop") or 0) > 0
-    return statue_label(schema) if zoom else None
+    if not zoom:
+        return None, None
+    face = 1 + schema.part_names.index("face") if head_zoom and "face" in schema.part_names else None
+    return statue_label(schema), face
 
 
 def load_model(path: Path, schema: LabelSchema | None = None, device: str = "cpu"):

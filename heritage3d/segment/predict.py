@@ -27,7 +27,7 @@ from ..io import atomic_dir, write_json
 from ..labels import BACKGROUND, BODY, LabelSchema, load_schema
 from .config import PredictConfig
 from .data import list_images, read_image
-from .model import class_ids, load_model, resolve_device, zoom_label
+from .model import class_ids, load_model, resolve_device, zoom_labels
 
 default_conf = PredictConfig.defaults()  # derived, for reading only
 
@@ -93,35 +93,84 @@ def statue_window(det: dict, statue_label: int, min_score: float = 0.5, margin: 
     return wx0, wy0, wx1, wy1
 
 
-def paste_window(det: dict, window: tuple[int, int, int, int], size: tuple[int, int]) -> dict:
+def paste_window(det: dict, window: tuple[int, int, int, int], size: tuple[int, int],
+                 scale: tuple[float, float] | None = None) -> dict:
     """Detections of the crop ``window`` (x0, y0, x1, y1) of a photo of ``size`` (H, W) ->
     the same detections in the whole photo: boxes shifted, masks (N, h, w) zero-padded to
-    the whole photo at the crop's (finer) working scale."""
+    the whole photo at the crop's (finer) working scale, or at ``scale`` (x, y: working /
+    full pixels) where given (masks resized)."""
     x0, y0, x1, y1 = window
-    sx, sy = det["scale"]
+    sx, sy = scale or det["scale"]
     h, w = size
     ch, cw = max(1, round(h * sy)), max(1, round(w * sx))
+    oy, ox = min(round(y0 * sy), ch - 1), min(round(x0 * sx), cw - 1)
+    wh, ww = max(1, min(round((y1 - y0) * sy), ch - oy)), max(1, min(round((x1 - x0) * sx), cw - ox))
     masks = np.zeros((len(det["masks"]), ch, cw), np.float32)
-    oy, ox = round(y0 * sy), round(x0 * sx)
-    m = det["masks"][:, :ch - oy, :cw - ox]
-    masks[:, oy:oy + m.shape[1], ox:ox + m.shape[2]] = m
+    for k, m in enumerate(det["masks"]):
+        masks[k, oy:oy + wh, ox:ox + ww] = m[:wh, :ww] if scale is None else \
+            cv2.resize(m, (ww, wh), interpolation=cv2.INTER_AREA)
     return {**det, "boxes": det["boxes"] + np.array([x0, y0, x0, y0], np.float32), "masks": masks, "size": (h, w),
             "scale": (cw / w, ch / h), "window": window}
 
 
-def infer(model, images: list[np.ndarray], device, arch: dict, statue_label: int | None = None) -> list[dict]:
+def head_window(det: dict, face_label: int, min_score: float = 0.3, grow: float = 2.5,
+                max_zoom: float = 8.0) -> tuple[int, int, int, int] | None:
+    """The window (x0, y0, x1, y1) full-size pixels of the head-sized pass: centred on the
+    most confident face box, ``grow`` x its larger side tall (at least 1 / ``max_zoom`` of
+    the photo, which bounds the masks' memory) with the photo's aspect ratio, shifted
+    inside the photo. None without a face of ``min_score`` or when the window would not
+    be smaller than the photo."""
+    h, w = det["size"]
+    faces = np.flatnonzero((det["labels"] == face_label) & (det["scores"] >= min_score))
+    if not len(faces):
+        return None
+    x0, y0, x1, y1 = det["boxes"][faces[np.argmax(det["scores"][faces])]]
+    wh = max(grow * max(x1 - x0, y1 - y0), h / max_zoom)
+    ww = wh * w / h
+    if wh >= h or ww >= w:
+        return None
+    cx = min(max((x0 + x1) / 2, ww / 2), w - ww / 2)
+    cy = min(max((y0 + y1) / 2, wh / 2), h - wh / 2)
+    return int(cx - ww / 2), int(cy - wh / 2), min(w, int(np.ceil(cx + ww / 2))), min(h, int(np.ceil(cy + wh / 2)))
+
+
+def _with_head(det: dict, head: dict, face_label: int) -> dict:
+    """``det`` with its face detections centred in ``head``'s window replaced by ``head``'s
+    own (pasted at ``det``'s scale): the close look decides whether a face is there."""
+    x0, y0, x1, y1 = head["window"]
+    cx, cy = (det["boxes"][:, 0] + det["boxes"][:, 2]) / 2, (det["boxes"][:, 1] + det["boxes"][:, 3]) / 2
+    inside = (det["labels"] == face_label) & (cx >= x0) & (cx <= x1) & (cy >= y0) & (cy <= y1)
+    new = head["labels"] == face_label
+    return {**det, **{k: np.concatenate([det[k][~inside], head[k][new]]) for k in ("boxes", "labels", "scores", "masks")}}
+
+
+def infer(model, images: list[np.ndarray], device, arch: dict, statue_label: int | None = None,
+          face_label: int | None = None) -> list[dict]:
     """:func:`forward`, then, with ``statue_label`` (the model label of the statue class),
     a second pass over each photo's :func:`statue_window`, whose detections replace the
     first pass's (parts are a few pixels across in a whole photo at the working size;
-    zoomed, several times more). -> as :func:`forward`, plus ``window`` where zoomed."""
+    zoomed, several times more), then, with ``face_label``, a third over each
+    :func:`head_window`, whose faces replace those found there (from behind, a head a few
+    pixels across looks like a face). -> as :func:`forward`, plus ``window`` where zoomed."""
     dets = forward(model, images, device, arch)
     if statue_label is None:
         return dets
     windows = {i: win for i, d in enumerate(dets) if (win := statue_window(d, statue_label)) is not None}
-    crops = [images[i][y0:y1, x0:x1] for i, (x0, y0, x1, y1) in windows.items()]
-    for (i, win), det in zip(windows.items(), forward(model, crops, device, arch) if crops else []):
-        dets[i] = paste_window(det, win, dets[i]["size"])
+    for i, det in _crop_pass(model, images, windows, device, arch):
+        dets[i] = paste_window(det, windows[i], dets[i]["size"])
+    if face_label is None:
+        return dets
+    heads = {i: win for i, d in enumerate(dets) if (win := head_window(d, face_label)) is not None}
+    for i, det in _crop_pass(model, images, heads, device, arch):
+        head = paste_window(det, heads[i], dets[i]["size"], dets[i]["scale"])
+        dets[i] = {**_with_head(dets[i], head, face_label), "head_window": heads[i]}
     return dets
+
+
+def _crop_pass(model, images, windows: dict, device, arch):
+    """(photo index, detections of the crop) for each ``windows`` (index -> x0, y0, x1, y1)."""
+    crops = [images[i][y0:y1, x0:x1] for i, (x0, y0, x1, y1) in windows.items()]
+    return zip(windows, forward(model, crops, device, arch) if crops else [])
 
 
 def full_mask(soft: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -222,7 +271,7 @@ def main(conf: dict | None, model: Path, images: Path, out: Path, image_names: l
     ids = class_ids(schema)
     n_parts = len(schema.parts)
     label_ids = np.array([BACKGROUND, BODY, *schema.part_ids], np.int32)
-    statue_label = zoom_label(net.train_args, schema, conf["zoom"])
+    zoom = zoom_labels(net.train_args, schema, conf["zoom"], conf["head_zoom"])
     t0 = time.perf_counter()
     with atomic_dir(out, conf["overwrite"]) as tmp:
         (tmp / "probs").mkdir()
@@ -232,7 +281,7 @@ def main(conf: dict | None, model: Path, images: Path, out: Path, image_names: l
         for start in tqdm(range(0, len(names), bs), desc="segment", unit="batch"):
             batch = names[start:start + bs]
             rgbs = [read_image(images / n) for n in batch]
-            for k, (name, rgb, det) in enumerate(zip(batch, rgbs, infer(net, rgbs, device, arch, statue_label))):
+            for k, (name, rgb, det) in enumerate(zip(batch, rgbs, infer(net, rgbs, device, arch, *zoom))):
                 image_id = start + k + 1
                 h, w = det["size"]
                 stem = Path(name).stem
@@ -260,7 +309,7 @@ def main(conf: dict | None, model: Path, images: Path, out: Path, image_names: l
             "version": __version__, "model": str(model_path.resolve()), "arch": arch,
             "schema": schema.to_dict(), "label_ids": label_ids.tolist(),
             "score_threshold": conf["score_threshold"], "prob_threshold": conf["prob_threshold"],
-            "mask_threshold": conf["mask_threshold"], "zoom": statue_label is not None, "device": str(device),
+            "mask_threshold": conf["mask_threshold"], "zoom": zoom[0] is not None, "head_zoom": zoom[1] is not None, "device": str(device),
             "images": [{**r, "probs": f"probs/{Path(r['file_name']).stem}.npz",
                         "preview": f"preview/{Path(r['file_name']).stem}.png"} for r in records],
             "instances": len(results), "seconds": round(elapsed, 2)})

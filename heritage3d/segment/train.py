@@ -30,7 +30,7 @@ from .data import AspectRatioBatchSampler, CocoSegmentation, collate, read_coco,
 from .evaluate import evaluate_model
 from .model import (COCO_ARCH, build_model, check_arch, check_same_arch, check_schema, class_ids, class_names,
                     default_arch, load_checkpoint, load_coco_weights, load_state, model_file,
-                    resolve_device, statue_label, zoom_label)
+                    resolve_device, statue_label, zoom_labels)
 from .transforms import build_transforms
 
 LOSSES = ("loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "loss_rpn_box_reg")
@@ -237,7 +237,7 @@ def main(conf: dict, images: Path, annotations: Path, out: Path, val_annotations
     train_ds = CocoSegmentation(images, data, schema, build_transforms(conf, mirror, statue_label(schema)),
                                 train_ids, source=str(annotations))
     # validated as segment will run it: zoomed when trained on statue crops
-    zoom_statue = zoom_label(conf, schema, None)
+    zoom = zoom_labels(conf, schema, None)
     if len(train_ds) == 0:
         raise InputError(f"{annotations}: no training images")
     val_ds = CocoSegmentation(images, val_data, schema, None, val_ids, source=val_source) \
@@ -318,7 +318,7 @@ def main(conf: dict, images: Path, annotations: Path, out: Path, val_annotations
                 row.update({f"val_{k}": v for k, v in validation_losses(model, val_loader, device).items()})
                 if epoch % max(1, int(conf["eval_every"])) == 0 or epoch == int(conf["epochs"]):
                     row.update(evaluate_model(model, arch, val_ds, device, int(conf["batch_size"]),
-                                              progress=conf["progress"], statue_label=zoom_statue))
+                                              progress=conf["progress"], zoom=zoom))
         except InputError as exc:
             raise _unwrap(exc) from None
         row["seconds"] = time.perf_counter() - te

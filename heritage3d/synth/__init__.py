@@ -100,6 +100,10 @@ class SynthConfig:
     """Posts, rope barriers and visitors between the camera and the statue (background)."""
     backgrounds: tuple[str, ...] = ()
     """Folders of non-statue photos used as backdrops (with ``dr_backgrounds``)."""
+    bust_fraction: float = 0.0
+    """Photos mode: share of views framed on the head and shoulders (the head fills a third to
+    a half of the photo), seen from any side, so a segmenter learns a face from the back of
+    a head at the scale of its head-sized zoom pass."""
     dr_fraction: float = 1.0
     """Photos mode: share of statues rendered with the randomisation factors that are on; the
     others are plain (room, key + fill light, the default camera), so one set covers both."""
@@ -128,8 +132,9 @@ def check_config(conf: SynthConfig) -> None:
         raise InputError("--views and --statues must be positive")
     if not 0.0 <= conf.blur_fraction <= 1.0:
         raise InputError(f"--blur-fraction must be between 0 and 1, got {conf.blur_fraction}")
-    if not 0.0 <= conf.dr_fraction <= 1.0:
-        raise InputError(f"--dr-fraction must be between 0 and 1, got {conf.dr_fraction}")
+    for name in ("dr_fraction", "bust_fraction"):
+        if not 0.0 <= getattr(conf, name) <= 1.0:
+            raise InputError(f"--{name.replace('_', '-')} must be between 0 and 1, got {getattr(conf, name)}")
     if not (16 <= conf.width <= 8192 and 16 <= conf.height <= 8192):
         raise InputError(f"--size must be between 16x16 and 8192x8192, got {conf.width}x{conf.height}")
     if not 0.0 <= conf.val_fraction < 1.0:
@@ -192,9 +197,11 @@ def ring_views(rng, conf: SynthConfig, top: float, bottom: float = 0.0) -> list[
     return views
 
 
-def photo_views(rng, conf: SynthConfig, top: float, prefix: str, bottom: float = 0.0) -> list[View]:
+def photo_views(rng, conf: SynthConfig, top: float, prefix: str, bottom: float = 0.0, head=None,
+                bust_rng=None) -> list[View]:
     """Museum-photo-like views: any azimuth, varied distance, framing and focal length,
-    framing heights ``bottom``..``top`` (m) of the statue."""
+    framing heights ``bottom``..``top`` (m) of the statue, and bust photos of ``head``
+    (``randomise.bust_framing``)."""
     views = []
     span = top - bottom
     for i in range(conf.views):
@@ -206,6 +213,7 @@ def photo_views(rng, conf: SynthConfig, top: float, prefix: str, bottom: float =
         target = np.array([0, 0, bottom + span * (rng.uniform(0.35, 0.85) if close else 0.55)]) \
             + rng.normal(0, 0.05 * span / 1.7 if bottom else 0.05, 3)
         need = (0.35 if close else 0.6) * span
+        target, need = dr.bust_framing(bust_rng, conf, head, span) or (target, need)
         r = need / np.tan(vfov / 2) * rng.uniform(0.9, 1.4)
         center = target + r * np.array([np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), np.sin(el)])
         R, t = look_at(center, target)
@@ -263,11 +271,12 @@ def main(conf: SynthConfig, out: Path, overwrite: bool = False) -> Path:
                 scene, record = make_scene(rng, schema, scan, factors_s, (conf.seed, s), backdrops)
                 first = len(images)
                 prefix = f"statue{s:04d}"
+                busts = (np.random.default_rng([conf.seed, s, 3]), record.get("head"))
                 if factors_s["camera"]:
                     views = dr.photo_views(dr.factor_rng(conf.seed, s, "camera"), conf, record["top"],
-                                           record["bottom"], prefix, record["max_dist"])
+                                           record["bottom"], prefix, record["max_dist"], *busts)
                 else:
-                    views = photo_views(rng, conf, record["top"], prefix, record["bottom"])
+                    views = photo_views(rng, conf, record["top"], prefix, record["bottom"], busts[1], busts[0])
                 record["views"] = render_views(scene, views, tmp, schema, images, anns, f"statue {s}",
                                                 factors_s, (conf.seed, s), record, backdrops)
                 all_views += views

@@ -232,10 +232,22 @@ def plinth_shape(rng, width: float, depth: float, height: float, label: int) -> 
 
 # ---- camera ----------------------------------------------------------------------
 
-def photo_views(rng, conf, top: float, bottom: float, prefix: str, max_dist: float) -> list[View]:
+def bust_framing(rng, conf, head, span: float) -> tuple[np.ndarray, float] | None:
+    """With probability ``conf.bust_fraction`` (drawn from ``rng``, a stream of its own so
+    the other views stay those of a run without busts): the aim point near ``head`` (m) and
+    the half-height (m) to frame for a bust photo of a statue ``span`` m tall; else None."""
+    if head is None or not conf.bust_fraction or rng.random() >= conf.bust_fraction:
+        return None
+    return np.asarray(head) + rng.normal(0, 0.02 * span, 3), span * rng.uniform(0.12, 0.22)
+
+
+def photo_views(rng, conf, top: float, bottom: float, prefix: str, max_dist: float, bust_rng=None,
+                head=None) -> list[View]:
     """Randomised museum photos: 24-85 mm equivalent focal length (log-uniform), portrait
-    (35 %) or landscape, in-plane rotation, close-ups; the camera stays within ``max_dist``
-    (m, horizontally) of the statue, so inside its room or street."""
+    (35 %) or landscape, in-plane rotation, close-ups, bust photos of ``head``
+    (:func:`bust_framing`); the camera stays within ``max_dist`` (m, horizontally) of the
+    statue, so inside its room or street."""
+
     views, span = [], top - bottom
     for i in range(conf.views):
         portrait = rng.random() < 0.35
@@ -248,6 +260,7 @@ def photo_views(rng, conf, top: float, bottom: float, prefix: str, max_dist: flo
         target = np.array([0, 0, bottom + span * (rng.uniform(0.35, 0.85) if close else 0.55)]) \
             + rng.normal(0, 0.03 * span, 3)
         need = (0.35 if close else 0.6) * span
+        target, need = bust_framing(bust_rng, conf, head, span) or (target, need)
         r = need / np.tan(vfov / 2) * rng.uniform(0.9, 1.4)
         r = min(r, max_dist / max(np.cos(el), 1e-3))
         center = target + r * _unit(az, el)

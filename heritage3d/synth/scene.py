@@ -40,8 +40,9 @@ def make_scene(rng: np.random.Generator, schema: LabelSchema, scan: ScannedMesh 
     """A random statue (procedural, or the given scan placed at random) in a random room.
     ``factors``: the randomisation factors that are on (synth/randomise.py), drawn from the
     streams of ``key`` = (seed, statue index). The record has ``top`` (statue top, m),
-    ``bottom`` (lowest height photos frame, m), ``env`` and ``max_dist`` (m, how far from
-    the statue a camera may stand)."""
+    ``bottom`` (lowest height photos frame, m), ``env``, ``max_dist`` (m, how far from
+    the statue a camera may stand) and, where the statue has a face, ``head`` (the face's
+    centroid, m; what bust photos aim at)."""
     on = factors or {}
     shape_rng = dr.factor_rng(*key, "backgrounds") if on.get("backgrounds") else None
     if scan is None:
@@ -93,6 +94,10 @@ def make_scene(rng: np.random.Generator, schema: LabelSchema, scan: ScannedMesh 
                   plinth_material=plinth_material, plinth_id=plinth_id, sky=sky)
     record.update({"lighting": {k: np.asarray(v).tolist() for k, v in asdict(lighting).items()},
                    "top": top, "bottom": bottom, "env": env, "max_dist": max_dist})
+    face = schema.by_name.get("face")
+    face_tris = statue.triangles[statue.labels == face.id] if face is not None else ()
+    if len(face_tris):
+        record["head"] = statue.vertices[face_tris].reshape(-1, 3).mean(0).tolist()
     if randomised:
         record["randomisation"] = randomised
     return scene, record

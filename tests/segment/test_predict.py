@@ -165,14 +165,63 @@ def test_statue_window_skips_when_little_to_gain():
 def test_zoom_follows_the_training_unless_set(tiny_run, tmp_path):
     import torch
 
-    from heritage3d.segment.model import load_model, zoom_label
+    from heritage3d.segment.model import load_model, zoom_labels
 
     schema = load_schema()
-    statue = len(schema.parts) + 1
+    statue, face = len(schema.parts) + 1, 1 + schema.part_names.index("face")
     args = load_model(tiny_run[1])[0].train_args
-    assert zoom_label(args, schema, None) is None  # trained without statue crops: one pass
-    assert zoom_label(args, schema, True) == statue and zoom_label(args, schema, False) is None
+    assert zoom_labels(args, schema, None) == (None, None)  # trained without statue crops: one pass
+    assert zoom_labels(args, schema, True) == (statue, face) and zoom_labels(args, schema, False) == (None, None)
+    assert zoom_labels(args, schema, True, head_zoom=False) == (statue, None)
     ckpt = torch.load(tiny_run[1], weights_only=True)
     ckpt["args"]["statue_crop"] = 0.5
     torch.save(ckpt, tmp_path / "cropped.pth")
-    assert zoom_label(load_model(tmp_path / "cropped.pth")[0].train_args, schema, None) == statue
+    assert zoom_labels(load_model(tmp_path / "cropped.pth")[0].train_args, schema, None) == (statue, face)
+
+
+class _HeadModel:
+    """A stand-in Mask R-CNN for the head pass: a statue (label 6) filling its input, and a
+    face (label 1, score 0.8) on the photo's white patch while that patch is small in the
+    input (a head from afar); up close only a patch with a red dot is a face (a real one),
+    a plain patch (the back of a head) is not."""
+
+    def __call__(self, tensors):
+        import torch
+
+        outs = []
+        for t in tensors:
+            h, w = t.shape[1:]
+            boxes, labels, masks = [[0, 0, w, h]], [6], [torch.ones((h, w))]
+            ys, xs = torch.nonzero(t[1] > 0.9, as_tuple=True)
+            if len(ys):
+                y0, y1, x0, x1 = int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1
+                close = (y1 - y0) > 0.3 * h
+                if not close or bool((t[0] > 0.9).any() & (t[2] < 0.1).any()):
+                    m = torch.zeros((h, w))
+                    m[y0:y1, x0:x1] = 1
+                    boxes.append([x0, y0, x1, y1])
+                    labels.append(1)
+                    masks.append(m)
+            outs.append({"boxes": torch.tensor(boxes, dtype=torch.float32), "labels": torch.tensor(labels),
+                         "scores": torch.tensor([0.9] + [0.8] * (len(labels) - 1)),
+                         "masks": torch.stack(masks)[:, None]})
+        return outs
+
+
+def test_head_pass_keeps_real_faces_and_drops_backs_of_heads():
+    arch = {"min_size": 150, "max_size": 200}
+    face, back = (np.full((600, 800, 3), 60, np.uint8) for _ in range(2))
+    for im in (face, back):
+        im[200:230, 390:414] = 255  # a head 30 px tall: 7 px at the working size
+    face[212:216, 400:404] = (255, 255, 0)  # a feature only a close look resolves
+    dets = predict.infer(_HeadModel(), [face, back], "cpu", arch, statue_label=6, face_label=1)
+    for det in dets:  # the window: 2.5 x the face box, the photo's aspect, centred on it
+        x0, y0, x1, y1 = det["head_window"]
+        assert_allclose([(x0 + x1) / 2, (y0 + y1) / 2, y1 - y0], [402, 215, 600 / 8], atol=2)
+    assert list(dets[1]["labels"]) == [6]  # from behind: the close look finds no face
+    assert list(dets[0]["labels"]) == [6, 1]
+    mask = predict.full_mask(dets[0]["masks"][1], dets[0]["size"]) > 0.5
+    ys, xs = np.nonzero(mask)
+    assert_allclose([xs.min(), xs.max() + 1, ys.min(), ys.max() + 1], [390, 414, 200, 230], atol=3)
+    # without the face label: the statue pass's face stays
+    assert list(predict.infer(_HeadModel(), [back], "cpu", arch, statue_label=6)[0]["labels"]) == [6, 1]

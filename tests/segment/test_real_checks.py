@@ -52,7 +52,7 @@ def test_statue_iou_against_masks(photos, tiny_run, tmp_path, monkeypatch):
     assert 0 <= m["statue_IoU"] <= 1
 
     # a model that predicts exactly the masks scores 1; one that predicts nothing scores 0
-    def exact(net, rgbs, device, arch, _photos=photos):
+    def exact(net, rgbs, device, arch, *zoom):
         name = exact.names.pop(0)
         gt = cv2.imread(str(tmp_path / "masks" / f"{name}.png"), cv2.IMREAD_GRAYSCALE) > 0
         return [{"masks": gt[None].astype(np.float32), "labels": np.array([len(load_schema().parts) + 1]),
