@@ -12,8 +12,8 @@ from .backbones import BACKBONES
 ZOOM_HELP = ("A second pass over a window around the statue the first pass finds, whose detections replace "
              "the first's (parts are a few pixels across in a whole photo at the model's working size); default: "
              "when the model was trained with statue crops.")
-HEAD_ZOOM_HELP = ("With the zoomed pass, a third over a window around the most confident face it finds, whose faces replace "
-                  "those found there (a head a few pixels across looks like a face from behind too).")
+HEAD_ZOOM_HELP = ("With the zoomed pass, a third over a window around the most confident face it finds, whose "
+                  "faces replace those found there (a head a few pixels across looks like a face from behind too).")
 
 
 class PredictConfig(Config, name="segment"):

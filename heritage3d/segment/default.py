@@ -35,7 +35,7 @@ def _key(*parts) -> str:
 def photo_config():
     """The synthetic photo set the default segmenter trains on (``SynthConfig``): plain
     procedural statues in rooms, a quarter of the photos busts (so that its head pass
-    tells a face from the back of a head; docs/segment.md). Measured within this 8-epoch CPU budget (docs/segment.md):
+    tells a face from the back of a head). Measured within an 8-epoch CPU budget (docs/segment.md):
     adding the scans of ``training/meshes`` with domain randomisation raised the real-photo
     statue IoU (Buddha 0.03 -> 0.25) but cost the plain demo scene nearly all its parts
     (3D parts mIoU 0.30 -> 0.01), and half randomised lost both; train your own with

@@ -141,7 +141,8 @@ def _with_head(det: dict, head: dict, face_label: int) -> dict:
     cx, cy = (det["boxes"][:, 0] + det["boxes"][:, 2]) / 2, (det["boxes"][:, 1] + det["boxes"][:, 3]) / 2
     inside = (det["labels"] == face_label) & (cx >= x0) & (cx <= x1) & (cy >= y0) & (cy <= y1)
     new = head["labels"] == face_label
-    return {**det, **{k: np.concatenate([det[k][~inside], head[k][new]]) for k in ("boxes", "labels", "scores", "masks")}}
+    keys = ("boxes", "labels", "scores", "masks")
+    return {**det, **{k: np.concatenate([det[k][~inside], head[k][new]]) for k in keys}}
 
 
 def infer(model, images: list[np.ndarray], device, arch: dict, statue_label: int | None = None,
@@ -151,7 +152,8 @@ def infer(model, images: list[np.ndarray], device, arch: dict, statue_label: int
     first pass's (parts are a few pixels across in a whole photo at the working size;
     zoomed, several times more), then, with ``face_label``, a third over each
     :func:`head_window`, whose faces replace those found there (from behind, a head a few
-    pixels across looks like a face). -> as :func:`forward`, plus ``window`` where zoomed."""
+    pixels across looks like a face). -> as :func:`forward`, plus ``window`` where zoomed
+    and ``head_window`` where the head pass ran."""
     dets = forward(model, images, device, arch)
     if statue_label is None:
         return dets
@@ -309,7 +311,8 @@ def main(conf: dict | None, model: Path, images: Path, out: Path, image_names: l
             "version": __version__, "model": str(model_path.resolve()), "arch": arch,
             "schema": schema.to_dict(), "label_ids": label_ids.tolist(),
             "score_threshold": conf["score_threshold"], "prob_threshold": conf["prob_threshold"],
-            "mask_threshold": conf["mask_threshold"], "zoom": zoom[0] is not None, "head_zoom": zoom[1] is not None, "device": str(device),
+            "mask_threshold": conf["mask_threshold"], "zoom": zoom[0] is not None,
+            "head_zoom": zoom[1] is not None, "device": str(device),
             "images": [{**r, "probs": f"probs/{Path(r['file_name']).stem}.npz",
                         "preview": f"preview/{Path(r['file_name']).stem}.png"} for r in records],
             "instances": len(results), "seconds": round(elapsed, 2)})
