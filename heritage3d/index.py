@@ -212,7 +212,7 @@ def build_model(conf: dict, fused: dict, schema: LabelSchema, out: Path, inputs:
         write_json(tmp / "manifest.json", {
             "frame": frame.to_dict() if frame is not None else None,
             "sides": {"mode": fused.get("sides_mode", "2d"), **(sides or {})},
-            "statue": fused.get("statue"),
+            "statue": fused.get("statue"), "grown_statue": fused.get("grown"),
             "inputs": inputs, "software": _versions(), "parameters": conf, "config_sha256": digest(conf),
             "voxel_size": fused["voxel_size"], "views": fused["view_names"],
             "views_without_masks": fused["missing"], "views_mirrored": fused["mirrored"],

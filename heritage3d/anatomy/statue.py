@@ -16,6 +16,11 @@ room around the statue. The rule (:func:`find_statue`):
    to the feet, stays).
 
 ``--keep-surroundings`` switches this off; with a statue mask it is never used.
+
+With a statue mask, :func:`grow_statue` adds what the mask misses: a Mask R-CNN
+statue mask is 28x28 cells over the statue's box, and a thin raised arm or a head
+falls between them, so those points vote background in most views although the
+depth maps hold them.
 """
 from __future__ import annotations
 
@@ -97,3 +102,33 @@ def find_statue(xyz: np.ndarray, normals: np.ndarray, label: np.ndarray, views, 
     logger.info("statue: kept %d of %d points (region r=%.3g, %d component(s))", keep.sum(),
                 len(xyz), radius, good.sum())
     return keep, info
+
+
+def grow_statue(xyz: np.ndarray, statue: np.ndarray, floor: np.ndarray, views, voxel: float,
+                conf: dict | None = None) -> tuple[np.ndarray, dict]:
+    """Points (N, 3) to add to the statue points ``statue`` (N,) bool: those in the 3D
+    components (``link`` x the voxel) that hold statue points, among the points higher
+    than the lowest of ``floor`` (N,) bool (the statue points that stand on something:
+    its figure without the plinth) and within ``region`` x the near cameras' horizontal
+    distance of the statue's vertical axis. The floor, the plinth and the room stay
+    out; arms and heads the masks missed come in. -> (added (N,) bool, info)."""
+    conf = StatueConfig.resolve(conf)
+    info = {"statue_points": int(statue.sum())}
+    if floor.sum() < 10:
+        return np.zeros(len(xyz), bool), {**info, "added": 0}
+    up, _, _ = camera_up(views)
+    centre = xyz[floor].mean(0)
+    cams = np.array([v.center for v in views]) - centre
+    cam_h = np.linalg.norm(cams - (cams @ up)[:, None] * up, axis=1)
+    radius = conf["region"] * float(np.quantile(cam_h, 0.1))
+    rel = xyz - centre
+    h = rel @ up
+    near = (np.linalg.norm(rel - h[:, None] * up, axis=1) < radius) & (h > float(h[floor].min()) + 2 * voxel)
+    idx = np.flatnonzero(near | statue)
+    comp = _coarse_components(xyz[idx], conf["link"] * voxel)
+    held = np.bincount(comp, weights=statue[idx].astype(float), minlength=comp.max() + 1)
+    added = np.zeros(len(xyz), bool)
+    added[idx] = (held[comp] >= conf["min_part_share"] * statue.sum()) & ~statue[idx]
+    info.update({"region_radius": radius, "candidates": int(near.sum()), "added": int(added.sum())})
+    logger.info("statue: %d points the masks called background joined to the statue in 3D", added.sum())
+    return added, info

@@ -72,6 +72,7 @@ def fuse_cloud(conf: dict, workspace: Path, source: MaskSource, schema: LabelSch
     ws = Workspace(workspace)
     ws.check_dense()
     t0 = time.perf_counter()
+    grown = None
     cams = read_views(ws.sparse)
     views = [ViewData(ws, cams[n], conf) for n in sorted(cams) if ws.depth_map(n).exists()]
     if not views:
@@ -119,6 +120,8 @@ def fuse_cloud(conf: dict, workspace: Path, source: MaskSource, schema: LabelSch
         merged = merge_pairs(acc, pairs)  # 3d: part vs body decided side-free, the side later in 3D
         cls = decide(merged, float(conf["part_share"]))
         total = acc.sum(1)
+        if source.has_statue and conf["grow_statue"]:
+            cls, grown = _grown(cls, total, merged, res["xyz"], classes, schema, views, voxel, conf)
         confidence = np.where(total > 0, merged[np.arange(len(cls)), cls] / np.maximum(total, 1e-12), 0)
         fold = np.arange(256, dtype=np.uint8)
         for a, b in pairs:
@@ -147,8 +150,26 @@ def fuse_cloud(conf: dict, workspace: Path, source: MaskSource, schema: LabelSch
             "label": label.astype(np.uint8), "confidence": confidence.astype(np.float32),
             "views": popcount(support).astype(np.uint16), "support": support, "view_names": [vd.view.name for vd in views],
             "voxel_size": voxel, "missing": missing, "mirrored": mirrored, "timings": timings,
-            "sides_mode": sides, "statue": statue, "cameras": [vd.view for vd in views],
+            "sides_mode": sides, "statue": statue, "grown": grown, "cameras": [vd.view for vd in views],
             "depth_pixels": int(sum(vd.depth.size for vd in views))}
+
+
+def _grown(cls, total, merged, xyz, classes, schema, views, voxel, conf) -> tuple[np.ndarray, dict]:
+    """``cls`` with the points :func:`..anatomy.statue.grow_statue` joins to the statue
+    (seen ones only) given the best of their votes other than background (body where
+    they had none), and grow_statue's figures."""
+    from ..anatomy.statue import grow_statue
+
+    statue = (cls != 0) & (total > 0)
+    plinth = schema.by_name["plinth"].id if "plinth" in schema.by_name else -1
+    added, info = grow_statue(xyz, statue, statue & (classes[cls] != plinth), [vd.view for vd in views], voxel)
+    added &= total > 0
+    info["added"] = int(added.sum())
+    fg = merged[added].copy()
+    fg[:, 0] = 0
+    cls = cls.copy()
+    cls[added] = np.maximum(decide(fg, float(conf["part_share"])), 1)
+    return cls, info
 
 
 def input_records(ws: Workspace, source: MaskSource) -> dict:

@@ -32,6 +32,10 @@ class FuseConfig(IndexConfig, name="fuse"):
               "when the schema has mirror pairs); 2d: as the masks voted.")
     keep_surroundings: bool = setting(
         False, "Part-only masks (no statue class): keep the room instead of finding the statue.")
+    grow_statue: bool = setting(
+        True, "With a statue class: points the masks call background but joined in 3D to the statue, above its "
+              "feet (arms and heads a coarse statue mask misses), are statue too, labelled by their best other "
+              "vote.")
     views: bool = setting(True, "Render the model's labels back into the photos (WS/model/views).")
 
     def check(self):
