@@ -13,6 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from . import logger
+from .errors import ChangedOptions
 from .segment import default
 from .synth import SynthConfig
 
@@ -33,7 +34,11 @@ def main(out: Path, model: Path | None = None, cache: Path | None = None, conf: 
     scene = default.synth_once(SCENE, out / "scene")
     model = Path(model) if model else default.segmenter(cache)
     print(f"segmenter: {model}")
-    parts = run(scene / "images", out / "workspace", model=model, conf=conf, overwrite=stale)
+    try:
+        parts = run(scene / "images", out / "workspace", model=model, conf=conf, overwrite=stale)
+    except ChangedOptions as exc:  # made by an earlier heritage3d: the demo owns its workspace
+        logger.warning("demo: %s; recomputing it", exc)
+        parts = run(scene / "images", out / "workspace", model=model, conf=conf, overwrite=True)
     report = evaluate(None, out / "workspace", scene / "gt")
     print("\nParts of the indexed model (workspace/model/parts.csv):")
     print(summary(parts))

@@ -11,7 +11,7 @@ import hashlib
 from pathlib import Path
 
 from .config import changed_keys, digest
-from .errors import InputError
+from .errors import ChangedOptions
 
 
 def file_sha256(path: Path) -> str:
@@ -54,8 +54,8 @@ def differences(old: dict, conf: dict, inputs: dict) -> list[str]:
     return changed
 
 
-def refuse(stage: str, output: Path, changed: list[str]) -> InputError:
+def refuse(stage: str, output: Path, changed: list[str]) -> ChangedOptions:
     """The one-line error of a rerun whose options or inputs changed."""
     shown = "; ".join(changed[:6]) + (f"; and {len(changed) - 6} more" if len(changed) > 6 else "")
-    return InputError(f"{stage}: {output} was made with other options or inputs ({shown}); "
+    return ChangedOptions(f"{stage}: {output} was made with other options or inputs ({shown}); "
                       "use --overwrite to recompute")
