@@ -61,6 +61,18 @@ def _coarse_components(xyz: np.ndarray, cell: float) -> np.ndarray:
     return comp[inv.ravel()]
 
 
+def _around(xyz: np.ndarray, centre: np.ndarray, views, region: float):
+    """The cameras' up (and its source), ``region`` x the 10th-percentile horizontal camera
+    distance of the vertical axis through ``centre`` (3,), and each point's (N, 3)
+    horizontal distance from that axis and height above ``centre``."""
+    up, up_source, _ = camera_up(views)
+    cams = np.array([v.center for v in views]) - centre
+    radius = region * float(np.quantile(np.linalg.norm(cams - (cams @ up)[:, None] * up, axis=1), 0.1))
+    rel = xyz - centre
+    h = rel @ up
+    return up, up_source, radius, np.linalg.norm(rel - h[:, None] * up, axis=1), h
+
+
 def find_statue(xyz: np.ndarray, normals: np.ndarray, label: np.ndarray, views, part_ids,
                 voxel: float, conf: dict | None = None) -> tuple[np.ndarray, dict]:
     """Which points (N, 3) (normals (N, 3), label ids (N,)) are the statue, from the
@@ -72,13 +84,7 @@ def find_statue(xyz: np.ndarray, normals: np.ndarray, label: np.ndarray, views, 
     if named.sum() < 10:
         logger.warning("statue: fewer than 10 named-part points; the surroundings are kept")
         return np.ones(len(xyz), bool), {**info, "rule": "kept (no named parts)"}
-    up, up_source, _ = camera_up(views)
-    centre = xyz[named].mean(0)
-    cams = np.array([v.center for v in views]) - centre
-    cam_h = np.linalg.norm(cams - (cams @ up)[:, None] * up, axis=1)
-    radius = conf["region"] * float(np.quantile(cam_h, 0.1))
-    rel = xyz - centre
-    horiz = np.linalg.norm(rel - (rel @ up)[:, None] * up, axis=1)
+    up, up_source, radius, horiz, _ = _around(xyz, xyz[named].mean(0), views, conf["region"])
     keep = horiz < radius
     info.update({"up_source": up_source, "region_radius": radius, "region_points": int(keep.sum())})
     idx = np.flatnonzero(keep)
@@ -116,14 +122,8 @@ def grow_statue(xyz: np.ndarray, statue: np.ndarray, floor: np.ndarray, views, v
     info = {"statue_points": int(statue.sum())}
     if floor.sum() < 10:
         return np.zeros(len(xyz), bool), {**info, "added": 0}
-    up, _, _ = camera_up(views)
-    centre = xyz[floor].mean(0)
-    cams = np.array([v.center for v in views]) - centre
-    cam_h = np.linalg.norm(cams - (cams @ up)[:, None] * up, axis=1)
-    radius = conf["region"] * float(np.quantile(cam_h, 0.1))
-    rel = xyz - centre
-    h = rel @ up
-    near = (np.linalg.norm(rel - h[:, None] * up, axis=1) < radius) & (h > float(h[floor].min()) + 2 * voxel)
+    _, _, radius, horiz, h = _around(xyz, xyz[floor].mean(0), views, conf["region"])
+    near = (horiz < radius) & (h > float(h[floor].min()) + 2 * voxel)
     idx = np.flatnonzero(near | statue)
     comp = _coarse_components(xyz[idx], conf["link"] * voxel)
     held = np.bincount(comp, weights=statue[idx].astype(float), minlength=comp.max() + 1)
