@@ -15,7 +15,9 @@ straddle
     each half an instance (``split`` in the report);
 crowded
     two instances of one pair on the same side with both above ``min_points`` (crossed
-    arms or legs?) are flagged;
+    arms or legs?) are flagged, except the largest when the next holds less than
+    ``CROWD_SHARE`` of its points (a fragment beside a hand does not put that hand's side
+    in doubt);
 2D vote
     the majority of its points' 2D-sided labels; a disagreement with the 3D side goes
     to the report (``sides`` in the manifest) instead of flipping silently.
@@ -34,6 +36,8 @@ from .. import logger
 from ..config import Config, setting
 from ..labels import LabelSchema
 from .frame import Frame, mirror_pairs
+
+CROWD_SHARE = 0.25
 
 
 class SidesConfig(Config, name="sides"):
@@ -109,9 +113,10 @@ def assign_sides(xyz: np.ndarray, label: np.ndarray, frame: Frame, schema: Label
     for left, right in pairs:
         mine = [i for i in insts if i["pair"] == (left, right)]
         for side in (1, -1):
-            same = [i for i in mine if np.sign(i["margin"]) == side]
+            same = sorted((i for i in mine if np.sign(i["margin"]) == side), key=lambda i: -len(i["members"]))
             if len(same) > 1:
-                for i in same:
+                sure = len(same[1]["members"]) < CROWD_SHARE * len(same[0]["members"])
+                for i in same[int(sure):]:
                     i["crowded"] = True
     for i in insts:
         left, right = i["pair"]

@@ -85,6 +85,9 @@ class TrainConfig(Config, name="train"):
     hflip: float = setting(0.5, "Probability of a mirror flip (left/right labels swapped).", cli=False)
     statue_crop: float = setting(
         0.0, "Probability of training on a window around the statue (what segment's zoom pass sees).", cli=False)
+    head_crop: float = setting(
+        0.0, "Probability of training on a window around a face (what segment's head pass sees; "
+        "with statue_crop, the two add up to at most 1).", cli=False)
     scale_jitter: list[float] | None = setting([0.75, 1.25], "Zoom range [min, max], or null.", cli=False)
     color_jitter: float = setting(0.3, "Brightness/contrast/saturation strength (hue a tenth of it).",
                                   cli=False)
@@ -106,6 +109,9 @@ class TrainConfig(Config, name="train"):
                 raise InputError(f"{k} must be positive, got {getattr(self, k)}")
         if not self.lr > 0:
             raise InputError(f"lr must be positive, got {self.lr}")
+        if not (0 <= self.statue_crop and 0 <= self.head_crop and self.statue_crop + self.head_crop <= 1):
+            raise InputError(f"statue_crop and head_crop must be probabilities adding up to at most 1, got "
+                             f"{self.statue_crop} and {self.head_crop}")
 
 
 class EvaluateSegConfig(Config, name="evaluate-seg"):

@@ -274,6 +274,11 @@ def statue_label(schema: LabelSchema) -> int:
     return len(schema.parts) + 1
 
 
+def face_label(schema: LabelSchema) -> int | None:
+    """The model label of the ``face`` part, None in a schema without one."""
+    return 1 + schema.part_names.index("face") if "face" in schema.part_names else None
+
+
 def zoom_labels(train_args: dict, schema: LabelSchema, zoom: bool | None,
                 head_zoom: bool = True) -> tuple[int | None, int | None]:
     """The model labels (statue, face) of the zoomed passes ``predict.infer`` should take,
@@ -285,8 +290,7 @@ def zoom_labels(train_args: dict, schema: LabelSchema, zoom: bool | None,
         zoom = float(train_args.get("statue_crop") or 0) > 0
     if not zoom:
         return None, None
-    face = 1 + schema.part_names.index("face") if head_zoom and "face" in schema.part_names else None
-    return statue_label(schema), face
+    return statue_label(schema), face_label(schema) if head_zoom else None
 
 
 def load_model(path: Path, schema: LabelSchema | None = None, device: str = "cpu"):

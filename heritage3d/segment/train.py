@@ -29,7 +29,7 @@ from .config import TrainConfig
 from .data import AspectRatioBatchSampler, CocoSegmentation, collate, read_coco, split_ids
 from .evaluate import evaluate_model
 from .model import (COCO_ARCH, build_model, check_arch, check_same_arch, check_schema, class_ids, class_names,
-                    default_arch, load_checkpoint, load_coco_weights, load_state, model_file,
+                    default_arch, face_label, load_checkpoint, load_coco_weights, load_state, model_file,
                     resolve_device, statue_label, zoom_labels)
 from .transforms import build_transforms
 
@@ -234,8 +234,8 @@ def main(conf: dict, images: Path, annotations: Path, out: Path, val_annotations
     # a flip turns a left hand into a right hand: the mirror map in model labels
     label_of_id = {cid: i for i, cid in enumerate(class_ids(schema)) if i > 0}
     mirror = {label_of_id[a]: label_of_id[b] for a, b in schema.mirror_map().items() if a in label_of_id}
-    train_ds = CocoSegmentation(images, data, schema, build_transforms(conf, mirror, statue_label(schema)),
-                                train_ids, source=str(annotations))
+    transforms = build_transforms(conf, mirror, statue_label(schema), face_label(schema))
+    train_ds = CocoSegmentation(images, data, schema, transforms, train_ids, source=str(annotations))
     # validated as segment will run it: zoomed when trained on statue crops
     zoom = zoom_labels(conf, schema, None)
     if len(train_ds) == 0:

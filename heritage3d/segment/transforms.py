@@ -129,7 +129,7 @@ class RandomStatueCrop:
 
     def __call__(self, image, target):
         statue = torch.nonzero(target["labels"] == self.statue_label).flatten()
-        if not len(statue) or random.random() >= self.p:
+        if not len(statue) or (self.p < 1 and random.random() >= self.p):
             return image, target
         x0, y0, x1, y1 = target["boxes"][statue[random.randrange(len(statue))]].tolist()
         _, h, w = image.shape
@@ -141,6 +141,53 @@ class RandomStatueCrop:
         target["boxes"] = boxes_from_masks(target["masks"])
         target["area"] = target["masks"].flatten(1).sum(1).float()
         return image[:, y0:y1, x0:x1].contiguous(), keep_nonempty(target, self.min_pixels)
+
+
+class RandomHeadCrop:
+    """Crop the photo to a window around a random face: ``grow`` (drawn in [lo, hi]) x the
+    face box's larger side tall, at least 1 / ``max_zoom`` of the photo, with the photo's
+    aspect ratio, its centre jittered by a tenth of its size. This is the view of
+    ``segment``'s head pass (:func:`heritage3d.segment.predict.head_window`, grow 2.5),
+    where a face is several times larger than in the statue window; photos without a
+    face are left as they are."""
+
+    def __init__(self, face_label: int, lo: float = 2.0, hi: float = 3.5, max_zoom: float = 8.0,
+                 min_pixels: int = 4):
+        self.face_label, self.lo, self.hi, self.max_zoom, self.min_pixels = face_label, lo, hi, max_zoom, min_pixels
+
+    def __call__(self, image, target):
+        faces = torch.nonzero(target["labels"] == self.face_label).flatten()
+        if not len(faces):
+            return image, target
+        x0, y0, x1, y1 = target["boxes"][faces[random.randrange(len(faces))]].tolist()
+        _, h, w = image.shape
+        wh = min(h, max(random.uniform(self.lo, self.hi) * max(x1 - x0, y1 - y0), h / self.max_zoom))
+        ww = min(w, wh * w / h)
+        cx = (x0 + x1) / 2 + random.uniform(-0.1, 0.1) * ww
+        cy = (y0 + y1) / 2 + random.uniform(-0.1, 0.1) * wh
+        wx0 = int(min(max(cx - ww / 2, 0), w - ww))
+        wy0 = int(min(max(cy - wh / 2, 0), h - wh))
+        wx1, wy1 = min(w, wx0 + max(1, round(ww))), min(h, wy0 + max(1, round(wh)))
+        target = {**target, "masks": target["masks"][:, wy0:wy1, wx0:wx1].contiguous()}
+        target["boxes"] = boxes_from_masks(target["masks"])
+        target["area"] = target["masks"].flatten(1).sum(1).float()
+        return image[:, wy0:wy1, wx0:wx1].contiguous(), keep_nonempty(target, self.min_pixels)
+
+
+class OneOf:
+    """Apply at most one of ``choices`` ((probability, transform) pairs, probabilities
+    summing to at most 1): the statue and head windows are alternative views."""
+
+    def __init__(self, choices):
+        self.choices = [(float(p), t) for p, t in choices if p > 0]
+
+    def __call__(self, image, target):
+        u = random.random()
+        for p, t in self.choices:
+            if u < p:
+                return t(image, target)
+            u -= p
+        return image, target
 
 
 class ColorJitter:
@@ -162,15 +209,22 @@ class ColorJitter:
         return image.clamp(0, 1), target
 
 
-def build_transforms(conf: dict, mirror: dict[int, int], statue_label: int | None = None) -> Compose | None:
+def build_transforms(conf: dict, mirror: dict[int, int], statue_label: int | None = None,
+                     face_label: int | None = None) -> Compose | None:
     """The training augmentations from ``conf`` keys ``hflip`` (probability),
-    ``statue_crop`` (probability; needs the model label ``statue_label``), ``scale_jitter``
-    ([lo, hi] or null) and ``color_jitter`` (strength or 0)."""
+    ``statue_crop`` and ``head_crop`` (probabilities of one window or the other; they need
+    the model labels ``statue_label`` and ``face_label``), ``scale_jitter`` ([lo, hi] or
+    null) and ``color_jitter`` (strength or 0)."""
     ts = []
     if conf.get("hflip", 0.5):
         ts.append(RandomHorizontalFlip(mirror, float(conf.get("hflip", 0.5))))
+    windows = []
     if conf.get("statue_crop") and statue_label is not None:
-        ts.append(RandomStatueCrop(statue_label, float(conf["statue_crop"])))
+        windows.append((float(conf["statue_crop"]), RandomStatueCrop(statue_label, 1.0)))
+    if conf.get("head_crop") and face_label is not None:
+        windows.append((float(conf["head_crop"]), RandomHeadCrop(face_label)))
+    if windows:
+        ts.append(OneOf(windows))
     if conf.get("scale_jitter"):
         lo, hi = conf["scale_jitter"]
         ts.append(RandomScale(float(lo), float(hi)))

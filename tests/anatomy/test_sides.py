@@ -50,6 +50,17 @@ def test_low_confidence_flags_near_the_plane_and_two_on_one_side():
     assert (out[200:] == RL).all()  # both legs on the right: decided, flagged, not flipped
 
 
+def test_a_fragment_beside_a_hand_leaves_the_hand_sure():
+    hands = np.concatenate([_blob([-0.3, 0.1, 1.0]), _blob([0.3, 0.1, 1.0], seed=1),
+                            _blob([0.3, 0.1, 0.6], n=40, seed=2)])  # a 40-point fragment lower right
+    lab = np.array([LH] * 200 + [RH] * 240, np.uint8)
+    out, arrays, rep = assign_sides(hands, lab, _frame(), S, 0.02, 30)
+    assert len(rep["instances"]) == 3 and rep["low_confidence"] == 1
+    low = arrays["side_low_confidence"]
+    assert not low[:400].any() and low[400:].all()  # only the fragment is in doubt
+    assert (out[200:] == RH).all()
+
+
 def test_mirrored_statue_swaps_every_side_exactly(fused_ws):
     """The model mirrored through its own sagittal plane: every hand/leg point that had
     one side gets the other."""

@@ -112,3 +112,51 @@ def test_statue_crop_keeps_the_statue():
     keep = {k: v[1:] for k, v in target.items()}  # no statue: untouched
     same, t0 = RandomStatueCrop(statue, p=1.0)(image, keep)
     assert same is image and t0 is keep
+
+
+def test_head_crop_frames_the_face(monkeypatch):
+    from heritage3d.segment import transforms
+    from heritage3d.segment.transforms import RandomHeadCrop
+
+    face, statue = 1, len(load_schema().parts) + 1
+    masks = torch.zeros((3, 400, 600), dtype=torch.uint8)
+    masks[0, 100:124, 300:316] = 1  # the face: 16 x 24 px
+    masks[1, 90:390, 250:370] = 1  # the statue
+    masks[2, 100:120, 100:116] = 1  # a second face, never drawn below
+    labels = torch.tensor([face, statue, -face])  # an ignored face (negated label) is no centre
+    target = {"masks": masks, "boxes": boxes_from_masks(masks), "labels": labels,
+              "area": masks.flatten(1).sum(1).float(), "iscrowd": torch.tensor([0, 0, 1])}
+    image = torch.rand(3, 400, 600)
+    monkeypatch.setattr(transforms.random, "uniform", lambda a, b: a if a < 0 else 2.5 if b > 1 else 0.0)
+    out, t = RandomHeadCrop(face, lo=2.0, hi=3.5)(image, target)
+    # 2.5 x 24: the window is 60 px tall, 90 wide (the photo's aspect), centred on (308, 112)
+    # and shifted by -0.1 x its size: x 254 .. 344, y 76 .. 136
+    assert tuple(out.shape) == (3, 60, 90)
+    assert_allclose(out, image[:, 76:136, 254:344])
+    assert t["labels"].tolist() == [face, statue]
+    assert t["boxes"][0].tolist() == [46, 24, 62, 48]
+    # a small face at the photo's edge: the window is 1/8 of the photo tall, shifted inside it
+    target["boxes"][0] = torch.tensor([590.0, 0.0, 600.0, 10.0])
+    out, t = RandomHeadCrop(face)(image, target)
+    assert tuple(out.shape) == (3, 50, 75)
+    assert_allclose(out, image[:, 0:50, 525:600])
+    no_face = {k: v[1:2] for k, v in target.items()}  # no face: untouched
+    same, t0 = RandomHeadCrop(face)(image, no_face)
+    assert same is image and t0 is no_face
+
+
+def test_statue_and_head_crops_are_alternatives(monkeypatch):
+    from heritage3d.segment import transforms
+
+    calls = []
+    monkeypatch.setattr(transforms.RandomStatueCrop, "__call__", lambda self, im, t: (calls.append("statue"), t))
+    monkeypatch.setattr(transforms.RandomHeadCrop, "__call__", lambda self, im, t: (calls.append("head"), t))
+    pipeline = build_transforms({"hflip": 0, "scale_jitter": None, "color_jitter": 0, "statue_crop": 0.5,
+                                 "head_crop": 0.25}, {}, statue_label=7, face_label=1)
+    for u in (0.1, 0.6, 0.9):
+        monkeypatch.setattr(transforms.random, "random", lambda u=u: u)
+        pipeline(None, {})
+    assert calls == ["statue", "head"]  # u 0.9: neither window
+    # without a face class there is no head crop
+    only = build_transforms({"hflip": 0, "scale_jitter": None, "color_jitter": 0, "head_crop": 0.5}, {})
+    assert only is None
