@@ -24,7 +24,7 @@ model, fuse again; 2D part mIoU of the masks (evaluate's ``masks_2d``, the photo
 against their GT label maps) and 3D part mIoU before / after.
 
     python benchmarks/anatomy.py [--work /tmp/heritage3d_anatomy] [--seeds 10] [--views 24]
-        [--size 400x300] [--sides 3d|2d] [--part-only] [--adapt-model M [--adapt-epochs 4] [--adapt-min-score S]]
+        [--size 400x300] [--sides 3d|2d] [--part-only] [--adapt-model M [--adapt-epochs N] [--adapt-min-score S] [--adapt-seed K]]
         [--json out.json]
         [--markdown [FILE]]    (also write this benchmark's section of docs/benchmarks.md)
 """
@@ -109,7 +109,8 @@ def main(argv=None) -> dict:
                     help="2d: the per-seed runs with the sides as the 2D masks vote (the baseline)")
     ap.add_argument("--gt-masks", action="store_true", help="only the GT-mask fusions of the 36-view scene")
     ap.add_argument("--adapt-model", type=Path, default=None)
-    ap.add_argument("--adapt-epochs", type=int, default=4)
+    ap.add_argument("--adapt-epochs", type=int, default=None, help="adapt's epochs (default: adapt's)")
+    ap.add_argument("--adapt-seed", type=int, default=0)
     ap.add_argument("--adapt-min-score", type=float, default=None, help="adapt's min_score (default: adapt's)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", type=Path, default=None)
@@ -195,10 +196,11 @@ def write_markdown(args, out: dict) -> None:
                           po["max_outside_bbox_over_height"]]])]
     if "adapt" in out:
         a = out["adapt"]
-        md += [f"`adapt` ({args.adapt_epochs} epochs, {a['adapt_seconds']:.0f} s) from `{a['start_model']}` on the "
+        md += [f"`adapt` ({args.adapt_epochs or 'default'} epochs, {a['adapt_seconds']:.0f} s) from `{a['start_model']}` on the "
                "demo scene's propagated labels:",
                md_table(["", "2D part mIoU of the masks", "3D part mIoU", "body 3D IoU"],
-                        [[k, a[k]["masks_2d_miou"], a[k]["miou_3d"], a[k]["body_3d"]] for k in ("before", "after")])]
+                        [[k, a[k]["masks_2d_miou"], a[k]["miou_3d"], a[k]["body_3d"]]
+                         for k in ("before", "after", "after_kept_frame")])]
     write_section("anatomy", md or ["No runs selected."], title="Anatomical frame", path=args.markdown,
                   notes=args.markdown_note)
 
@@ -255,14 +257,14 @@ def adapt_run(args, schema) -> dict:
         workspace_from_gt(sc, gt_ws)
     res = {"start_model": str(args.adapt_model)}
 
-    def measure(model: Path, tag: str) -> dict:
+    def measure(model: Path, tag: str, frame: Path | None = None) -> dict:
         seg = args.work / f"{sc.name}_seg_{tag}"
         t = time.perf_counter()
         predict({"threads": args.threads, "overwrite": True}, model, sc / "images", seg)
         ws = args.work / f"{sc.name}_adapt_{tag}"
         shutil.rmtree(ws, ignore_errors=True)
         shutil.copytree(gt_ws / "dense", ws / "dense")
-        fuse.main({"meshes": False}, ws, segments=seg)
+        fuse.main({"meshes": False, "frame": str(frame) if frame else None}, ws, segments=seg)
         rep = evaluate.main(None, ws, sc)
         r = {"masks_2d_miou": rep["masks_2d"]["miou_parts"], "masks_2d_iou": rep["masks_2d"]["iou"],
              "miou_3d": rep["labels_3d"]["miou_parts"], "body_3d": rep["labels_3d"]["body_iou"],
@@ -274,11 +276,13 @@ def adapt_run(args, schema) -> dict:
 
     res["before"] = measure(args.adapt_model, "before")
     t = time.perf_counter()
-    extra = {} if args.adapt_min_score is None else {"min_score": args.adapt_min_score}
-    model = adapt({"epochs": args.adapt_epochs, "threads": args.threads, "overwrite": True, **extra},
+    extra = {k: v for k, v in (("min_score", args.adapt_min_score), ("epochs", args.adapt_epochs)) if v is not None}
+    model = adapt({"threads": args.threads, "seed": args.adapt_seed, "overwrite": True, **extra},
                   Path(res["before"]["ws"]), args.adapt_model, args.work / "adapt_run")
     res["adapt_seconds"] = time.perf_counter() - t
     res["after"] = measure(model, "after")
+    # the same masks fused with the statue frame of the fusion adapt learnt from
+    res["after_kept_frame"] = measure(model, "after_kept_frame", model.parent / "frame.json")
     res["gain_2d_points"] = 100 * (res["after"]["masks_2d_miou"] - res["before"]["masks_2d_miou"])
     print("adapt gain (2D part mIoU points): %.1f" % res["gain_2d_points"], flush=True)
     return res

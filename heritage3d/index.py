@@ -46,6 +46,13 @@ class IndexConfig(Config, name="index"):
     min_part_points: int = setting(30, "Smaller components of a part label become body.")
     meshes: bool = setting(True, "Build a watertight mesh per part instance.")
     mesh_body: bool = setting(False, "Also mesh the body (slow on large models).")
+    frame: str | None = setting(
+        None, "The statue frame of an earlier fusion of these cameras (its WS/model/frame.json; adapt keeps a "
+              "copy in its run folder): up, front and sagittal plane kept instead of estimated again.")
+
+    def check(self):
+        if self.frame is not None and not Path(self.frame).is_file():
+            raise InputError(f"{self.frame}: no such frame file")
 
 
 default_conf = IndexConfig.defaults()  # derived, for reading only
@@ -162,12 +169,13 @@ def build_model(conf: dict, fused: dict, schema: LabelSchema, out: Path, inputs:
     bad = statistical_outliers(fused["xyz"], conf["sor_neighbors"], conf["sor_std"])
     fused = {**fused, **{k: fused[k][~bad] for k in per_point}}
     frame, sides = None, None
-    if fused.get("cameras"):
-        from .anatomy.frame import estimate_frame
+    if fused.get("cameras") or conf["frame"]:
+        from .anatomy.frame import estimate_frame, read_frame
         from .anatomy.sides import assign_sides
 
-        frame = estimate_frame(fused["xyz"], fused["normal"], fused["label"], fused["cameras"], schema,
-                               fused["voxel_size"])
+        frame = read_frame(Path(conf["frame"]), fused["xyz"]) if conf["frame"] else \
+            estimate_frame(fused["xyz"], fused["normal"], fused["label"], fused["cameras"], schema,
+                           fused["voxel_size"])
         if fused.get("sides_mode") == "3d":
             fused["label"], arrays, sides = assign_sides(
                 fused["xyz"], fused["label"], frame, schema, conf["instance_radius"] * fused["voxel_size"],

@@ -7,12 +7,15 @@ low-confidence (part table ``side_low_confidence``) or whose mean vote confidenc
 below ``min_score`` is marked ``iscrowd`` (the trainer leaves crowd instances out of
 the targets: those pixels teach nothing rather than something wrong). Training
 starts from the weights of ``M`` with its own recipe (architecture, image size), at
-``lr_factor`` x its learning rate for ``epochs`` epochs, with ``val_split`` of the
-views held out; it is :func:`heritage3d.segment.train.main`. Re-run ``heritage3d run``
-(or ``segment`` + ``fuse``) with ``RUN/model.pth`` afterwards.
+``lr_factor`` x its learning rate for ``epochs`` epochs, without mirror flips (``hflip``)
+and with a share of head windows (``head_crop``), ``val_split`` of the views held out;
+it is :func:`heritage3d.segment.train.main`. The fusion's statue frame is copied to
+``RUN/frame.json``. Afterwards ``segment`` with ``RUN/model.pth`` and ``fuse --frame
+RUN/frame.json`` on the same workspace (or ``heritage3d run`` anew).
 """
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 
@@ -27,9 +30,17 @@ from ..workspace import Workspace
 class AdaptConfig(Config, name="adapt"):
     """Options of ``heritage3d adapt``."""
 
-    epochs: int = setting(4, "Fine-tuning epochs.")
-    lr_factor: float = setting(0.25, "x the starting model's learning rate.")
-    min_score: float = setting(0.5, "Part instances with a lower mean vote confidence are ignored.")
+    epochs: int = setting(12, "Fine-tuning epochs.")
+    lr_factor: float = setting(1.0, "x the starting model's learning rate.")
+    min_score: float = setting(
+        0.1, "Part instances with a lower mean vote confidence are ignored (a fused part wins with fuse's "
+             "part_share of the votes, so most parts score 0.15-0.4).")
+    hflip: float = setting(
+        0.0, "Probability of a mirror flip while fine-tuning (off: one statue's left hand is where it is, and a "
+             "mirrored photo shows a statue that does not exist).")
+    head_crop: float = setting(
+        0.25, "Share of the photos cropped to a window around a face, the view of segment's head pass (at most "
+              "1 - the model's statue_crop).")
     val_split: float = setting(0.2, "Share of the photos held out for validation.")
     warmup_iters: int = setting(20, "Linear warm-up iterations.", cli=False)
     device: str = setting("auto", "auto, cpu or cuda.")
@@ -111,12 +122,18 @@ def main(conf: dict | None, workspace: Path, model: Path, out: Path, images: Pat
     recipe = {k: v for k, v in (ckpt.get("args") or {}).items() if k in train_defaults}
     recipe.update({"weights": str(model.resolve()), "epochs": int(conf["epochs"]),
                    "lr": float(recipe.get("lr", train_defaults["lr"])) * float(conf["lr_factor"]),
+                   "hflip": float(conf["hflip"]),
+                   "head_crop": min(float(conf["head_crop"]), 1 - float(recipe.get("statue_crop") or 0)),
                    "val_split": float(conf["val_split"]), "warmup_iters": int(conf["warmup_iters"]),
                    "device": conf["device"], "threads": conf["threads"], "seed": int(conf["seed"]),
                    "overwrite": bool(conf["overwrite"]), "resume": False, **conf["train"]})
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     train_file = write_json(out / "adapt_train.json", coco)
+    # the front this fusion found stays right for the statue; the adapted model's faces may not find it
+    frame = ws.model / "frame.json"
+    if frame.exists():
+        shutil.copyfile(frame, out / "frame.json")
     write_json(out / "adapt.json", {"workspace": str(ws.root.resolve()), "start_model": str(model.resolve()),
                                     "images": str(folder.resolve()), "instances": len(coco["annotations"]),
                                     "ignored_instances": ignored, "conf": conf, "train_conf": recipe})

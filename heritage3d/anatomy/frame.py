@@ -32,12 +32,14 @@ sagittal plane
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 
 import numpy as np
 
 from .. import logger
 from ..config import Config, setting
+from ..errors import InputError
 from ..labels import BODY, LabelSchema
 
 
@@ -87,6 +89,26 @@ class Frame:
         front = _unit(front - (front @ self.up) * self.up)
         return Frame(self.up, front, np.cross(front, self.up), self.origin, self.height, self.body_width,
                      self.up_source, source, self.lateral, dict(self.info))
+
+
+def read_frame(path: Path, xyz: np.ndarray) -> Frame:
+    """The frame a fusion saved (``WS/model/frame.json``, :meth:`Frame.to_dict`) for the
+    model points xyz (N, 3) in the same coordinates: refused when its base point lies
+    outside their bounding box (a frame of another reconstruction)."""
+    from ..io import read_json
+
+    try:
+        d = read_json(path)
+        vec = lambda k: None if d.get(k) is None else np.asarray(d[k], float)  # noqa: E731
+        frame = Frame(vec("up"), vec("front"), vec("right"), vec("origin"), float(d["height"]),
+                      float(d["body_width"]), str(d["up_source"]), str(d["front_source"]), vec("lateral"),
+                      {**(d.get("info") or {}), "read_from": str(path)})
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"{path}: not a statue frame ({type(exc).__name__}: {exc})") from None
+    if len(xyz) and not ((frame.origin >= xyz.min(0)) & (frame.origin <= xyz.max(0))).all():
+        raise InputError(f"{path}: its base point is outside this model's points (a frame of another "
+                         "reconstruction?)")
+    return frame
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

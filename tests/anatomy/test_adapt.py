@@ -24,4 +24,6 @@ def test_adapt_fine_tunes_on_the_propagated_labels(fused_ws, small_scene, tmp_pa
     assert ckpt["arch"] == load_checkpoint(start)[0]["arch"]  # the starting model's recipe
     rec = read_json(tmp_path / "run" / "adapt.json")
     assert rec["train_conf"]["weights"] == str(start.resolve())
+    # one statue: no mirror flips; head windows beside the (absent) statue crops
+    assert rec["train_conf"]["hflip"] == 0 and rec["train_conf"]["head_crop"] == 0.25
     assert rec["instances"] == len(read_json(fused_ws / "model" / "annotations.json")["annotations"])

@@ -84,3 +84,42 @@ def test_mirror_pairs_come_from_the_schema():
     s = load_schema()
     names = {(s.by_id[a].name, s.by_id[b].name) for a, b in mirror_pairs(s)}
     assert names == {("left_hand", "right_hand"), ("left_leg", "right_leg")}
+
+
+def test_a_kept_frame_decides_the_sides(fused_ws, small_scene, tmp_path):
+    """fuse --frame: the frame read back, not estimated; a frame turned to face the other
+    way (front and right negated) swaps every hand and leg point's side, exactly."""
+    from heritage3d import fuse
+    from heritage3d.anatomy.frame import read_frame
+    from heritage3d.errors import InputError
+    from heritage3d.io import write_json
+
+    from .conftest import copy_ws
+
+    S = load_schema()
+    xyz, _, label, _ = _model(fused_ws)
+    kept = read_frame(fused_ws / "model" / "frame.json", xyz)
+    turned = {**kept.to_dict(), "front": list(-kept.front), "right": list(-kept.right)}
+    path = write_json(tmp_path / "turned.json", turned)
+    ws = copy_ws(fused_ws, tmp_path / "ws")
+    fuse.main({"meshes": False, "views": False, "frame": str(path)}, ws,
+              annotations=small_scene / "gt" / "annotations.json")
+    frame = read_json(ws / "model" / "frame.json")
+    np.testing.assert_allclose(frame["front"], -kept.front)
+    assert frame["info"]["read_from"] == str(path)
+    xyz2, _, label2, _ = _model(ws)
+    assert len(xyz2) == len(xyz)
+    np.testing.assert_allclose(xyz2, xyz, atol=1e-6)  # the same fusion: only the sides differ
+    swap = {S["left_hand"].id: S["right_hand"].id, S["right_hand"].id: S["left_hand"].id,
+            S["left_leg"].id: S["right_leg"].id, S["right_leg"].id: S["left_leg"].id}
+    sided = np.isin(label, list(swap))
+    assert sided.sum() > 100
+    assert (label2[sided] == [swap[v] for v in label[sided]]).all()
+    assert (label2[~sided] == label[~sided]).all()
+    # a frame whose base point lies outside the model: another reconstruction's
+    far = write_json(tmp_path / "far.json", {**kept.to_dict(), "origin": list(kept.origin + 100.0)})
+    with pytest.raises(InputError, match="far.json: its base point is outside"):
+        read_frame(far, xyz)
+    (tmp_path / "bad.json").write_text("{}")
+    with pytest.raises(InputError, match="bad.json: not a statue frame"):
+        read_frame(tmp_path / "bad.json", xyz)
