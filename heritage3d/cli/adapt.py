@@ -23,7 +23,8 @@ _dir = click.Path(exists=True, file_okay=False, path_type=Path)
 @configured(AdaptConfig)
 def adapt(workspace, model, out, images, conf):
     """Fine-tune MODEL on WORKSPACE's propagated labels (WS/model/annotations.json, written by
-    fuse), ignoring low-confidence instances; then re-run `heritage3d run` with OUT/model.pth."""
+    fuse), ignoring low-confidence instances; then `heritage3d segment` with OUT/model.pth and
+    `heritage3d fuse --frame OUT/frame.json` on the same workspace (the front found before)."""
     from ..anatomy.adapt import main
 
     path = main(conf, workspace, model, out, images=images)

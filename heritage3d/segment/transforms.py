@@ -116,6 +116,16 @@ class RandomScale:
         return img.contiguous(), keep_nonempty(target, self.min_pixels)
 
 
+def crop(image: torch.Tensor, target: dict, window: tuple[int, int, int, int], min_pixels: int):
+    """Image (3, H, W) and target cut to ``window`` (x0, y0, x1, y1) pixels; instances
+    left with fewer than ``min_pixels`` pixels are dropped."""
+    x0, y0, x1, y1 = window
+    target = {**target, "masks": target["masks"][:, y0:y1, x0:x1].contiguous()}
+    target["boxes"] = boxes_from_masks(target["masks"])
+    target["area"] = target["masks"].flatten(1).sum(1).float()
+    return image[:, y0:y1, x0:x1].contiguous(), keep_nonempty(target, min_pixels)
+
+
 class RandomStatueCrop:
     """With probability ``p``, crop the photo to a window around the statue: its box grown
     by a random share in [lo, hi] of its size on each side (clipped to the photo). This is
@@ -137,10 +147,7 @@ class RandomStatueCrop:
         bw, bh = x1 - x0, y1 - y0
         x0, x1 = max(0, int(x0 - grow(bw))), min(w, round(x1 + grow(bw)))
         y0, y1 = max(0, int(y0 - grow(bh))), min(h, round(y1 + grow(bh)))
-        target = {**target, "masks": target["masks"][:, y0:y1, x0:x1].contiguous()}
-        target["boxes"] = boxes_from_masks(target["masks"])
-        target["area"] = target["masks"].flatten(1).sum(1).float()
-        return image[:, y0:y1, x0:x1].contiguous(), keep_nonempty(target, self.min_pixels)
+        return crop(image, target, (x0, y0, x1, y1), self.min_pixels)
 
 
 class RandomHeadCrop:
@@ -168,10 +175,7 @@ class RandomHeadCrop:
         wx0 = int(min(max(cx - ww / 2, 0), w - ww))
         wy0 = int(min(max(cy - wh / 2, 0), h - wh))
         wx1, wy1 = min(w, wx0 + max(1, round(ww))), min(h, wy0 + max(1, round(wh)))
-        target = {**target, "masks": target["masks"][:, wy0:wy1, wx0:wx1].contiguous()}
-        target["boxes"] = boxes_from_masks(target["masks"])
-        target["area"] = target["masks"].flatten(1).sum(1).float()
-        return image[:, wy0:wy1, wx0:wx1].contiguous(), keep_nonempty(target, self.min_pixels)
+        return crop(image, target, (wx0, wy0, wx1, wy1), self.min_pixels)
 
 
 class OneOf:
