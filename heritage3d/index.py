@@ -48,7 +48,8 @@ class IndexConfig(Config, name="index"):
     mesh_body: bool = setting(False, "Also mesh the body (slow on large models).")
     frame: str | None = setting(
         None, "The statue frame of an earlier fusion of these cameras (its WS/model/frame.json; adapt keeps a "
-              "copy in its run folder): up, front and sagittal plane kept instead of estimated again.")
+              "copy in its run folder): up, front and sagittal plane kept instead of estimated again; refused "
+              "for another reconstruction's cameras.")
 
     def check(self):
         if self.frame is not None and not Path(self.frame).is_file():
@@ -173,9 +174,14 @@ def build_model(conf: dict, fused: dict, schema: LabelSchema, out: Path, inputs:
         from .anatomy.frame import estimate_frame, read_frame
         from .anatomy.sides import assign_sides
 
-        frame = read_frame(Path(conf["frame"]), fused["xyz"]) if conf["frame"] else \
-            estimate_frame(fused["xyz"], fused["normal"], fused["label"], fused["cameras"], schema,
-                           fused["voxel_size"])
+        centres = {v.name: v.center for v in fused.get("cameras") or []}
+        if conf["frame"]:
+            frame = read_frame(Path(conf["frame"]), fused["xyz"], centres)
+        else:
+            frame = estimate_frame(fused["xyz"], fused["normal"], fused["label"], fused["cameras"], schema,
+                                   fused["voxel_size"])
+            # what fuse --frame checks: the frame holds for these cameras' coordinates only
+            frame.info["camera_centres"] = {n: [float(x) for x in c] for n, c in centres.items()}
         if fused.get("sides_mode") == "3d":
             fused["label"], arrays, sides = assign_sides(
                 fused["xyz"], fused["label"], frame, schema, conf["instance_radius"] * fused["voxel_size"],

@@ -91,10 +91,12 @@ class Frame:
                      self.up_source, source, self.lateral, dict(self.info))
 
 
-def read_frame(path: Path, xyz: np.ndarray) -> Frame:
+def read_frame(path: Path, xyz: np.ndarray, centres: dict[str, np.ndarray]) -> Frame:
     """The frame a fusion saved (``WS/model/frame.json``, :meth:`Frame.to_dict`) for the
-    model points xyz (N, 3) in the same coordinates: refused when its base point lies
-    outside their bounding box (a frame of another reconstruction)."""
+    model points xyz (N, 3) seen by cameras with these centres (photo name -> (3,)):
+    refused when its base point lies outside the points' bounding box or the cameras it
+    recorded (``info.camera_centres``) are not these, i.e. a frame of another
+    reconstruction, whose coordinates differ."""
     from ..io import read_json
 
     try:
@@ -108,6 +110,15 @@ def read_frame(path: Path, xyz: np.ndarray) -> Frame:
     if len(xyz) and not ((frame.origin >= xyz.min(0)) & (frame.origin <= xyz.max(0))).all():
         raise InputError(f"{path}: its base point is outside this model's points (a frame of another "
                          "reconstruction?)")
+    saved = frame.info.get("camera_centres") or {}
+    common = sorted(set(saved) & set(centres))
+    if saved and centres:
+        scale = float(np.linalg.norm(xyz.max(0) - xyz.min(0))) if len(xyz) else 1.0
+        off = max((float(np.linalg.norm(np.asarray(saved[n]) - centres[n])) for n in common), default=np.inf)
+        if off > 1e-3 * scale:
+            raise InputError(f"{path}: made with other cameras than this workspace's ("
+                             + (f"a camera centre {off:.3g} apart" if common else "no photo in common")
+                             + "): a frame of another reconstruction")
     return frame
 
 

@@ -98,7 +98,9 @@ def test_a_kept_frame_decides_the_sides(fused_ws, small_scene, tmp_path):
 
     S = load_schema()
     xyz, _, label, _ = _model(fused_ws)
-    kept = read_frame(fused_ws / "model" / "frame.json", xyz)
+    centres = {v.name: v.center for v in read_views(fused_ws / "dense" / "sparse").values()}
+    kept = read_frame(fused_ws / "model" / "frame.json", xyz, centres)
+    assert set(kept.info["camera_centres"]) == set(centres)
     turned = {**kept.to_dict(), "front": list(-kept.front), "right": list(-kept.right)}
     path = write_json(tmp_path / "turned.json", turned)
     ws = copy_ws(fused_ws, tmp_path / "ws")
@@ -119,7 +121,12 @@ def test_a_kept_frame_decides_the_sides(fused_ws, small_scene, tmp_path):
     # a frame whose base point lies outside the model: another reconstruction's
     far = write_json(tmp_path / "far.json", {**kept.to_dict(), "origin": list(kept.origin + 100.0)})
     with pytest.raises(InputError, match="far.json: its base point is outside"):
-        read_frame(far, xyz)
+        read_frame(far, xyz, centres)
+    # the same statue reconstructed again: its cameras elsewhere in the new coordinates
+    moved = {n: [c[0] + 0.05, c[1], c[2]] for n, c in kept.info["camera_centres"].items()}
+    other = write_json(tmp_path / "other.json", {**kept.to_dict(), "info": {"camera_centres": moved}})
+    with pytest.raises(InputError, match="other.json: made with other cameras .*0.05 apart"):
+        read_frame(other, xyz, centres)
     (tmp_path / "bad.json").write_text("{}")
     with pytest.raises(InputError, match="bad.json: not a statue frame"):
-        read_frame(tmp_path / "bad.json", xyz)
+        read_frame(tmp_path / "bad.json", xyz, centres)
