@@ -257,10 +257,12 @@ def adapt_run(args, schema) -> dict:
         workspace_from_gt(sc, gt_ws)
     res = {"start_model": str(args.adapt_model)}
 
-    def measure(model: Path, tag: str, frame: Path | None = None) -> dict:
-        seg = args.work / f"{sc.name}_seg_{tag}"
+    def measure(model: Path, tag: str, frame: Path | None = None, seg: Path | None = None) -> dict:
+        """Segment with `model` (or reuse the segments `seg` it made), fuse, evaluate."""
         t = time.perf_counter()
-        predict({"threads": args.threads, "overwrite": True}, model, sc / "images", seg)
+        if seg is None:
+            seg = args.work / f"{sc.name}_seg_{tag}"
+            predict({"threads": args.threads, "overwrite": True}, model, sc / "images", seg)
         ws = args.work / f"{sc.name}_adapt_{tag}"
         shutil.rmtree(ws, ignore_errors=True)
         shutil.copytree(gt_ws / "dense", ws / "dense")
@@ -270,7 +272,7 @@ def adapt_run(args, schema) -> dict:
              "miou_3d": rep["labels_3d"]["miou_parts"], "body_3d": rep["labels_3d"]["body_iou"],
              "views_2d_miou": (rep["views_2d"] or {}).get("miou_parts"),
              "sides": [rep["sides_3d"]["correct"], rep["sides_3d"]["total"]],
-             "seconds": time.perf_counter() - t, "ws": str(ws)}
+             "seconds": time.perf_counter() - t, "ws": str(ws), "segments": str(seg)}
         print(f"adapt {tag}:", json.dumps(r, default=float), flush=True)
         return r
 
@@ -282,7 +284,8 @@ def adapt_run(args, schema) -> dict:
     res["adapt_seconds"] = time.perf_counter() - t
     res["after"] = measure(model, "after")
     # the same masks fused with the statue frame of the fusion adapt learnt from
-    res["after_kept_frame"] = measure(model, "after_kept_frame", model.parent / "frame.json")
+    res["after_kept_frame"] = measure(model, "after_kept_frame", model.parent / "frame.json",
+                                      Path(res["after"]["segments"]))
     res["gain_2d_points"] = 100 * (res["after"]["masks_2d_miou"] - res["before"]["masks_2d_miou"])
     print("adapt gain (2D part mIoU points): %.1f" % res["gain_2d_points"], flush=True)
     return res

@@ -139,6 +139,8 @@ class RandomStatueCrop:
 
     def __call__(self, image, target):
         statue = torch.nonzero(target["labels"] == self.statue_label).flatten()
+        # p = 1 (inside OneOf, which has drawn already) draws nothing: the random stream of the
+        # default recipe is the one it had before OneOf
         if not len(statue) or (self.p < 1 and random.random() >= self.p):
             return image, target
         x0, y0, x1, y1 = target["boxes"][statue[random.randrange(len(statue))]].tolist()
