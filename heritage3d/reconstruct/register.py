@@ -3,6 +3,7 @@ thresholds, each new pose checked against its verified pairs (:func:`check_new_v
 and every photo that stays out gets its reason (:func:`why_out`)."""
 from __future__ import annotations
 
+import shutil
 import time
 from pathlib import Path
 
@@ -48,7 +49,8 @@ def pair_table(db_path: Path) -> dict[str, list[tuple[str, int, np.ndarray | Non
     return table
 
 
-def check_new_views(rec: pycolmap.Reconstruction, new: list[str], pairs: dict, ref_error: float) -> dict[str, str]:
+def check_new_views(rec: pycolmap.Reconstruction, new: list[str], pairs: dict, ref_error: float,
+                    what: str = "relaxed pose") -> dict[str, str]:
     """name -> why a newly registered view's pose is rejected ('' = kept): its mean
     reprojection error above MAX_ERROR_FACTOR x ``ref_error`` (px, that of the views
     registered before), or the median disagreement between its relative rotations to
@@ -66,12 +68,14 @@ def check_new_views(rec: pycolmap.Reconstruction, new: list[str], pairs: dict, r
         dis = [_rotation_deg(R_o.T @ by_name[o].cam_from_world().rotation.matrix() @ R_n.T)
                for o, k, R_o in pairs.get(n, []) if R_o is not None and k >= MIN_CHECK_INLIERS
                and o in by_name and o not in new]
-        if err > MAX_ERROR_FACTOR * max(ref_error, 0.5):
-            out[n] = f"relaxed pose rejected: reprojection error {err:.2f} px > {MAX_ERROR_FACTOR} x {ref_error:.2f}"
+        if not errs:
+            out[n] = f"{what} rejected: none of its points triangulates with it"
+        elif err > MAX_ERROR_FACTOR * max(ref_error, 0.5):
+            out[n] = f"{what} rejected: reprojection error {err:.2f} px > {MAX_ERROR_FACTOR} x {ref_error:.2f}"
         elif not dis:
-            out[n] = f"relaxed pose rejected: no pair with {MIN_CHECK_INLIERS}+ inliers to a registered view to check it"
+            out[n] = f"{what} rejected: no pair with {MIN_CHECK_INLIERS}+ inliers to a registered view to check it"
         elif np.median(dis) > MAX_ROTATION_DISAGREEMENT_DEG:
-            out[n] = (f"relaxed pose rejected: rotation disagrees with its {len(dis)} verified pair(s) by "
+            out[n] = (f"{what} rejected: rotation disagrees with its {len(dis)} verified pair(s) by "
                       f"{np.median(dis):.1f} deg (median)")
         else:
             out[n] = ""
@@ -136,3 +140,263 @@ def why_out(db: Path, registered: set[str], out: list[str], rejected: dict) -> d
                    f"{linked[0]}, {linked[1]} inliers)")
         res[n] = {"why": why, "best_pairs": best}
     return res
+
+
+# chain_views: a view is placed from one verified pair with a registered view when the
+# pair's relative pose (re-estimated on the model's cameras, at least CHAIN_MIN_INLIERS
+# inliers) leaves one unknown, the length of the baseline, and that length is measured.
+CHAIN_MIN_INLIERS = 30
+CHAIN_MAX_ERROR_PX = 3.0  # a shared point or a match with another registered view agrees
+CHAIN_MIN_SUPPORT = 8  # ... this many of them, or else:
+NEARBY_RADIUS = 0.05  # x the image's longer side: the model's points around a match
+NEARBY_MIN_MATCHES = 20  # matches with at least 2 such points
+SCALE_TOLERANCE = 0.05  # relative baseline length of each constraint, and depth below
+NEARBY_MIN_SHARE = 0.6  # of those matches agree on the baseline
+
+
+def _unit_rays(cam: pycolmap.Camera, xy: np.ndarray) -> np.ndarray:
+    """(N, 2) pixels -> (N, 3) unit rays in the camera frame."""
+    f = np.asarray(cam.cam_from_img(np.ascontiguousarray(xy, np.float64)), np.float64).reshape(-1, 2)
+    f = np.column_stack([f, np.ones(len(f))])
+    return f / np.linalg.norm(f, axis=1, keepdims=True)
+
+
+def _centre(img: pycolmap.Image) -> tuple[np.ndarray, np.ndarray]:
+    """(world-to-camera R (3, 3), camera centre (3,)) of a registered image."""
+    p = img.cam_from_world()
+    R = p.rotation.matrix()
+    return R, -R.T @ np.asarray(p.translation)
+
+
+class _Database:
+    """Keypoints (image id -> (N, 2) px) and verified inlier matches ((a, b) -> (M, 2)
+    keypoint indices of a and b, both orders) of a COLMAP database."""
+
+    def __init__(self, db_path: Path):
+        d = pycolmap.Database.open(db_path)
+        self.images = {i.image_id: i for i in d.read_all_images()}
+        self.frames = {f.frame_id: f for f in d.read_all_frames()}
+        self.keypoints = {i: d.read_keypoints(i)[:, :2].astype(np.float64) for i in self.images}
+        pair_ids, geoms = d.read_two_view_geometries()
+        d.close()
+        self.matches = {}
+        for pid, g in zip(pair_ids, geoms):
+            m = np.asarray(g.inlier_matches, np.int64).reshape(-1, 2)
+            if len(m):
+                a, b = pycolmap.pair_id_to_image_pair(pid)
+                self.matches[(a, b)], self.matches[(b, a)] = m, m[:, ::-1]
+
+    def add_missing_images(self, rec: pycolmap.Reconstruction) -> None:
+        """pycolmap drops unregistered images from a model: put them back, unposed."""
+        for iid, im in self.images.items():
+            if iid in rec.images:
+                continue
+            if not rec.exists_frame(im.frame_id):
+                rec.add_frame(self.frames[im.frame_id])
+            new = pycolmap.Image(name=im.name, camera_id=im.camera_id, image_id=iid, frame_id=im.frame_id)
+            new.points2D = pycolmap.Point2DList([pycolmap.Point2D(xy) for xy in self.keypoints[iid]])
+            rec.add_image(new)
+
+
+def _baseline_from_model(rec, dbm: _Database, j: int, i: int, Rj, Ci, d) -> tuple[float, int]:
+    """Baseline length s (C_j = Ci + s d) that most of j's shared 3D points (reprojection)
+    and matches with registered views other than i (angle to the epipolar plane x focal)
+    agree with to CHAIN_MAX_ERROR_PX; returns (s, how many agree), (0, 0) without any."""
+    cam = rec.cameras[rec.images[j].camera_id]
+    X, u, C_o, r_o, u_o = [], [], [], [], []
+    for o in rec.reg_image_ids():
+        m = dbm.matches.get((o, j))
+        if m is None:
+            continue
+        img = rec.images[o]
+        for ko, kj in m:
+            p = img.points2D[int(ko)]
+            if p.has_point3D():
+                X.append(rec.points3D[p.point3D_id].xyz)
+                u.append(dbm.keypoints[j][kj])
+        if o != i:
+            R_o, c_o = _centre(img)
+            r_o.append(_unit_rays(rec.cameras[img.camera_id], dbm.keypoints[o][m[:, 0]]) @ R_o)
+            C_o.append(np.repeat(c_o[None], len(m), 0))
+            u_o.append(dbm.keypoints[j][m[:, 1]])
+    X, u = np.reshape(X, (-1, 3)), np.reshape(u, (-1, 2))
+    C_o = np.concatenate(C_o) if C_o else np.zeros((0, 3))
+    r_o = np.concatenate(r_o) if r_o else np.zeros((0, 3))
+    n_o = np.cross(r_o, _unit_rays(cam, np.concatenate(u_o)) @ Rj) if len(r_o) else np.zeros((0, 3))
+    r_j = _unit_rays(cam, u) @ Rj if len(u) else np.zeros((0, 3))
+    # each constraint's own s: the ray of j through X, and the plane of the two rays
+    a, b = np.cross(X - Ci, r_j), np.cross(d[None], r_j)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_each = np.concatenate([np.einsum("ij,ij->i", a, b) / np.einsum("ij,ij->i", b, b),
+                                 -np.einsum("ij,ij->i", Ci - C_o, n_o) / (n_o @ d)])
+    valid = np.isfinite(s_each) & (s_each > 0)
+    if not valid.any():
+        return 0.0, 0
+    f = cam.mean_focal_length()
+
+    def errors(s: float) -> np.ndarray:
+        c_j = Ci + s * d
+        P = (X - c_j) @ Rj.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            px = np.asarray(cam.img_from_cam(np.ascontiguousarray(P), False)).reshape(-1, 2)
+        e_pt = np.where(P[:, 2] > 0, np.hypot(*(px - u).T), np.inf)
+        # angle of j's ray out of the epipolar plane of the other view's ray, x focal
+        e_ep = f * np.abs(np.einsum("ij,ij->i", c_j[None] - C_o, n_o)) / (
+            np.linalg.norm(np.cross(c_j[None] - C_o, r_o), axis=1) + 1e-12)
+        return np.concatenate([e_pt, e_ep])
+
+    def agreeing(s: float) -> np.ndarray:
+        # a constraint supports s when it fits it and itself pins s down near it: one
+        # whose error barely changes with s (a plane through both centres) does not
+        return valid & (np.abs(s_each / s - 1) < SCALE_TOLERANCE) & (errors(s) < CHAIN_MAX_ERROR_PX)
+
+    trials = np.unique(np.quantile(s_each[valid], np.linspace(0, 1, min(int(valid.sum()), 200))))
+    n, s = max((int(agreeing(s).sum()), s) for s in trials)
+    if n:
+        s = float(np.median(s_each[agreeing(s)]))
+    return float(s), int(agreeing(s).sum())
+
+
+def _baseline_from_nearby_depths(rec, dbm: _Database, j: int, i: int, m: np.ndarray, R_ji, t_ji,
+                                 ) -> tuple[float, int, int]:
+    """Baseline length from the depths, in view i, of the model's points around each
+    match of the pair (within NEARBY_RADIUS of the image size): a surface is continuous,
+    so a match triangulated with a unit baseline lies at about their depth. Returns
+    (s, matches that agree to SCALE_TOLERANCE, matches with such points)."""
+    from scipy.spatial import cKDTree
+
+    img = rec.images[i]
+    cam_i, cam_j = rec.cameras[img.camera_id], rec.cameras[rec.images[j].camera_id]
+    obs = [(p.xy, rec.points3D[p.point3D_id].xyz) for p in img.points2D if p.has_point3D()]
+    if len(obs) < 2:
+        return 0.0, 0, 0
+    R_i, c_i = _centre(img)
+    z_model = ((np.array([o[1] for o in obs]) - c_i) @ R_i.T)[:, 2]
+    tree = cKDTree(np.array([o[0] for o in obs]))
+    f_i = _unit_rays(cam_i, dbm.keypoints[i][m[:, 0]])
+    f_j = _unit_rays(cam_j, dbm.keypoints[j][m[:, 1]]) @ R_ji  # in camera i's frame
+    c = -R_ji.T @ t_ji  # j's centre in camera i's frame, unit baseline
+    # closest points of the two rays: l_i f_i - l_j f_j ~ c
+    bb = np.einsum("ij,ij->i", f_i, f_j)
+    den = 1 - bb ** 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        l_i = (f_i @ c - bb * (f_j @ c)) / den
+        l_j = (bb * (f_i @ c) - f_j @ c) / den
+    ok = (l_i > 0) & (l_j > 0) & (np.degrees(np.arccos(np.clip(bb, -1, 1))) > 2.0)
+    radius = NEARBY_RADIUS * max(cam_i.width, cam_i.height)
+    ratios = []
+    for k in np.flatnonzero(ok):
+        near = tree.query_ball_point(dbm.keypoints[i][m[k, 0]], radius)
+        if len(near) >= 2:
+            ratios.append(np.median(z_model[near]) / (l_i[k] * f_i[k, 2]))
+    if not ratios:
+        return 0.0, 0, 0
+    ratios = np.asarray(ratios)
+    n, s = max((int(np.sum(np.abs(ratios / s - 1) < SCALE_TOLERANCE)), s) for s in ratios)
+    return float(np.median(ratios[np.abs(ratios / s - 1) < SCALE_TOLERANCE])), n, len(ratios)
+
+
+def chain_pose(rec: pycolmap.Reconstruction, dbm: _Database, j: int) -> dict | None:
+    """The best pose of unregistered image ``j`` from one verified pair with a
+    registered image: {"pose" (cam_from_world), "via" (name), "scale_from", "support"}."""
+    best = None
+    cam_j = rec.cameras[rec.images[j].camera_id]
+    ransac = pycolmap.RANSACOptions()
+    ransac.max_error = 2.0
+    for i in rec.reg_image_ids():
+        m = dbm.matches.get((i, j))
+        if m is None or len(m) < CHAIN_MIN_INLIERS:
+            continue
+        est = pycolmap.estimate_relative_pose(rec.cameras[rec.images[i].camera_id], dbm.keypoints[i][m[:, 0]],
+                                              cam_j, dbm.keypoints[j][m[:, 1]], ransac)
+        if est is None or int(np.sum(est["inlier_mask"])) < CHAIN_MIN_INLIERS:
+            continue
+        m = m[np.asarray(est["inlier_mask"], bool)]
+        R_ji = est["cam2_from_cam1"].rotation.matrix()
+        t_ji = np.asarray(est["cam2_from_cam1"].translation)
+        R_i, C_i = _centre(rec.images[i])
+        R_j, d = R_ji @ R_i, -R_i.T @ R_ji.T @ t_ji  # j's rotation; its centre is C_i + s d
+        s, n = _baseline_from_model(rec, dbm, j, i, R_j, C_i, d)
+        how = "shared points and other views"
+        if n < CHAIN_MIN_SUPPORT:
+            s, n, tried = _baseline_from_nearby_depths(rec, dbm, j, i, m, R_ji, t_ji)
+            how = "nearby depths"
+            if tried < NEARBY_MIN_MATCHES or n < NEARBY_MIN_SHARE * tried:
+                continue
+        if best is None or n > best["support"]:
+            best = {"pose": pycolmap.Rigid3d(pycolmap.Rotation3d(R_j), -R_j @ (C_i + s * d)),
+                    "via": rec.images[i].name, "pair_inliers": len(m), "scale_from": how, "support": n}
+    return best
+
+
+def _model_pairs(rec: pycolmap.Reconstruction, dbm: _Database, j: int) -> list[tuple[str, int, np.ndarray]]:
+    """:func:`pair_table`'s entries of image ``j``, the relative rotations estimated anew
+    on the model's cameras: the database's come from the focal-length priors (on the
+    Buddha photos 3283 px against 1840 px in the model, 25 deg apart)."""
+    ransac = pycolmap.RANSACOptions()
+    ransac.max_error = 2.0
+    out = []
+    for o in rec.reg_image_ids():
+        m = dbm.matches.get((o, j))
+        if o == j or m is None or len(m) < MIN_CHECK_INLIERS:
+            continue
+        est = pycolmap.estimate_relative_pose(rec.cameras[rec.images[o].camera_id], dbm.keypoints[o][m[:, 0]],
+                                              rec.cameras[rec.images[j].camera_id], dbm.keypoints[j][m[:, 1]],
+                                              ransac)
+        if est is not None:
+            out.append((rec.images[o].name, len(m), est["cam2_from_cam1"].rotation.matrix().T))
+    return out
+
+
+def _triangulate(rec: pycolmap.Reconstruction, db: Path, folder: Path, work: Path) -> pycolmap.Reconstruction:
+    """New points from every verified match of the registered views, two-view tracks
+    included (the mapper skips them, and a chain of photos 40 deg apart has little else)."""
+    op = pycolmap.IncrementalPipelineOptions()
+    tri = op.triangulation
+    tri.ignore_two_view_tracks = False
+    op.triangulation = tri
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    return pycolmap.triangulate_points(rec, db, folder, work, clear_points=False, options=op)
+
+
+def chain_views(rec: pycolmap.Reconstruction, db: Path, folder: Path, work: Path) -> tuple[pycolmap.Reconstruction, dict]:
+    """Register the views still out one at a time along verified pairs (:func:`chain_pose`),
+    the best supported first, each followed by triangulation and bundle adjustment and
+    checked (:func:`check_new_views`); a rejected pose is removed and not tried again.
+    Photos that form their own group of the mapper join the model this way."""
+    dbm = _Database(db)
+    if rec.num_reg_images() == len(dbm.images):
+        return rec, {}
+    t = time.perf_counter()
+    ref_error = rec.compute_mean_reprojection_error()
+    before = rec
+    rec = _triangulate(pycolmap.Reconstruction(rec), db, folder, work)
+    kept, rejected = {}, {}
+    while True:
+        dbm.add_missing_images(rec)
+        reg = set(rec.reg_image_ids())
+        found = {j: p for j in dbm.images if j not in reg and dbm.images[j].name not in rejected
+                 for p in [chain_pose(rec, dbm, j)] if p}
+        if not found:
+            break
+        j = max(found, key=lambda k: found[k]["support"])
+        name = dbm.images[j].name
+        frame = rec.frames[rec.images[j].frame_id]
+        frame.rig_from_world = found[j].pop("pose")
+        rec.register_frame(frame.frame_id)
+        rec = _triangulate(rec, db, folder, work)
+        pycolmap.bundle_adjustment(rec, ba_options(free_pp=False))
+        why = check_new_views(rec, [name], {name: _model_pairs(rec, dbm, j)}, ref_error, "pose along a pair")[name]
+        if why:
+            rejected[name] = why
+            rec.deregister_frame(rec.find_image_with_name(name).frame_id)
+            pycolmap.bundle_adjustment(rec, ba_options(free_pp=False))
+            logger.warning("%s: %s", name, rejected[name])
+        else:
+            kept[name] = found[j]
+            logger.info("%s registered along its pair with %s (baseline from %s: %d agree)", name,
+                        found[j]["via"], found[j]["scale_from"], found[j]["support"])
+    if not kept:
+        rec = before  # unchanged, without the two-view tracks
+    return rec, {"kept": kept, "rejected": rejected, "seconds": round(time.perf_counter() - t, 2)}

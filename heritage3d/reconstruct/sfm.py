@@ -10,9 +10,12 @@
    ``min_registered_fraction`` of the views register, the learned method and the union
    on the same images; the model that registers the most views is kept, unless its
    rotations disagree with SIFT's (:func:`choose`).
-3. The last views (``retry``): photos still out are registered again with relaxed
-   absolute-pose thresholds; each such pose is kept only if it passes
-   :func:`.register.check_new_views` (relaxing alone registered a back view 100 degrees wrong).
+3. The last views (``retry``), after each attempt's mapping: photos still out are
+   registered again with relaxed absolute-pose thresholds, then one at a time along a
+   verified pair with a registered photo (:func:`.register.chain_views`: photos 40
+   degrees apart share too few 3D points for an absolute pose); each such pose is kept
+   only if it passes :func:`.register.check_new_views` (relaxing alone registered a back
+   view 100 degrees wrong).
 4. Refinement (:func:`.refine.refine`): observations far out in the reprojection-error tail are
    dropped and global bundle adjustment re-run, a few rounds. Mapping itself keeps
    COLMAP's loose 4 px filter, which registers more views.
@@ -33,7 +36,7 @@ from ..errors import InputError
 from ..geometry import relative_rotation_errors
 from . import images as photos
 from .refine import refine
-from .register import last_views, why_out
+from .register import chain_views, last_views, why_out
 
 # what COLMAP's image reader opens (heritage3d.io.IMAGE_EXTS is what OpenCV opens: it has
 # .webp, which COLMAP does not read, and lacks .ppm/.pgm); HEIC/HEIF are decoded to copies
@@ -231,6 +234,17 @@ def _mapper_options(conf: dict, relaxed: bool = False) -> pycolmap.IncrementalPi
     return op
 
 
+def _last_views(conf: dict, rec: pycolmap.Reconstruction, db: Path, folder: Path, names: list[str],
+                work: Path) -> tuple[pycolmap.Reconstruction, dict]:
+    """The views the mapper left out: relaxed re-registration, then along verified pairs."""
+    rec, last = last_views(conf, rec, db, folder, names, work / "last_views", _mapper_options(conf, relaxed=True))
+    rec, chain = chain_views(rec, db, folder, work / "chain")
+    if chain:
+        last["chain"] = chain
+        last.setdefault("rejected", {}).update(chain["rejected"])
+    return rec, last
+
+
 def _map(conf: dict, db: Path, folder: Path, out: Path) -> pycolmap.Reconstruction | None:
     out.mkdir(parents=True, exist_ok=True)
     if conf["mapper"] == "global":
@@ -301,7 +315,7 @@ def run_sfm(conf: dict, images: Path, names: list[str], infos: dict, out: Path,
     need = conf["min_registered_fraction"] * len(names)
     plan = {"sift": ["sift"], "auto": ["sift", learned, "union"], "union": ["sift", learned, "union"]}.get(method, [method])
     attempts, kept = [], models
-    models = {}
+    models, lasts = {}, {}
     for label in plan:
         if method == "auto" and label != "sift" and models["sift"] is not None \
                 and models["sift"].num_reg_images() >= need:
@@ -328,8 +342,12 @@ def run_sfm(conf: dict, images: Path, names: list[str], infos: dict, out: Path,
         if kept is not None:
             kept[label] = pycolmap.Reconstruction(models[label]) if models[label] else None
         times["map_s"] = time.perf_counter() - t
-        attempts.append({"settings": label, **_figures(models[label]), **times})
-        logger.info("SfM with %s: %d/%d views registered", label, attempts[-1]["registered"], len(names))
+        mapped = models[label].num_reg_images() if models[label] else 0
+        if conf["retry"] and models[label] is not None:
+            models[label], lasts[label] = _last_views(conf, models[label], db, folder, names, work)
+        attempts.append({"settings": label, "mapped": mapped, **_figures(models[label]), **times})
+        logger.info("SfM with %s: %d/%d views registered (%d by the mapper)", label, attempts[-1]["registered"],
+                    len(names), mapped)
     label = choose(attempts, models, conf["max_disagreement_deg"])
     rec = models[label]
     n_best = rec.num_reg_images() if rec else 0
@@ -337,10 +355,7 @@ def run_sfm(conf: dict, images: Path, names: list[str], infos: dict, out: Path,
         raise InputError(f"{images}: only {n_best} of {len(names)} views registered (need "
                          f"{conf['min_registered']}); do the photos overlap?")
     db = out / label / "database.db"
-    last = {}
-    if conf["retry"]:
-        rec, last = last_views(conf, rec, db, folder, names, out / "last_views",
-                               _mapper_options(conf, relaxed=True))
+    last = lasts.get(label, {})
     t = time.perf_counter()
     rec, rounds = refine(rec, conf)
     if rounds:
@@ -354,7 +369,7 @@ def run_sfm(conf: dict, images: Path, names: list[str], infos: dict, out: Path,
     (out / "sparse").mkdir(parents=True, exist_ok=True)
     rec.write(str(out / "sparse"))
     db.rename(out / "database.db")
-    for p in [out / a["settings"] for a in attempts] + [out / "last_views", template]:
+    for p in [out / a["settings"] for a in attempts] + [template]:
         shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
     for n in unregistered:
         logger.warning("%s did not register: %s", n, why[n]["why"])
