@@ -340,6 +340,14 @@ def main() -> None:
                       f"error {f['rot_err_deg']:.4f} deg, {secs:.1f} s (kept: {chosen}; attempts before the last "
                       f"views and refinement: {each})", flush=True)
                 sfm_rows.append([label, method, f"{f['registered']}/{len(gt)}", f["rot_err_deg"], secs, chosen, each])
+                if isinstance(record, dict) and record["last_views"]:
+                    last = record["last_views"]
+                    chain = last.get("chain", {})
+                    print("          last views: relaxed kept " + (", ".join(last.get("kept", [])) or "none")
+                          + f" (model moved {last.get('model_shift_deg', 0):.3f} deg); along a pair kept "
+                          + (", ".join(f"{n} via {c['via']} ({c['scale_from']}, {c['support']} agree, model moved "
+                                       f"{c['model_shift_deg']:.3f} deg)" for n, c in chain.get("kept", {}).items())
+                             or "none") + f"; rejected {len(last.get('rejected', {}))}")
             if args.sfm_only:
                 continue
             ws = work / f"ws_{key}"

@@ -8,16 +8,17 @@ import pycolmap
 from .. import logger
 
 
-def ba_options(free_pp: bool) -> pycolmap.BundleAdjustmentOptions:
+def ba_options(free_pp: bool, free_distortion: bool = True) -> pycolmap.BundleAdjustmentOptions:
     ba = pycolmap.BundleAdjustmentOptions()
     ba.refine_principal_point = free_pp
+    ba.refine_extra_params = free_distortion
     ba.print_summary = False
     return ba
 
 
-def trim_and_adjust(rec: pycolmap.Reconstruction, conf: dict, free_pp: bool) -> list[dict]:
+def trim_and_adjust(rec: pycolmap.Reconstruction, conf: dict, free_pp: bool, free_distortion: bool = True) -> list[dict]:
     max_err, factor = float(conf["refine_max_reproj_error"]), float(conf["refine_factor"])
-    ba = ba_options(free_pp)
+    ba = ba_options(free_pp, free_distortion)
     rounds = []
     for r in range(6):
         total = rec.compute_num_observations()
@@ -29,7 +30,7 @@ def trim_and_adjust(rec: pycolmap.Reconstruction, conf: dict, free_pp: bool) -> 
         dropped = pycolmap.ObservationManager(rec).filter_all_points3D(threshold, 1.5)
         pycolmap.bundle_adjustment(rec, ba)
         rounds.append({"threshold_px": threshold, "dropped_observations": int(dropped), "observations": int(total),
-                       "free_principal_point": free_pp,
+                       "free_principal_point": free_pp, "free_distortion": free_distortion,
                        "mean_reprojection_error": rec.compute_mean_reprojection_error()})
         if threshold <= target and dropped < 1e-3 * total:
             break
@@ -57,17 +58,69 @@ def refine(rec: pycolmap.Reconstruction, conf: dict) -> tuple[pycolmap.Reconstru
     pp = conf["refine_principal_point"]
     rounds = trim_and_adjust(rec, conf, pp is True)
     if pp != "auto":
-        return rec, rounds
+        return _without_distortion(rec, conf, pp is True, rounds)
     # The gain is measured on the same observations: trimming them further would lower
     # the error whether or not the principal point helps.
-    trial = pycolmap.Reconstruction(rec)
-    pycolmap.bundle_adjustment(trial, ba_options(free_pp=True))
+    trial = _adjusted(rec, free_pp=True)
     gain = 1 - trial.compute_mean_reprojection_error() / max(rec.compute_mean_reprojection_error(), 1e-12)
-    shift = max(max(abs(c.principal_point_x - c.width / 2), abs(c.principal_point_y - c.height / 2))
-                / max(c.width, c.height) for c in trial.cameras.values())
-    accepted = gain >= 0.01 and shift <= 0.05
+    accepted = gain >= 0.01 and _pp_shift(trial) <= 0.05
     logger.info("SfM refinement: free principal point lowers the reprojection error by %.1f %% and moves it "
-                "%.1f %% of the image size: %s", 100 * gain, 100 * shift, "kept" if accepted else "not kept")
+                "%.1f %% of the image size: %s", 100 * gain, 100 * _pp_shift(trial), "kept" if accepted else "not kept")
     if not accepted:
+        return _without_distortion(rec, conf, False, rounds, may_free_pp=True)
+    return _without_distortion(trial, conf, True, rounds + trim_and_adjust(trial, conf, True))
+
+
+def _pp_shift(rec: pycolmap.Reconstruction) -> float:
+    """Largest principal-point offset from the image centre, as a share of the image size."""
+    return max(max(abs(c.principal_point_x - c.width / 2), abs(c.principal_point_y - c.height / 2))
+               / max(c.width, c.height) for c in rec.cameras.values())
+
+
+def _corner_distortion_px(cam: pycolmap.Camera) -> float:
+    """How far (px) the lens distortion moves an image corner."""
+    corner = np.array([[0.0, 0.0]])
+    x = np.asarray(cam.cam_from_img(corner)).reshape(2)
+    return float(np.hypot(cam.focal_length_x * x[0] + cam.principal_point_x,
+                          cam.focal_length_y * x[1] + cam.principal_point_y))
+
+
+def _adjusted(rec: pycolmap.Reconstruction, free_pp: bool, no_distortion: bool = False) -> pycolmap.Reconstruction:
+    """A bundle-adjusted copy of ``rec`` (same observations); ``no_distortion``: lens
+    distortion set to 0 and held there."""
+    trial = pycolmap.Reconstruction(rec)
+    if no_distortion:
+        for c in trial.cameras.values():
+            params = np.array(c.params)
+            params[c.extra_params_idxs()] = 0
+            c.params = params
+    pycolmap.bundle_adjustment(trial, ba_options(free_pp, free_distortion=not no_distortion))
+    return trial
+
+
+def _without_distortion(rec: pycolmap.Reconstruction, conf: dict, free_pp: bool, rounds: list[dict],
+                        may_free_pp: bool = False) -> tuple[pycolmap.Reconstruction, list[dict]]:
+    """The refined model again with no lens distortion (0 and held there), kept when its
+    mean reprojection error on the same observations is no higher (it has one free
+    parameter fewer, or, with ``may_free_pp``, the principal point freed, within 5 % of
+    the centre, one more); only where the distortion moves an image corner by 1 px or
+    more. The mapper's distortion can be a false minimum that bends the
+    model: the temple ring (undistorted photos, principal point 18 px off the centre,
+    which is fixed during mapping) ended at k = -0.48 and 1.8 deg; with k = 0 the error
+    fell from 0.0936 to 0.0920 px and the rotations to 0.19 deg. Real lens distortion
+    makes the error higher, and the model is kept as it was."""
+    if max(_corner_distortion_px(c) for c in rec.cameras.values()) < 1.0:
         return rec, rounds
-    return trial, rounds + trim_and_adjust(trial, conf, True)
+    before = rec.compute_mean_reprojection_error()
+    trials = [(free_pp, _adjusted(rec, free_pp, no_distortion=True))]
+    if may_free_pp and not free_pp:
+        trials.append((True, _adjusted(rec, True, no_distortion=True)))
+    ok = [(t.compute_mean_reprojection_error(), pp, t) for pp, t in trials
+          if t.compute_mean_reprojection_error() <= before and (not pp or _pp_shift(t) <= 0.05)]
+    logger.info("SfM refinement: without lens distortion the reprojection error is %s px against %.4f: %s",
+                " / ".join(f"{t.compute_mean_reprojection_error():.4f}" for _, t in trials), before,
+                "kept" if ok else "not kept")
+    if not ok:
+        return rec, rounds
+    _, pp, trial = min(ok, key=lambda x: x[0])
+    return trial, rounds + trim_and_adjust(trial, conf, pp, free_distortion=False)

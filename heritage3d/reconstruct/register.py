@@ -1,6 +1,7 @@
 """The last views: photos still out after mapping are registered again with relaxed
-thresholds, each new pose checked against its verified pairs (:func:`check_new_views`),
-and every photo that stays out gets its reason (:func:`why_out`)."""
+thresholds (:func:`last_views`), then along a verified pair (:func:`chain_views`), each
+new pose checked against its verified pairs (:func:`check_new_views`); every photo that
+stays out gets its reason (:func:`why_out`)."""
 from __future__ import annotations
 
 import shutil
@@ -11,6 +12,7 @@ import numpy as np
 import pycolmap
 
 from .. import logger
+from ..geometry import relative_rotation_errors
 from .refine import ba_options
 
 # check_new_views: a relaxed pose is kept when its own rotation agrees with the relative
@@ -20,33 +22,22 @@ from .refine import ba_options
 MAX_ROTATION_DISAGREEMENT_DEG = 5.0
 MIN_CHECK_INLIERS = 30
 MAX_ERROR_FACTOR = 2.0
+# ... and when the bundle adjustment with it moves the views already in by at most this
+# (median change of their relative rotations): the poses that were right moved the
+# temple ring's views by 0.02-0.51 deg, the wide-baseline set's by 0.04-0.33 deg
+MAX_MODEL_SHIFT_DEG = 1.0
+
+
+def model_shift_deg(before: pycolmap.Reconstruction, after: pycolmap.Reconstruction) -> float:
+    """Median change (deg) of the relative rotations of the views registered in both."""
+    rot = [{i.name: i.cam_from_world().rotation.matrix() for i in r.images.values() if i.has_pose}
+           for r in (before, after)]
+    errs = relative_rotation_errors(rot[1], rot[0])
+    return float(np.median(errs)) if len(errs) else 0.0
 
 
 def _rotation_deg(R: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
-
-
-def pair_table(db_path: Path) -> dict[str, list[tuple[str, int, np.ndarray | None]]]:
-    """name -> [(other name, verified inliers, R of cam_other_from_cam_name or None)], most inliers first."""
-    d = pycolmap.Database.open(db_path)
-    names = {img.image_id: img.name for img in d.read_all_images()}
-    table = {n: [] for n in names.values()}
-    pair_ids, geoms = d.read_two_view_geometries()
-    d.close()
-    C = pycolmap.TwoViewGeometryConfiguration
-    for pid, g in zip(pair_ids, geoms):
-        i, j = pycolmap.pair_id_to_image_pair(pid)
-        n = len(g.inlier_matches)
-        R = None
-        if g.config in (C.CALIBRATED, C.UNCALIBRATED) and g.cam2_from_cam1 is not None:
-            R = g.cam2_from_cam1.rotation.matrix()
-            if np.allclose(R, np.eye(3)) and not np.any(g.cam2_from_cam1.translation):
-                R = None  # no relative pose was estimated
-        table[names[i]].append((names[j], n, R))
-        table[names[j]].append((names[i], n, None if R is None else R.T))
-    for v in table.values():
-        v.sort(key=lambda x: -x[1])
-    return table
 
 
 def check_new_views(rec: pycolmap.Reconstruction, new: list[str], pairs: dict, ref_error: float,
@@ -104,31 +95,42 @@ def last_views(conf: dict, rec: pycolmap.Reconstruction, db: Path, folder: Path,
         logger.warning("relaxed re-registration dropped views of the model: not used")
         return rec, {}
     new = sorted(now - before)
-    verdict = check_new_views(trial, new, pair_table(db), ref_error)
+    dbm = _Database(db)
+    ids = {img.name: iid for iid, img in trial.images.items()}
+    verdict = check_new_views(trial, new, {n: _model_pairs(trial, dbm, ids[n]) for n in new}, ref_error)
     rejected = [n for n, why in verdict.items() if why]
-    ids = {img.name: img for img in trial.images.values()}
     for n in rejected:
-        trial.deregister_frame(ids[n].frame_id)
+        trial.deregister_frame(trial.images[ids[n]].frame_id)
     if rejected:
         pycolmap.bundle_adjustment(trial, ba_options(free_pp=False))
     kept = [n for n in new if not verdict[n]]
+    shift = model_shift_deg(rec, trial)
+    if kept and shift > MAX_MODEL_SHIFT_DEG:
+        for n in kept:
+            verdict[n] = f"relaxed pose rejected: with it the model's views moved by {shift:.2f} deg (median)"
+        rejected, kept, trial = rejected + kept, [], rec
     logger.info("last views: %d newly registered with relaxed thresholds, %d kept (%s), %d rejected in %.1f s",
                 len(new), len(kept), ", ".join(kept) or "-", len(rejected), time.perf_counter() - t)
     for n in rejected:
         logger.warning("%s: %s", n, verdict[n])
     return (trial if new else rec), {"new": new, "kept": kept, "rejected": {n: verdict[n] for n in rejected},
+                                     "model_shift_deg": round(shift, 3),
                                      "seconds": round(time.perf_counter() - t, 2)}
 
 
 def why_out(db: Path, registered: set[str], out: list[str], rejected: dict) -> dict[str, dict]:
     """For each unregistered photo of ``out``: its best verified pairs (inliers, whether the
     partner is among the ``registered`` names) and a reason."""
-    table = pair_table(db)
+    dbm = _Database(db)
+    names = {iid: img.name for iid, img in dbm.images.items()}
+    table = {n: [] for n in names.values()}
+    for (a, b), m in dbm.matches.items():
+        table[names[a]].append((names[b], len(m)))
     res = {}
     for n in out:
-        pairs = table.get(n, [])
-        best = [{"image": o, "inliers": k, "registered": o in registered} for o, k, _ in pairs[:3]]
-        linked = next(((o, k) for o, k, _ in pairs if o in registered and k > 0), None)
+        pairs = sorted(table.get(n, []), key=lambda x: -x[1])
+        best = [{"image": o, "inliers": k, "registered": o in registered} for o, k in pairs[:3]]
+        linked = next(((o, k) for o, k in pairs if o in registered and k > 0), None)
         if n in rejected:
             why = rejected[n]
         elif not pairs or pairs[0][1] == 0:
@@ -146,6 +148,7 @@ def why_out(db: Path, registered: set[str], out: list[str], rejected: dict) -> d
 # pair's relative pose (re-estimated on the model's cameras, at least CHAIN_MIN_INLIERS
 # inliers) leaves one unknown, the length of the baseline, and that length is measured.
 CHAIN_MIN_INLIERS = 30
+CHAIN_MAX_TRIES = 3  # pairs tried per photo, the best supported first, until one passes the check
 CHAIN_MAX_ERROR_PX = 3.0  # a shared point or a match with another registered view agrees
 CHAIN_MIN_SUPPORT = 8  # ... this many of them, or else:
 NEARBY_RADIUS = 0.05  # x the image's longer side: the model's points around a match
@@ -246,9 +249,12 @@ def _baseline_from_model(rec, dbm: _Database, j: int, i: int, Rj, Ci, d) -> tupl
         return np.concatenate([e_pt, e_ep])
 
     def agreeing(s: float) -> np.ndarray:
-        # a constraint supports s when it fits it and itself pins s down near it: one
-        # whose error barely changes with s (a plane through both centres) does not
-        return valid & (np.abs(s_each / s - 1) < SCALE_TOLERANCE) & (errors(s) < CHAIN_MAX_ERROR_PX)
+        # a constraint supports s when it fits s and would not fit a baseline
+        # SCALE_TOLERANCE longer or shorter: one whose error barely changes with s (a
+        # point far away, an epipolar plane through both centres) fits any s
+        e = errors(s)
+        return (e < CHAIN_MAX_ERROR_PX) & (np.minimum(errors(s * (1 - SCALE_TOLERANCE)),
+                                                      errors(s * (1 + SCALE_TOLERANCE))) > CHAIN_MAX_ERROR_PX)
 
     trials = np.unique(np.quantile(s_each[valid], np.linspace(0, 1, min(int(valid.sum()), 200))))
     n, s = max((int(agreeing(s).sum()), s) for s in trials)
@@ -296,10 +302,11 @@ def _baseline_from_nearby_depths(rec, dbm: _Database, j: int, i: int, m: np.ndar
     return float(np.median(ratios[np.abs(ratios / s - 1) < SCALE_TOLERANCE])), n, len(ratios)
 
 
-def chain_pose(rec: pycolmap.Reconstruction, dbm: _Database, j: int) -> dict | None:
-    """The best pose of unregistered image ``j`` from one verified pair with a
-    registered image: {"pose" (cam_from_world), "via" (name), "scale_from", "support"}."""
-    best = None
+def chain_poses(rec: pycolmap.Reconstruction, dbm: _Database, j: int) -> list[dict]:
+    """Poses of unregistered image ``j``, one per verified pair with a registered image
+    that yields one, the best supported first: [{"pose" (cam_from_world), "via" (name),
+    "pair_inliers", "scale_from", "support"}]."""
+    found = []
     cam_j = rec.cameras[rec.images[j].camera_id]
     ransac = pycolmap.RANSACOptions()
     ransac.max_error = 2.0
@@ -323,16 +330,16 @@ def chain_pose(rec: pycolmap.Reconstruction, dbm: _Database, j: int) -> dict | N
             how = "nearby depths"
             if tried < NEARBY_MIN_MATCHES or n < NEARBY_MIN_SHARE * tried:
                 continue
-        if best is None or n > best["support"]:
-            best = {"pose": pycolmap.Rigid3d(pycolmap.Rotation3d(R_j), -R_j @ (C_i + s * d)),
-                    "via": rec.images[i].name, "pair_inliers": len(m), "scale_from": how, "support": n}
-    return best
+        found.append({"pose": pycolmap.Rigid3d(pycolmap.Rotation3d(R_j), -R_j @ (C_i + s * d)),
+                      "via": rec.images[i].name, "pair_inliers": len(m), "scale_from": how, "support": n})
+    return sorted(found, key=lambda p: -p["support"])
 
 
 def _model_pairs(rec: pycolmap.Reconstruction, dbm: _Database, j: int) -> list[tuple[str, int, np.ndarray]]:
-    """:func:`pair_table`'s entries of image ``j``, the relative rotations estimated anew
-    on the model's cameras: the database's come from the focal-length priors (on the
-    Buddha photos 3283 px against 1840 px in the model, 25 deg apart)."""
+    """Image ``j``'s verified pairs with registered images, [(other name, inliers, R of
+    cam_other_from_cam_j)], the relative rotations estimated anew on the model's cameras:
+    the database's come from the focal-length priors (Buddha: 3283 px against 1840 px in
+    the model, rotations 25 deg apart; temple: 768 px against about 1520 px)."""
     ransac = pycolmap.RANSACOptions()
     ransac.max_error = 2.0
     out = []
@@ -361,9 +368,10 @@ def _triangulate(rec: pycolmap.Reconstruction, db: Path, folder: Path, work: Pat
 
 
 def chain_views(rec: pycolmap.Reconstruction, db: Path, folder: Path, work: Path) -> tuple[pycolmap.Reconstruction, dict]:
-    """Register the views still out one at a time along verified pairs (:func:`chain_pose`),
-    the best supported first, each followed by triangulation and bundle adjustment and
-    checked (:func:`check_new_views`); a rejected pose is removed and not tried again.
+    """Register the views still out one at a time along verified pairs (:func:`chain_poses`),
+    the best supported photo first; each pose is followed by triangulation and bundle
+    adjustment and checked (:func:`check_new_views`), up to CHAIN_MAX_TRIES of a photo's
+    pairs; a photo whose poses all fail is not tried again.
     Photos that form their own group of the mapper join the model this way."""
     dbm = _Database(db)
     if rec.num_reg_images() == len(dbm.images):
@@ -376,27 +384,34 @@ def chain_views(rec: pycolmap.Reconstruction, db: Path, folder: Path, work: Path
     while True:
         dbm.add_missing_images(rec)
         reg = set(rec.reg_image_ids())
-        found = {j: p for j in dbm.images if j not in reg and dbm.images[j].name not in rejected
-                 for p in [chain_pose(rec, dbm, j)] if p}
+        found = {j: c for j in dbm.images if j not in reg and dbm.images[j].name not in rejected
+                 for c in [chain_poses(rec, dbm, j)] if c}
         if not found:
             break
-        j = max(found, key=lambda k: found[k]["support"])
+        j = max(found, key=lambda k: found[k][0]["support"])
         name = dbm.images[j].name
-        frame = rec.frames[rec.images[j].frame_id]
-        frame.rig_from_world = found[j].pop("pose")
-        rec.register_frame(frame.frame_id)
-        rec = _triangulate(rec, db, folder, work)
-        pycolmap.bundle_adjustment(rec, ba_options(free_pp=False))
-        why = check_new_views(rec, [name], {name: _model_pairs(rec, dbm, j)}, ref_error, "pose along a pair")[name]
+        for pose in found[j][:CHAIN_MAX_TRIES]:
+            trial = pycolmap.Reconstruction(rec)
+            frame = trial.frames[trial.images[j].frame_id]
+            frame.rig_from_world = pose["pose"]
+            trial.register_frame(frame.frame_id)
+            trial = _triangulate(trial, db, folder, work)
+            pycolmap.bundle_adjustment(trial, ba_options(free_pp=False))
+            why = check_new_views(trial, [name], {name: _model_pairs(trial, dbm, j)}, ref_error,
+                                  "pose along a pair")[name]
+            pose["model_shift_deg"] = round(model_shift_deg(rec, trial), 3)
+            if not why and pose["model_shift_deg"] > MAX_MODEL_SHIFT_DEG:
+                why = f"pose along a pair rejected: with it the model's views moved by {pose['model_shift_deg']:.2f} deg"
+            if not why:
+                break
         if why:
             rejected[name] = why
-            rec.deregister_frame(rec.find_image_with_name(name).frame_id)
-            pycolmap.bundle_adjustment(rec, ba_options(free_pp=False))
-            logger.warning("%s: %s", name, rejected[name])
+            logger.warning("%s: %s", name, why)
         else:
-            kept[name] = found[j]
+            rec = trial
+            kept[name] = {k: v for k, v in pose.items() if k != "pose"}
             logger.info("%s registered along its pair with %s (baseline from %s: %d agree)", name,
-                        found[j]["via"], found[j]["scale_from"], found[j]["support"])
+                        pose["via"], pose["scale_from"], pose["support"])
     if not kept:
         rec = before  # unchanged, without the two-view tracks
     return rec, {"kept": kept, "rejected": rejected, "seconds": round(time.perf_counter() - t, 2)}

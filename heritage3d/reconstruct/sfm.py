@@ -225,6 +225,9 @@ def _mapper_options(conf: dict, relaxed: bool = False) -> pycolmap.IncrementalPi
     if conf["num_threads"]:
         op.num_threads = int(conf["num_threads"])
     if relaxed:
+        # chain_views places the photos that share too few 3D points, with checks; COLMAP's
+        # structure-less fallback took minutes per photo on the dino ring's union matches
+        op.structure_less_registration_fallback = False
         op.min_num_matches = RELAXED_MAPPER["min_num_matches"]
         m = op.mapper
         for key in ("init_min_num_inliers", "init_min_tri_angle", "abs_pose_min_num_inliers",
@@ -236,12 +239,18 @@ def _mapper_options(conf: dict, relaxed: bool = False) -> pycolmap.IncrementalPi
 
 def _last_views(conf: dict, rec: pycolmap.Reconstruction, db: Path, folder: Path, names: list[str],
                 work: Path) -> tuple[pycolmap.Reconstruction, dict]:
-    """The views the mapper left out: relaxed re-registration, then along verified pairs."""
-    rec, last = last_views(conf, rec, db, folder, names, work / "last_views", _mapper_options(conf, relaxed=True))
+    """The views the mapper left out: along verified pairs first (on the temple ring its
+    poses were the better: 0.20-0.29 deg in the end against 0.82 deg with the relaxed
+    mapper's for the same two photos), then the relaxed mapper for the rest. The model is
+    refined first: the new poses are checked against it, and the temple ring's mapped
+    model was bent by a false lens distortion (k = -0.43) that refinement removes."""
+    if rec.num_reg_images() < len(names):
+        rec, _ = refine(rec, conf)
     rec, chain = chain_views(rec, db, folder, work / "chain")
+    rec, last = last_views(conf, rec, db, folder, names, work / "last_views", _mapper_options(conf, relaxed=True))
     if chain:
         last["chain"] = chain
-        last.setdefault("rejected", {}).update(chain["rejected"])
+        last["rejected"] = {**chain["rejected"], **last.get("rejected", {})}
     return rec, last
 
 

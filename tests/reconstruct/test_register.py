@@ -1,4 +1,4 @@
-"""Views placed along one verified pair (register.chain_pose / chain_views): known poses."""
+"""Views placed along one verified pair (register.chain_poses / chain_views): known poses."""
 from __future__ import annotations
 
 from types import SimpleNamespace
@@ -9,7 +9,7 @@ import pytest
 
 from heritage3d.colmap_io import read_views
 from heritage3d.geometry import relative_rotation_errors, rotation_angle_deg
-from heritage3d.reconstruct.register import chain_pose, chain_views
+from heritage3d.reconstruct.register import chain_poses, chain_views
 
 W, H, F = 640, 480, 500.0
 CENTRE = np.array([0.0, 0.0, 5.0])
@@ -64,7 +64,7 @@ def test_a_view_is_placed_along_its_pair_with_the_right_baseline(shared, how, to
     the model's points on the matched keypoints or, without any, from the depths of the
     model's points around them. Known answer: baseline 2 sin(12.5 deg) x 5 m = 2.16 m."""
     rec, dbm, R2, C2 = _pair_scene(shared)
-    found = chain_pose(rec, dbm, 2)
+    found = chain_poses(rec, dbm, 2)[0]
     assert found is not None and found["scale_from"] == how and found["via"] == "v1"
     R = found["pose"].rotation.matrix()
     C = -R.T @ np.asarray(found["pose"].translation)
@@ -76,7 +76,7 @@ def test_without_points_anywhere_near_no_pose_is_guessed():
     rec, dbm, _, _ = _pair_scene(shared=False)
     for pid in list(rec.point3D_ids()):
         rec.delete_point3D(pid)
-    assert chain_pose(rec, dbm, 2) is None
+    assert chain_poses(rec, dbm, 2) == []
 
 
 def test_views_taken_out_of_a_model_come_back_at_their_poses(small_ws, sfm_scene, tmp_path):
