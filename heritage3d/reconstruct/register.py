@@ -355,6 +355,18 @@ def _model_pairs(rec: pycolmap.Reconstruction, dbm: _Database, j: int) -> list[t
     return out
 
 
+def pair_consistency_deg(rec: pycolmap.Reconstruction, db: Path) -> float | None:
+    """Median disagreement (deg) between the model's relative rotations and those of its
+    verified pairs (:func:`_model_pairs`); None without such pairs. Right models measured
+    0.09-1.7 deg (Herz-Jesu, Buddha, temple, synthetic, wide-baseline), a wrong union model
+    of the dino ring 32 deg."""
+    dbm = _Database(db)
+    R = {rec.images[i].name: rec.images[i].cam_from_world().rotation.matrix() for i in rec.reg_image_ids()}
+    dis = [_rotation_deg(R_o.T @ R[o] @ R[rec.images[j].name].T)
+           for j in rec.reg_image_ids() for o, _, R_o in _model_pairs(rec, dbm, j) if o < rec.images[j].name]
+    return float(np.median(dis)) if dis else None
+
+
 def _triangulate(rec: pycolmap.Reconstruction, db: Path, folder: Path, work: Path) -> pycolmap.Reconstruction:
     """New points from every verified match of the registered views, two-view tracks
     included (the mapper skips them, and a chain of photos 40 deg apart has little else)."""
@@ -373,10 +385,13 @@ def chain_views(rec: pycolmap.Reconstruction, db: Path, folder: Path, work: Path
     adjustment and checked (:func:`check_new_views`), up to CHAIN_MAX_TRIES of a photo's
     pairs; a photo whose poses all fail is not tried again.
     Photos that form their own group of the mapper join the model this way."""
-    dbm = _Database(db)
-    if rec.num_reg_images() == len(dbm.images):
+    d = pycolmap.Database.open(db)
+    complete = rec.num_reg_images() == d.num_images()
+    d.close()
+    if complete:
         return rec, {}
     t = time.perf_counter()
+    dbm = _Database(db)
     ref_error = rec.compute_mean_reprojection_error()
     before = rec
     rec = _triangulate(pycolmap.Reconstruction(rec), db, folder, work)

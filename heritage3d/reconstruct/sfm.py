@@ -36,7 +36,7 @@ from ..errors import InputError
 from ..geometry import relative_rotation_errors
 from . import images as photos
 from .refine import refine
-from .register import chain_views, last_views, why_out
+from .register import chain_views, last_views, pair_consistency_deg, why_out
 
 # what COLMAP's image reader opens (heritage3d.io.IMAGE_EXTS is what OpenCV opens: it has
 # .webp, which COLMAP does not read, and lacks .ppm/.pgm); HEIC/HEIF are decoded to copies
@@ -277,20 +277,30 @@ def disagreement(a: pycolmap.Reconstruction, b: pycolmap.Reconstruction | None) 
     return float(np.median(relative_rotation_errors(rot[1], rot[0])))
 
 
-def choose(attempts: list[dict], models: dict, max_disagreement_deg: float) -> str:
+def choose(attempts: list[dict], models: dict, max_disagreement_deg: float, dbs: dict | None = None) -> str:
     """The attempt to keep: the most views; on a tie the earlier of sift, learned, union
     (SIFT is the more accurate on easy scenes, and the union only adds matches where
     SIFT had too few). A learned or union model whose relative rotations disagree with
-    SIFT's on the views both registered is a wrong model (symmetric statues, repeated
-    texture), whatever its view count: it is marked ``rejected`` and not kept."""
+    SIFT's on the views both registered, or (``dbs``: label -> database) with its own
+    verified pairs, is a wrong model (symmetric statues, repeated texture), whatever its
+    view count: it is marked ``rejected`` and not kept."""
     for a in attempts:
-        if a["settings"] != "sift" and models.get("sift") is not None:
-            a["disagreement_deg"] = disagreement(models["sift"], models[a["settings"]])
+        rec = models[a["settings"]]
+        if a["settings"] == "sift" or rec is None:
+            continue
+        if models.get("sift") is not None:
+            a["disagreement_deg"] = disagreement(models["sift"], rec)
             if a["disagreement_deg"] is not None and a["disagreement_deg"] > max_disagreement_deg:
                 a["rejected"] = f"rotations disagree with SIFT's by {a['disagreement_deg']:.1f} deg (median)"
-                logger.warning("SfM with %s: %s; not kept", a["settings"], a["rejected"])
-    return max((a for a in attempts if "rejected" not in a),
-               key=lambda a: (a["registered"], -attempts.index(a)))["settings"]
+        if "rejected" not in a and dbs:
+            a["pair_disagreement_deg"] = pair_consistency_deg(rec, dbs[a["settings"]])
+            if a["pair_disagreement_deg"] is not None and a["pair_disagreement_deg"] > max_disagreement_deg:
+                a["rejected"] = (f"rotations disagree with its own verified pairs by {a['pair_disagreement_deg']:.1f} "
+                                 "deg (median)")
+        if "rejected" in a:
+            logger.warning("SfM with %s: %s; not kept", a["settings"], a["rejected"])
+    kept = [a for a in attempts if "rejected" not in a] or attempts  # one method asked for: its model
+    return max(kept, key=lambda a: (a["registered"], -attempts.index(a)))["settings"]
 
 
 def _figures(rec: pycolmap.Reconstruction | None) -> dict:
@@ -357,7 +367,8 @@ def run_sfm(conf: dict, images: Path, names: list[str], infos: dict, out: Path,
         attempts.append({"settings": label, "mapped": mapped, **_figures(models[label]), **times})
         logger.info("SfM with %s: %d/%d views registered (%d by the mapper)", label, attempts[-1]["registered"],
                     len(names), mapped)
-    label = choose(attempts, models, conf["max_disagreement_deg"])
+    label = choose(attempts, models, conf["max_disagreement_deg"], {a["settings"]: out / a["settings"] / "database.db"
+                                                                   for a in attempts})
     rec = models[label]
     n_best = rec.num_reg_images() if rec else 0
     if rec is None or n_best < conf["min_registered"]:

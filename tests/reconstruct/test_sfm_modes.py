@@ -76,3 +76,31 @@ def test_a_model_that_disagrees_with_sift_is_not_kept(small_ws):
     kept = [dict(a) for a in attempts]
     assert choose(kept, {"sift": sift, "union": wrong}, 5.0) == "sift"
     assert "disagree with SIFT's" in kept[1]["rejected"]
+
+
+def test_a_model_that_disagrees_with_its_own_pairs_is_not_kept(small_ws):
+    """Without SIFT's model to compare with (dino ring: SIFT registered 3 views, the union 6
+    of them wrong by 54 deg), a model is checked against its own verified pairs: every
+    camera turned by its own random angle disagrees with them, the model itself does not
+    (0.95-0.97 deg in two runs: 560x420 photos, 1024 features)."""
+    from scipy.spatial.transform import Rotation
+
+    from heritage3d.reconstruct.register import pair_consistency_deg
+    from heritage3d.reconstruct.sfm import choose
+
+    right = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    wrong = pycolmap.Reconstruction(right)
+    rng = np.random.default_rng(0)
+    for frame in wrong.frames.values():
+        T = frame.rig_from_world
+        R = Rotation.from_rotvec(rng.normal(0, 0.3, 3)).as_matrix() @ T.rotation.matrix()
+        frame.rig_from_world = pycolmap.Rigid3d(pycolmap.Rotation3d(R), T.translation)
+    db = small_ws / "database.db"
+    assert pair_consistency_deg(right, db) < 2.0
+    assert pair_consistency_deg(wrong, db) > 10
+    attempts = [{"settings": "sift", "registered": 20}, {"settings": "aliked", "registered": 24}]
+    assert choose([dict(a) for a in attempts], {"sift": None, "aliked": right}, 5.0,
+                  {"aliked": db}) == "aliked"
+    kept = [dict(a) for a in attempts]
+    assert choose(kept, {"sift": None, "aliked": wrong}, 5.0, {"aliked": db}) == "sift"
+    assert "its own verified pairs" in kept[1]["rejected"]
