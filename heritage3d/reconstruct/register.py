@@ -179,6 +179,8 @@ class _Database:
         d = pycolmap.Database.open(db_path)
         self.images = {i.image_id: i for i in d.read_all_images()}
         self.frames = {f.frame_id: f for f in d.read_all_frames()}
+        self.cameras = {c.camera_id: c for c in d.read_all_cameras()}
+        self.rigs = {r.rig_id: r for r in d.read_all_rigs()}
         self.keypoints = {i: d.read_keypoints(i)[:, :2].astype(np.float64) for i in self.images}
         pair_ids, geoms = d.read_two_view_geometries()
         d.close()
@@ -194,8 +196,13 @@ class _Database:
         for iid, im in self.images.items():
             if iid in rec.images:
                 continue
+            frame = self.frames[im.frame_id]
+            if not rec.exists_camera(im.camera_id):  # a camera of its own (--camera-per-image)
+                rec.add_camera(self.cameras[im.camera_id])
+            if not rec.exists_rig(frame.rig_id):
+                rec.add_rig(self.rigs[frame.rig_id])
             if not rec.exists_frame(im.frame_id):
-                rec.add_frame(self.frames[im.frame_id])
+                rec.add_frame(frame)
             new = pycolmap.Image(name=im.name, camera_id=im.camera_id, image_id=iid, frame_id=im.frame_id)
             new.points2D = pycolmap.Point2DList([pycolmap.Point2D(xy) for xy in self.keypoints[iid]])
             rec.add_image(new)

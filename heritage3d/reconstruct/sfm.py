@@ -9,15 +9,17 @@
    re-verified together) or ``auto``: SIFT first, and only when fewer than
    ``min_registered_fraction`` of the views register, the learned method and the union
    on the same images; the model that registers the most views is kept, unless its
-   rotations disagree with SIFT's (:func:`choose`).
-3. The last views (``retry``), after each attempt's mapping: photos still out are
-   registered again with relaxed absolute-pose thresholds, then one at a time along a
-   verified pair with a registered photo (:func:`.register.chain_views`: photos 40
-   degrees apart share too few 3D points for an absolute pose); each such pose is kept
-   only if it passes :func:`.register.check_new_views` (relaxing alone registered a back
-   view 100 degrees wrong).
+   rotations disagree with SIFT's or with its own verified pairs (:func:`choose`).
+3. The last views (``retry``), after each attempt's mapping and a refinement of its
+   model: photos still out are placed one at a time along a verified pair with a
+   registered photo (:func:`.register.chain_views`: photos 40 degrees apart share too few
+   3D points for an absolute pose), then registered with relaxed absolute-pose
+   thresholds; each such pose is kept only if it passes
+   :func:`.register.check_new_views` (relaxing alone registered a back view 100 degrees
+   wrong).
 4. Refinement (:func:`.refine.refine`): observations far out in the reprojection-error tail are
-   dropped and global bundle adjustment re-run, a few rounds. Mapping itself keeps
+   dropped and global bundle adjustment re-run, a few rounds; the principal point and a
+   lens distortion the photos do not have are decided there. Mapping itself keeps
    COLMAP's loose 4 px filter, which registers more views.
 """
 from __future__ import annotations
