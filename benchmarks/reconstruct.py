@@ -185,9 +185,31 @@ def sfm_method(images: Path, method: str, out: Path, models: dict) -> tuple[pyco
     return pycolmap.Reconstruction(str(out / "sparse")), time.perf_counter() - t, record
 
 
+def _peak_rss_mib() -> float:
+    """This process's peak RSS since :func:`_reset_peak_rss` (Linux VmHWM), else ru_maxrss."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _reset_peak_rss() -> None:
+    # A spawned child's ru_maxrss starts at the parent's RSS when it forked (Linux keeps
+    # the high-water mark across exec): after the in-process default runs on Herz-Jesu
+    # every later child reported 4080 MiB. clear_refs 5 resets the mark.
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+    except OSError:
+        pass
+
+
 def _child(conf, images, ws, q):
     import logging
     logging.basicConfig(level=logging.WARNING)
+    _reset_peak_rss()
     from heritage3d.reconstruct import main
     t = time.perf_counter()
     try:
@@ -196,7 +218,7 @@ def _child(conf, images, ws, q):
     except Exception as exc:  # noqa: BLE001 - reported in the table
         err = f"{type(exc).__name__}: {exc}"
     ru = resource.getrusage(resource.RUSAGE_SELF)
-    q.put((time.perf_counter() - t, ru.ru_maxrss / 1024, ru.ru_utime + ru.ru_stime, err))
+    q.put((time.perf_counter() - t, _peak_rss_mib(), ru.ru_utime + ru.ru_stime, err))
 
 
 def ours(images: Path, ws: Path, conf: dict | None = None) -> tuple[float, float, float, str | None]:
@@ -327,7 +349,7 @@ def main() -> None:
     work.mkdir(parents=True, exist_ok=True)
     try:
         for label, images, gt, gt_dir in datasets(args, work):
-            key = label.split()[1] if label.startswith("middlebury") else label.split()[0]
+            key = label.split()[1] if label.startswith(("middlebury", "bundler")) else label.split()[0]
             print(f"\n== {label}: {len(gt)} GT views")
             for method in filter(None, args.sfm_methods.split(",")):
                 attempts = {}
