@@ -12,7 +12,7 @@
    rotations disagree with SIFT's or with its own verified pairs (:func:`choose`).
 3. The last views (``retry``), after each attempt's mapping and a refinement of its
    model: photos still out are placed one at a time along a verified pair with a
-   registered photo (:func:`.register.chain_views`: photos 40 degrees apart share too few
+   registered photo (:func:`.chain.chain_views`: photos 40 degrees apart share too few
    3D points for an absolute pose), then registered with relaxed absolute-pose
    thresholds; each such pose is kept only if it passes
    :func:`.register.check_new_views` (relaxing alone registered a back view 100 degrees
@@ -35,10 +35,11 @@ import pycolmap
 
 from .. import logger
 from ..errors import InputError
-from ..geometry import relative_rotation_errors
 from . import images as photos
 from .refine import refine
-from .register import chain_views, last_views, pair_consistency_deg, why_out
+from .chain import chain_views
+from .register import last_views, why_out
+from .verified import choose
 
 # what COLMAP's image reader opens (heritage3d.io.IMAGE_EXTS is what OpenCV opens: it has
 # .webp, which COLMAP does not read, and lacks .ppm/.pgm); HEIC/HEIF are decoded to copies
@@ -266,43 +267,6 @@ def _map(conf: dict, db: Path, folder: Path, out: Path) -> pycolmap.Reconstructi
     else:
         models = pycolmap.incremental_mapping(db, folder, out, options=_mapper_options(conf))
     return max(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D())) if models else None
-
-
-def disagreement(a: pycolmap.Reconstruction, b: pycolmap.Reconstruction | None) -> float | None:
-    """Median difference (deg) of the relative rotations of two models over the pairs of
-    views both registered; None when they share fewer than 3 views."""
-    if b is None:
-        return None
-    rot = [{i.name: i.cam_from_world().rotation.matrix() for i in r.images.values() if i.has_pose} for r in (a, b)]
-    if len(set(rot[0]) & set(rot[1])) < 3:
-        return None
-    return float(np.median(relative_rotation_errors(rot[1], rot[0])))
-
-
-def choose(attempts: list[dict], models: dict, max_disagreement_deg: float, dbs: dict | None = None) -> str:
-    """The attempt to keep: the most views; on a tie the earlier of sift, learned, union
-    (SIFT is the more accurate on easy scenes, and the union only adds matches where
-    SIFT had too few). A learned or union model whose relative rotations disagree with
-    SIFT's on the views both registered, or (``dbs``: label -> database) with its own
-    verified pairs, is a wrong model (symmetric statues, repeated texture), whatever its
-    view count: it is marked ``rejected`` and not kept."""
-    for a in attempts:
-        rec = models[a["settings"]]
-        if a["settings"] == "sift" or rec is None:
-            continue
-        if models.get("sift") is not None:
-            a["disagreement_deg"] = disagreement(models["sift"], rec)
-            if a["disagreement_deg"] is not None and a["disagreement_deg"] > max_disagreement_deg:
-                a["rejected"] = f"rotations disagree with SIFT's by {a['disagreement_deg']:.1f} deg (median)"
-        if "rejected" not in a and dbs:
-            a["pair_disagreement_deg"] = pair_consistency_deg(rec, dbs[a["settings"]])
-            if a["pair_disagreement_deg"] is not None and a["pair_disagreement_deg"] > max_disagreement_deg:
-                a["rejected"] = (f"rotations disagree with its own verified pairs by {a['pair_disagreement_deg']:.1f} "
-                                 "deg (median)")
-        if "rejected" in a:
-            logger.warning("SfM with %s: %s; not kept", a["settings"], a["rejected"])
-    kept = [a for a in attempts if "rejected" not in a] or attempts  # one method asked for: its model
-    return max(kept, key=lambda a: (a["registered"], -attempts.index(a)))["settings"]
 
 
 def _figures(rec: pycolmap.Reconstruction | None) -> dict:

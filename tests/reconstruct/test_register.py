@@ -1,4 +1,4 @@
-"""Views placed along one verified pair (register.chain_poses / chain_views): known poses."""
+"""Views placed along one verified pair (chain.chain_poses / chain_views): known poses."""
 from __future__ import annotations
 
 from types import SimpleNamespace
@@ -9,7 +9,7 @@ import pytest
 
 from heritage3d.colmap_io import read_views
 from heritage3d.geometry import relative_rotation_errors, rotation_angle_deg
-from heritage3d.reconstruct.register import chain_poses, chain_views
+from heritage3d.reconstruct.chain import chain_poses, chain_views
 
 W, H, F = 640, 480, 500.0
 CENTRE = np.array([0.0, 0.0, 5.0])
