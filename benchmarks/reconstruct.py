@@ -185,17 +185,6 @@ def sfm_method(images: Path, method: str, out: Path, models: dict) -> tuple[pyco
     return pycolmap.Reconstruction(str(out / "sparse")), time.perf_counter() - t, record
 
 
-def _peak_rss_mib() -> float:
-    """This process's peak RSS since :func:`_reset_peak_rss` (Linux VmHWM), else ru_maxrss."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-
-
 def _reset_peak_rss() -> None:
     # A spawned child's ru_maxrss starts at the parent's RSS when it forked (Linux keeps
     # the high-water mark across exec): after the in-process default runs on Herz-Jesu
@@ -217,8 +206,9 @@ def _child(conf, images, ws, q):
         err = None
     except Exception as exc:  # noqa: BLE001 - reported in the table
         err = f"{type(exc).__name__}: {exc}"
+    from fuse import peak_memory_mb  # benchmarks/fuse.py: VmHWM, here since _reset_peak_rss
     ru = resource.getrusage(resource.RUSAGE_SELF)
-    q.put((time.perf_counter() - t, _peak_rss_mib(), ru.ru_utime + ru.ru_stime, err))
+    q.put((time.perf_counter() - t, peak_memory_mb(), ru.ru_utime + ru.ru_stime, err))
 
 
 def ours(images: Path, ws: Path, conf: dict | None = None) -> tuple[float, float, float, str | None]:
