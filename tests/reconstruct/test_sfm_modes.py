@@ -69,7 +69,7 @@ def test_a_model_that_disagrees_with_sift_is_not_kept(small_ws):
         T = frame.rig_from_world
         R = Rotation.from_euler("z", 30, degrees=True).as_matrix() @ T.rotation.matrix()
         frame.rig_from_world = pycolmap.Rigid3d(pycolmap.Rotation3d(R), T.translation)
-    assert disagreement(sift, sift) == pytest.approx(0, abs=1e-6)
+    assert disagreement(sift, sift) == pytest.approx(0, abs=1e-4)  # arccos near 1: float noise ~1e-6 deg
     assert disagreement(sift, wrong) > 10
     attempts = [{"settings": "sift", "registered": 20}, {"settings": "union", "registered": 24}]
     assert choose([dict(a) for a in attempts], {"sift": sift, "union": sift}, 5.0) == "union"
