@@ -103,13 +103,14 @@ def _without_distortion(rec: pycolmap.Reconstruction, conf: dict, free_pp: bool,
     """The refined model again with no lens distortion (0 and held there), kept when its
     mean reprojection error on the same observations is no higher (it has one free
     parameter fewer, or, with ``may_free_pp``, the principal point freed, within 5 % of
-    the centre, one more); only where the distortion moves an image corner by 1 px or
-    more. The mapper's distortion can be a false minimum that bends the
+    the centre, one more); only where the distortion moves an image corner by 3 px or
+    more (the temple's by 8 px; the noise of an undistorted 560x420 test scene's k, 1 px,
+    freed its principal point through this trial and moved the poses away from the GT). The mapper's distortion can be a false minimum that bends the
     model: the temple ring (undistorted photos, principal point 18 px off the centre,
     which is fixed during mapping) ended at k = -0.48 and 1.8 deg; with k = 0 the error
     fell from 0.0936 to 0.0920 px and the rotations to 0.19 deg. Real lens distortion
     makes the error higher, and the model is kept as it was."""
-    if max(_corner_distortion_px(c) for c in rec.cameras.values()) < 1.0:
+    if max(_corner_distortion_px(c) for c in rec.cameras.values()) < 3.0:
         return rec, rounds
     before = rec.compute_mean_reprojection_error()
     trials = [(free_pp, _adjusted(rec, free_pp, no_distortion=True))]
