@@ -125,6 +125,9 @@ def main() -> None:
     ap.add_argument("--statues", type=int, default=40)
     ap.add_argument("--views", type=int, default=4)
     ap.add_argument("--size", default="320x240")
+    ap.add_argument("--bust-fraction", type=float, default=0.25,
+                    help="share of training views framed on the head (the default segmenter's photos: 0.25)")
+    ap.add_argument("--backgrounds", nargs="*", default=[], help="folders of non-statue photos for backdrops")
     ap.add_argument("--holdout-views", type=int, default=24)
     ap.add_argument("--epochs", type=int, default=None, help="override the recipe's epochs")
     ap.add_argument("--no-scratch", action="store_true", help="skip the from-scratch comparison")
@@ -149,7 +152,8 @@ def main() -> None:
     w, h = (int(x) for x in args.size.lower().split("x"))
     sets = {
         "train": SynthConfig(mode="photos", statues=args.statues, views=args.views, width=w, height=h,
-                             seed=args.seed + 1000, meshes=tuple(args.meshes), exclude_meshes=(args.holdout,)),
+                             seed=args.seed + 1000, meshes=tuple(args.meshes), exclude_meshes=(args.holdout,),
+                             bust_fraction=args.bust_fraction, backgrounds=tuple(args.backgrounds)),
         # every photo of the held-out statue: scanned_fraction 1, one "statue" per view
         "holdout": SynthConfig(mode="photos", statues=args.holdout_views, views=1, width=800, height=600,
                                seed=args.seed + 5000, meshes=tuple(args.meshes), only_meshes=(args.holdout,),
