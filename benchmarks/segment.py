@@ -45,18 +45,25 @@ def merge_sides(data: dict, schema) -> dict:
 
 
 def held_out_metrics(model: Path, data: Path) -> dict:
+    """AP on the held-out renders as ``segment`` runs the model (its zoomed statue and head
+    passes where it was trained for them), and under "single_pass" with one forward pass at
+    the working size (the figures in docs/segment.md before 2026-12-19)."""
     from heritage3d.io import read_json
     from heritage3d.segment.data import CocoSegmentation
     from heritage3d.segment.evaluate import coco_metrics, detections
-    from heritage3d.segment.model import load_model, resolve_device
+    from heritage3d.segment.model import load_model, resolve_device, zoom_labels
 
     gt = read_json(data / "gt" / "annotations.json")
     net, schema, arch = load_model(model)
     ds = CocoSegmentation(data / "images", gt, schema, source=str(data))
-    results = detections(net, arch, ds, resolve_device("cpu"), 4, progress=False)
     ids = [im["id"] for im in gt["images"]]
-    return {"sides": coco_metrics(gt, results, ids),
-            "merged": coco_metrics(merge_sides(gt, schema), merge_sides(results, schema), ids)}
+
+    def metrics(zoom) -> dict:
+        results = detections(net, arch, ds, resolve_device("cpu"), 4, progress=False, zoom=zoom)
+        return {"sides": coco_metrics(gt, results, ids),
+                "merged": coco_metrics(merge_sides(gt, schema), merge_sides(results, schema), ids)}
+
+    return {**metrics(zoom_labels(net.train_args, schema, None)), "single_pass": metrics((None, None))}
 
 
 def train_timed(conf: dict, photos: Path, run: Path) -> tuple[Path, float]:
@@ -201,8 +208,10 @@ def main() -> None:
     for name, (model, secs) in runs.items():
         m = held_out_metrics(model, work / "holdout")
         report["runs"][name] = {"seconds": secs, **m}
-        print(f"{name:38s}{secs / 60:10.1f}{m['sides']['segm_AP50']:10.3f}{m['merged']['segm_AP50']:8.3f}"
-              f"{m['sides']['segm_AP50_statue']:8.3f}{m['sides']['bbox_AP50']:10.3f}{m['merged']['bbox_AP50']:8.3f}")
+        for label, mm in ((name, m), ("  (one pass, no zoom)", m["single_pass"])):
+            print(f"{label:38s}{secs / 60:10.1f}{mm['sides']['segm_AP50']:10.3f}{mm['merged']['segm_AP50']:8.3f}"
+                  f"{mm['sides']['segm_AP50_statue']:8.3f}{mm['sides']['bbox_AP50']:10.3f}"
+                  f"{mm['merged']['bbox_AP50']:8.3f}")
     best = next(iter(runs))
     m = report["runs"][best]
     print(f"\nper class, {best} (segm AP50 / bbox AP50; NaN: class not in the held-out renders)")
