@@ -142,7 +142,8 @@ def main() -> None:
                     help="an existing run folder of the recipe (e.g. the default segmenter's, trained without "
                          "--holdout) instead of training it; its time comes from its metrics.csv")
     ap.add_argument("--train-photos", type=Path, default=None,
-                    help="the photo set that run was trained on (for the from-scratch run)")
+                    help="a rendered photo set (synth --mode photos) to train on instead of rendering one; "
+                         "with --pretrained-run, the set that run was trained on (for the from-scratch run)")
     ap.add_argument("--real", type=Path, default=None, help="a folder of real photos (face count, contact sheet)")
     ap.add_argument("--real-masks", type=Path, default=None, help="binary statue masks of --real")
     ap.add_argument("--compare", action="append", default=[], metavar="NAME=MODEL",
@@ -166,7 +167,7 @@ def main() -> None:
                                seed=args.seed + 5000, meshes=tuple(args.meshes), only_meshes=(args.holdout,),
                                scanned_fraction=1.0, val_fraction=0.0),
     }
-    if args.pretrained_run:
+    if args.pretrained_run or args.train_photos:
         sets.pop("train")
     for name, conf in sets.items():
         if not (work / name / "gt" / "annotations.json").is_file():
