@@ -26,6 +26,7 @@ import yaml
 from _markdown import add_markdown_arg, md_table, write_section
 
 ROOT = Path(__file__).resolve().parents[1]
+DR_FACTORS = ("materials", "lighting", "backgrounds", "camera", "occluders")
 
 
 def merge_sides(data: dict, schema) -> dict:
@@ -135,6 +136,9 @@ def main() -> None:
     ap.add_argument("--bust-fraction", type=float, default=0.25,
                     help="share of training views framed on the head (the default segmenter's photos: 0.25)")
     ap.add_argument("--backgrounds", nargs="*", default=[], help="folders of non-statue photos for backdrops")
+    ap.add_argument("--no-dr", nargs="+", default=[], metavar="FACTOR", choices=DR_FACTORS,
+                    help=f"randomisation factors to switch off in the rendered training set (ablation): "
+                         f"{', '.join(DR_FACTORS)}")
     ap.add_argument("--holdout-views", type=int, default=24)
     ap.add_argument("--epochs", type=int, default=None, help="override the recipe's epochs")
     ap.add_argument("--no-scratch", action="store_true", help="skip the from-scratch comparison")
@@ -161,7 +165,8 @@ def main() -> None:
     sets = {
         "train": SynthConfig(mode="photos", statues=args.statues, views=args.views, width=w, height=h,
                              seed=args.seed + 1000, meshes=tuple(args.meshes), exclude_meshes=(args.holdout,),
-                             bust_fraction=args.bust_fraction, backgrounds=tuple(args.backgrounds)),
+                             bust_fraction=args.bust_fraction, backgrounds=tuple(args.backgrounds),
+                             **{f"dr_{f}": False for f in args.no_dr}),
         # every photo of the held-out statue: scanned_fraction 1, one "statue" per view
         "holdout": SynthConfig(mode="photos", statues=args.holdout_views, views=1, width=800, height=600,
                                seed=args.seed + 5000, meshes=tuple(args.meshes), only_meshes=(args.holdout,),
@@ -201,7 +206,7 @@ def main() -> None:
         runs[name] = (Path(path), float("nan"))
     load1 = os.getloadavg()[0]
 
-    report = {"holdout": args.holdout, "recipe": args.config, "load": [load0, load1], "runs": {}}
+    report = {"holdout": args.holdout, "recipe": args.config, "no_dr": args.no_dr, "load": [load0, load1], "runs": {}}
     print(f"\nleave-one-statue-out: trained without {args.holdout}, evaluated on {args.holdout_views} renders "
           f"of it (800x600); load average {load0:.1f} -> {load1:.1f} on {os.cpu_count()} cores")
     print(f"{'model':38s}{'train min':>10s}{'segm AP50':>10s}{'merged':>8s}{'statue':>8s}{'bbox AP50':>10s}"
