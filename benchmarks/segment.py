@@ -165,7 +165,9 @@ def main() -> None:
     sets = {
         "train": SynthConfig(mode="photos", statues=args.statues, views=args.views, width=w, height=h,
                              seed=args.seed + 1000, meshes=tuple(args.meshes), exclude_meshes=(args.holdout,),
-                             bust_fraction=args.bust_fraction, backgrounds=tuple(args.backgrounds),
+                             bust_fraction=args.bust_fraction,
+                             # photo backdrops are part of the backgrounds factor
+                             backgrounds=() if "backgrounds" in args.no_dr else tuple(args.backgrounds),
                              **{f"dr_{f}": False for f in args.no_dr}),
         # every photo of the held-out statue: scanned_fraction 1, one "statue" per view
         "holdout": SynthConfig(mode="photos", statues=args.holdout_views, views=1, width=800, height=600,
