@@ -249,8 +249,11 @@ def main() -> None:
 
 def write_markdown(args, report: dict, best: str, threads) -> None:
     runs = report["runs"]
+    photos = (f"the photo set `{args.train_photos}`" if args.train_photos else
+              f"{args.statues} statues × {args.views} views {args.size}"
+              + (f", randomisation off: {', '.join(args.no_dr)}" if args.no_dr else ""))
     md = [f"Leave one statue out: trained on synthetic photos without `{args.holdout}` (recipe "
-          f"`{Path(args.config).name}`, {args.statues} statues × {args.views} views {args.size}), evaluated on "
+          f"`{Path(args.config).name}`, {photos}), evaluated on "
           f"{args.holdout_views} renders of it at 800×600; \"merged\": each left/right pair counted as one class.",
           md_table(["model", "training", "segm AP50", "segm AP50 merged", "statue segm AP50", "bbox AP50",
                     "bbox AP50 merged"],
