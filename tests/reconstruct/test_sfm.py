@@ -32,7 +32,12 @@ def test_sfm_recovers_gt_poses(small_ws, sfm_scene):
     M = sim.matrix()
     moved = np.array([M[:, :3] @ ours[n].center + M[:, 3] for n in names])
     resid = np.linalg.norm(moved - np.array([gt[n].center for n in names]), axis=1)
-    assert resid.max() < 0.02 * np.linalg.norm(np.array([gt[n].center for n in names]), axis=1).mean()
+    dist = np.linalg.norm(np.array([gt[n].center for n in names]), axis=1).mean()
+    # measured over 17 runs (the mapper is not deterministic with two threads): median 0.07-0.20 %
+    # of the camera distance; the worst view, usually view_015 (weakly constrained with 1024
+    # features), 0.2-2.0 %
+    assert np.median(resid) < 0.005 * dist
+    assert resid.max() < 0.04 * dist
 
 
 def test_report_written(small_ws):
