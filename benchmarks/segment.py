@@ -25,8 +25,9 @@ from pathlib import Path
 import yaml
 from _markdown import add_markdown_arg, md_table, write_section
 
+from heritage3d.synth.randomise import FACTORS
+
 ROOT = Path(__file__).resolve().parents[1]
-DR_FACTORS = ("materials", "lighting", "backgrounds", "camera", "occluders")
 
 
 def merge_sides(data: dict, schema) -> dict:
@@ -136,9 +137,9 @@ def main() -> None:
     ap.add_argument("--bust-fraction", type=float, default=0.25,
                     help="share of training views framed on the head (the default segmenter's photos: 0.25)")
     ap.add_argument("--backgrounds", nargs="*", default=[], help="folders of non-statue photos for backdrops")
-    ap.add_argument("--no-dr", nargs="+", default=[], metavar="FACTOR", choices=DR_FACTORS,
+    ap.add_argument("--no-dr", nargs="+", default=[], metavar="FACTOR", choices=FACTORS,
                     help=f"randomisation factors to switch off in the rendered training set (ablation): "
-                         f"{', '.join(DR_FACTORS)}")
+                         f"{', '.join(FACTORS)}")
     ap.add_argument("--holdout-views", type=int, default=24)
     ap.add_argument("--epochs", type=int, default=None, help="override the recipe's epochs")
     ap.add_argument("--no-scratch", action="store_true", help="skip the from-scratch comparison")

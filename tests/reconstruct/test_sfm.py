@@ -27,12 +27,11 @@ def test_sfm_recovers_gt_poses(small_ws, sfm_scene):
     # camera centres agree with GT after a similarity
     names = sorted(est)
     ours = read_views(small_ws / "sparse")
-    sim = pycolmap.estimate_sim3d(np.array([ours[n].center for n in names]),
-                                  np.array([gt[n].center for n in names]))
-    M = sim.matrix()
+    gt_centres = np.array([gt[n].center for n in names])
+    M = pycolmap.estimate_sim3d(np.array([ours[n].center for n in names]), gt_centres).matrix()
     moved = np.array([M[:, :3] @ ours[n].center + M[:, 3] for n in names])
-    resid = np.linalg.norm(moved - np.array([gt[n].center for n in names]), axis=1)
-    dist = np.linalg.norm(np.array([gt[n].center for n in names]), axis=1).mean()
+    resid = np.linalg.norm(moved - gt_centres, axis=1)
+    dist = np.linalg.norm(gt_centres, axis=1).mean()
     # measured over 17 runs (the mapper is not deterministic with two threads): median 0.07-0.20 %
     # of the camera distance; the worst view, usually view_015 (weakly constrained with 1024
     # features), 0.2-2.0 %
