@@ -98,6 +98,9 @@ def fuse_cloud(conf: dict, workspace: Path, source: MaskSource, schema: LabelSch
     if missing:
         logger.warning("fuse: no masks for %d of %d views (%s%s); fusing the rest", len(missing),
                        len(views), ", ".join(missing[:5]), ", ..." if len(missing) > 5 else "")
+    if sum(len(cl.keys) for cl in clouds.values()) == 0:
+        raise InputError(f"{source.path}: every mask of the {len(views) - len(missing)} views is background "
+                         "where there is depth; nothing to fuse (no statue found in any view)")
     parts = {c: cl.result() for c, cl in sorted(clouds.items())}
     res = {k: np.concatenate([r[k] for r in parts.values()]) for k in next(iter(parts.values()))}
     timings["backproject"] = time.perf_counter() - t
@@ -130,6 +133,9 @@ def fuse_cloud(conf: dict, workspace: Path, source: MaskSource, schema: LabelSch
         for a, b in pairs:  # the 2D-voted side, kept for the report
             cls[(cls == a) & (acc[:, b] > acc[:, a])] = b
         keep = (cls != 0) & (total > 0)
+        if not keep.any():
+            raise InputError(f"{source.path}: no point won a statue vote in the {len(views)} views; "
+                             "nothing to fuse")
         res = {k: v[keep] for k, v in res.items()}
         cls, confidence, support = cls[keep], confidence[keep], support[keep]
     label = classes[cls]

@@ -23,6 +23,8 @@ def voxel_keys(points: np.ndarray, size: float) -> np.ndarray:
 
 def _reduce(keys: np.ndarray, sums: dict[str, np.ndarray], ors: dict[str, np.ndarray]):
     """Merge rows with equal keys: add the `sums`, bitwise-or the `ors`."""
+    if len(keys) == 0:  # reduceat cannot take an empty input
+        return keys, sums, ors
     order = np.argsort(keys, kind="stable")
     k = keys[order]
     starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])

@@ -173,7 +173,7 @@ def test_umeyama_recovers_a_similarity():
 
 def _write_probs(small_scene, seg, names):
     """SEG/probs/<stem>.npz from the GT label maps (one-hot, uint8)."""
-    (seg / "probs").mkdir(parents=True)
+    (seg / "probs").mkdir(parents=True, exist_ok=True)
     ids = np.array([255, 0, 1, 2, 3, 4, 5], np.int32)
     for name in names:
         lab = cv2.imread(str(gt_labels_path(small_scene / "gt", name)), cv2.IMREAD_UNCHANGED)
@@ -194,6 +194,39 @@ def test_segments_missing_for_some_views_fuse_the_rest(gt_ws, small_scene, tmp_p
     rep = evaluate.main(None, ws, small_scene)
     assert rep["labels_3d"]["miou_parts"] > 0.85
     assert rep["masks_2d"]["views"] == 10
+
+
+def _background_probs(seg, names, shape):
+    """SEG/probs/<stem>.npz with background probability 1 everywhere."""
+    (seg / "probs").mkdir(parents=True, exist_ok=True)
+    ids = np.array([255, 0, 1, 2, 3, 4, 5], np.int32)
+    probs = np.zeros((len(ids), *shape), np.uint8)
+    probs[0] = 255
+    for name in names:
+        np.savez_compressed(seg / "probs" / f"{name.rsplit('.', 1)[0]}.npz", probs=probs, label_ids=ids)
+
+
+def test_all_background_masks_give_one_line_error(gt_ws, small_scene, tmp_path):
+    ws = _copy_ws(gt_ws, tmp_path)
+    views = read_views(ws / "dense" / "sparse")
+    v = next(iter(views.values()))
+    _background_probs(tmp_path / "seg", sorted(views), (v.height, v.width))
+    with pytest.raises(InputError, match="is background where there is depth; nothing to fuse"):
+        fuse.main({"meshes": False}, ws, segments=tmp_path / "seg")
+    assert not (ws / "model").exists()
+
+
+def test_all_background_chunks_are_skipped(gt_ws, small_scene, tmp_path):
+    """The first chunk of views sees no statue at all; the others fuse it."""
+    ws = _copy_ws(gt_ws, tmp_path)
+    views = read_views(ws / "dense" / "sparse")
+    names = sorted(views)
+    v = views[names[0]]
+    _background_probs(tmp_path / "seg", names[:4], (v.height, v.width))
+    _write_probs(small_scene, tmp_path / "seg", names[4:])
+    fuse.main({"meshes": False, "view_chunk": 4}, ws, segments=tmp_path / "seg")
+    rep = evaluate.main(None, ws, small_scene)
+    assert rep["labels_3d"]["miou_parts"] > 0.6
 
 
 def test_workspace_without_depth_maps_says_run_reconstruct(gt_ws, small_scene, tmp_path):
