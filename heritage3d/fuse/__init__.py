@@ -49,7 +49,7 @@ from ..views import photo_cameras
 from ..workspace import Workspace
 from .config import FuseConfig
 from .geometry import ViewData, auto_voxel
-from .sources import MaskSource, classes_of, mask_source
+from .sources import MaskSource, PriorSource, classes_of, mask_source
 from .vote import decide, merge_pairs, mirror_permutation, pair_channels, sides_mode, swapped_views, unswap, vote
 from .voxel import accumulate
 
@@ -180,23 +180,40 @@ def _grown(cls, total, merged, xyz, classes, schema, views, voxel, conf) -> tupl
 
 def input_records(ws: Workspace, source: MaskSource) -> dict:
     """The fusion's inputs with the sha256 of each file: masks, depth maps, cameras."""
-    masks = (file_record(source.path, kind=source.kind) if source.kind == "annotations"
+    prior = None
+    if isinstance(source, PriorSource):
+        prior = files_record(source.prior.path, source.prior.files(), kind="prior")
+        source = source.other
+    masks = (None if source is None else file_record(source.path, kind=source.kind) if source.kind == "annotations"
              else files_record(source.path, source.files(), kind=source.kind))
     depth = [ws.depth_map(n) for n in sorted(read_views(ws.sparse)) if ws.depth_map(n).exists()]
-    return {"masks": masks, "depth_maps": files_record(ws.stereo / "depth_maps", depth),
+    return {"masks": masks, **({"prior": prior} if prior else {}), "depth_maps": files_record(ws.stereo / "depth_maps", depth),
             "cameras": files_record(ws.sparse, [p for p in ws.sparse.iterdir() if p.is_file()])}
 
 
+def prior_folder(segments: Path | None, prior: Path | None, use: bool) -> Path | None:
+    """The pose prior to combine: ``prior``, else ``SEG/prior`` when the segments have one."""
+    if not use:
+        return None
+    if prior is not None:
+        return Path(prior)
+    if segments is not None and (Path(segments) / "prior" / "probs").is_dir():
+        return Path(segments) / "prior"
+    return None
+
+
 def main(conf: dict | None, workspace: Path, segments: Path | None = None,
-         annotations: Path | None = None, overwrite: bool = False) -> Path:
-    """Fuse the masks (``segments`` folder or COCO ``annotations``) of a reconstructed
+         annotations: Path | None = None, overwrite: bool = False, prior: Path | None = None) -> Path:
+    """Fuse the masks (``segments`` folder or COCO ``annotations``, with the pose prior of
+    ``prior`` or ``SEG/prior`` unless ``conf.prior`` is off) of a reconstructed
     workspace into the indexed model ``WS/model``; returns its path. A model made with
     the same options and inputs (its manifest says) is reused; one made otherwise is
     refused, naming what changed, unless ``overwrite``."""
     conf = _checked(conf)
     ws = Workspace(workspace)
     schema = load_schema(conf["labels"])
-    source = mask_source(segments, annotations, schema)
+    source = mask_source(segments, annotations, schema, prior_folder(segments, prior, conf["prior"]),
+                         conf["prior_weight"])
     ws.check_dense()
     inputs = input_records(ws, source)
     manifest = ws.model / "manifest.json"

@@ -37,7 +37,13 @@ class FuseConfig(IndexConfig, name="fuse"):
               "feet (arms and heads a coarse statue mask misses), are statue too, labelled by their best other "
               "vote.")
     views: bool = setting(True, "Render the model's labels back into the photos (WS/model/views).")
+    prior: bool = setting(True, "Combine the pose prior's probabilities (SEG/prior, from segment --prior) with "
+                                "the masks where it found a figure.")
+    prior_weight: float = setting(0.5, "The prior's weight against the other masks where it found a figure "
+                                       "(0..1; see docs/prior.md).")
 
     def check(self):
+        if not 0 <= self.prior_weight <= 1:
+            raise InputError(f"prior_weight must be in [0, 1], got {self.prior_weight}")
         if not 0 < self.part_share <= 0.5:
             raise InputError(f"part_share must be in (0, 0.5], got {self.part_share}")

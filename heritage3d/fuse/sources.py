@@ -170,9 +170,76 @@ class SegmentSource(MaskSource):
         return sorted(self.stems.values())
 
 
-def mask_source(segments: Path | None, annotations: Path | None, schema: LabelSchema) -> MaskSource:
-    if (segments is None) == (annotations is None):
+class PriorSource(MaskSource):
+    """The pose prior (``SEG/prior``, :mod:`heritage3d.prior`) combined with another source.
+
+    Where the prior found a figure in a view, a pixel's probabilities are the weighted
+    mean ``(w W p_prior + (1 - w) p_other) / (w W + 1 - w)``: ``w`` the prior's weight,
+    ``W`` its own per-pixel weight (1 over a found figure, 0 outside a face found alone).
+    The prior knows figures, not plinths: its background share is split between
+    background and the parts outside the statue (a plinth) as the other source splits
+    them. Views where the prior found nothing take the other source alone; without
+    another source, the prior alone (and those views give no votes)."""
+
+    kind = "segments+prior"
+    nearest = False
+
+    def __init__(self, prior: Path, other: MaskSource | None, schema: LabelSchema, weight: float):
+        self.prior, self.other, self.weight = SegmentSource(prior, schema), other, float(weight)
+        self.path = other.path if other is not None else self.prior.path
+        self.kind = f"{other.kind}+prior" if other is not None else "prior"
+        classes = classes_of(schema)
+        self.outside = np.flatnonzero(np.isin(classes, schema.outside_ids))
+
+    @property
+    def photo_cameras(self) -> dict:
+        return self.prior.photo_cameras
+
+    @photo_cameras.setter
+    def photo_cameras(self, cams: dict):
+        for src in (self.prior, self.other):
+            if src is not None:
+                src.photo_cameras = cams
+
+    def files(self) -> list[Path]:
+        return (self.other.files() if self.other is not None else []) + self.prior.files()
+
+    def probs(self, view: View) -> np.ndarray | None:
+        other = self.other.probs(view) if self.other is not None else None
+        raw = self.prior.raw(view)
+        if raw is None:
+            return other
+        p = self.prior.fit(raw, view)
+        if other is None:
+            return p
+        w = self.weight * self.prior.fit(load_weight(self.prior.stems[Path(view.name).stem], raw.shape[1:])[None],
+                                         view)[0]
+        if len(self.outside):  # the prior's background, split as the other source splits it
+            split = other[[0, *self.outside]]
+            split = split / np.maximum(split.sum(0, keepdims=True), 1e-6)
+            p = p.copy()
+            p[[0, *self.outside]] = p[0] * split
+        return (w * p + (1 - self.weight) * other) / (w + 1 - self.weight)
+
+
+def load_weight(path: Path, shape: tuple[int, int]) -> np.ndarray:
+    """The prior's per-pixel weight (H, W) float32 in [0, 1] from its npz (1 where absent)."""
+    with np.load(path) as z:
+        if "weight" not in z:
+            return np.ones(shape, np.float32)
+        return z["weight"].astype(np.float32) / 255.0
+
+
+def mask_source(segments: Path | None, annotations: Path | None, schema: LabelSchema,
+                prior: Path | None = None, prior_weight: float = 0.5) -> MaskSource:
+    """The fusion's class probabilities: ``segments`` or ``annotations`` (one of them, or
+    neither with a ``prior``), combined with the ``prior`` folder when given."""
+    if segments is not None and annotations is not None:
         raise InputError("give exactly one of --segments or --annotations")
-    if segments is not None:
-        return SegmentSource(segments, schema)
-    return AnnotationSource(annotations, schema)
+    if segments is None and annotations is None and prior is None:
+        raise InputError("give --segments, --annotations or a prior")
+    other = (SegmentSource(segments, schema) if segments is not None
+             else AnnotationSource(annotations, schema) if annotations is not None else None)
+    if prior is None:
+        return other
+    return PriorSource(prior, other, schema, prior_weight)

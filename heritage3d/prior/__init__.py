@@ -1,0 +1,115 @@
+"""The pose prior: statue parts from a pretrained human-body model (docs/prior.md).
+
+``main`` runs MediaPipe's BlazePose (person mask and landmarks), BlazeFace and hand
+landmarks (:mod:`.blaze`, weights from the mediapipe 0.10.21 wheel, :mod:`.models`) on
+every photo and writes, in the segment stage's format (:mod:`heritage3d.segment.predict`)::
+
+    probs/<stem>.npz     probs uint8 (K, H, W), label_ids (K,), weight uint8 (H, W): how much
+                         the prior knows at each pixel (255 over a found figure)
+    preview/<stem>.png   the labels over the photo
+    segments.json        manifest: per image found / score / face / hands / rotation
+
+A photo where no figure (or, for busts, no face) is found gets no probs file: the
+prior says nothing there rather than guessing, and fusion takes the other masks alone.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from .. import __version__, logger
+from ..config import Config, setting
+from ..errors import InputError
+from ..io import atomic_dir, write_json
+from ..labels import LabelSchema, load_schema
+from .blaze import Roi
+
+
+class PriorConfig(Config, name="prior"):
+    """Options of the pose prior (``segment --prior``, the prior of ``run``)."""
+
+    min_score: float = setting(0.5, "BlazePose's figure presence needed to use a photo (0..1).")
+    levels: int = setting(2, "Window levels of the figure search (0: whole photo only; each level halves "
+                             "the window).")
+    hands: bool = setting(True, "Refine the hands with the hand-landmark model.")
+    faces_alone: bool = setting(True, "Where no figure is found, look for a face alone (busts, heads).")
+    threads: int = setting(2, "LiteRT CPU threads.", rerun=False)
+    labels: str | None = setting(None, "Label schema file (default: the bundled one).")
+
+    def check(self):
+        if not 0 < self.min_score <= 1:
+            raise InputError(f"min_score must be in (0, 1], got {self.min_score}")
+        if not 0 <= self.levels <= 4:
+            raise InputError(f"levels must be 0..4, got {self.levels}")
+
+
+def label_photo(rgb: np.ndarray, conf: PriorConfig, schema: LabelSchema,
+                hints: list[Roi] | None = None) -> tuple[np.ndarray | None, np.ndarray | None, dict]:
+    """One (H, W, 3) uint8 photo -> probabilities (K, H, W) float32 over
+    ``[background, body, *parts]``, the prior's weight (H, W) float32, and what was found;
+    (None, None, record) where nothing was."""
+    from .figure import find_face, find_figure
+    from .parts import face_probs, part_probs
+
+    fig = find_figure(rgb, hints, conf.levels, conf.threads, conf.min_score)
+    if fig is not None:
+        if not conf.hands:
+            fig.hands = {}
+        rec = {"found": "figure", "score": round(fig.pose.score, 3), "rotation_deg": round(np.degrees(fig.rotation), 1),
+               "face": None if fig.face is None else round(fig.face.score, 3), "hands": sorted(fig.hands)}
+        return part_probs(fig, rgb.shape[:2], schema), np.ones(rgb.shape[:2], np.float32), rec
+    face = find_face(rgb, None, conf.threads) if conf.faces_alone else None
+    if face is not None and face.score >= conf.min_score:
+        p, w = face_probs(face, rgb.shape[:2], schema)
+        return p, w, {"found": "face", "score": round(face.score, 3),
+                      "rotation_deg": round(np.degrees(face.roi.rotation), 1)}
+    return None, None, {"found": None}
+
+
+def main(conf: PriorConfig | dict | None, images: Path, out: Path, image_names: list[str] | None = None,
+         hints: dict[str, list[Roi]] | None = None, overwrite: bool = False) -> Path:
+    """Run the prior on every photo of ``images`` (or ``image_names`` in it) into ``out``;
+    ``hints`` are crops per image name where the statue should be (from SfM). Returns ``out``."""
+    from ..segment.data import list_images, read_image
+    from ..segment.predict import label_map, preview
+    from .parts import label_ids
+
+    conf = conf if isinstance(conf, PriorConfig) else PriorConfig.from_dict(conf or {})
+    schema = load_schema(conf.labels)
+    ids = label_ids(schema)
+    images, out = Path(images), Path(out)
+    names = list_images(images, image_names)
+    t0 = time.perf_counter()
+    records = []
+    with atomic_dir(out, overwrite) as tmp:
+        (tmp / "probs").mkdir()
+        (tmp / "preview").mkdir()
+        for i, name in enumerate(tqdm(names, desc="prior", unit="photo")):
+            rgb = read_image(images / name)
+            probs, weight, rec = label_photo(rgb, conf, schema, (hints or {}).get(name))
+            stem = Path(name).stem
+            h, w = rgb.shape[:2]
+            rec = {"id": i + 1, "file_name": name, "width": w, "height": h, **rec}
+            if probs is not None:
+                q = np.clip(np.rint(probs * 255), 0, 255).astype(np.uint8)
+                np.savez_compressed(tmp / "probs" / f"{stem}.npz", probs=q, label_ids=ids,
+                                    weight=np.clip(np.rint(weight * 255), 0, 255).astype(np.uint8))
+                cv2.imwrite(str(tmp / "preview" / f"{stem}.png"), preview(rgb, label_map(q, ids), schema)[..., ::-1])
+                rec["probs"] = f"probs/{stem}.npz"
+            records.append(rec)
+        found = sum(r["found"] is not None for r in records)
+        elapsed = time.perf_counter() - t0
+        write_json(tmp / "segments.json", {
+            "version": __version__, "model": "heritage3d pose prior (MediaPipe BlazePose GHUM, BlazeFace, hand "
+                                             "landmarks; mediapipe 0.10.21)",
+            "config": conf.to_dict(), "schema": schema.to_dict(), "label_ids": ids.tolist(), "images": records,
+            "found": found, "seconds": round(elapsed, 2)})
+    logger.info("prior: a figure or face in %d of %d photos in %.1f s", found, len(names), elapsed)
+    if found == 0:
+        logger.warning("prior: no human figure or face in any of the %d photos of %s (it knows human "
+                       "figures only; the segmenter's masks are used alone)", len(names), images)
+    return out
