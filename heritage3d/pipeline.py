@@ -20,6 +20,7 @@ from .errors import InputError
 from .export import FORMATS, ExportConfig
 from .fuse.config import FuseConfig
 from .io import IMAGE_EXTS, read_json, write_json
+from .prior import PriorConfig
 from .reconstruct.config import ReconstructConfig
 from .reruns import differences, file_record, files_record, refuse
 from .segment.config import PredictConfig
@@ -39,6 +40,10 @@ class RunConfig(Config, name="run"):
         False, "Segment the photos first and drop SfM keypoints off the statue (needs a segmenter).", cli="flag")
     mask_margin: int | None = setting(None, "Dilation of the statue mask in px (default 20 % of the image's "
                                             "longer side).")
+    use_prior: bool = setting(True, "Combine the pose prior (a pretrained human-body model) with the segmenter's "
+                                    "masks; with no segmenter given or cached, the prior alone (docs/prior.md).",
+                              option="prior")
+    prior: PriorConfig = setting(PriorConfig, "Options of the pose prior.")
     reconstruct: ReconstructConfig = setting(ReconstructConfig, "Options of the reconstruct stage.")
     segment: PredictConfig = setting(PredictConfig, "Options of the segment stage.")
     fuse: FuseConfig = setting(FuseConfig, "Options of the fuse stage (index options included).")
@@ -90,7 +95,8 @@ def _plan(ws: Workspace, conf: dict, images: Path, model: Path | None, annotatio
                                        "mask_background": conf["mask_background"],
                                        "mask_margin": conf["mask_margin"]},
                             "inputs": {"images": _images_record(images)}},
-            "segment": {"config": PredictConfig.outcome(conf["segment"]),
+            "segment": {"config": {**PredictConfig.outcome(conf["segment"]), "prior": conf["use_prior"] and
+                                   PriorConfig.outcome(conf["prior"])},
                         "inputs": {"model": file_record(model)} if model else {}},
             "fuse": {"config": FuseConfig.outcome(conf["fuse"]),
                      "inputs": {"annotations": file_record(annotations)} if annotations else {}}}
@@ -138,12 +144,17 @@ def run(images: Path, workspace: Path, model: Path | None = None, annotations: P
         raise InputError(f"{annotations}: annotations file not found")
     if conf["mask_background"] and annotations is not None:
         raise InputError("--mask-background needs a segmenter (the statue class gives the mask), not --annotations")
+    use_prior = conf["use_prior"] and annotations is None
     if model is not None:
         model = check_model(model)
-    elif annotations is None:  # the default segmenter, trained once and cached
-        from .segment.default import segmenter
-        model = segmenter()
-        logger.info("run: segmenter %s (the default; --model to use another)", model)
+    elif annotations is None:  # the default segmenter once trained; until then the prior alone
+        from .segment.default import cached_segmenter, segmenter
+        model = cached_segmenter() if use_prior else segmenter()
+        if model is None:
+            logger.warning("run: the default segmenter is not trained yet; the pose prior alone labels the "
+                           "photos (`heritage3d train-default` trains the segmenter once, about 6 min)")
+        else:
+            logger.info("run: segmenter %s (the default; --model to use another)", model)
     ws = Workspace(workspace)
     plan = _plan(ws, conf, images, model, annotations, stages, overwrite)
     ws.root.mkdir(parents=True, exist_ok=True)
@@ -175,18 +186,46 @@ def run(images: Path, workspace: Path, model: Path | None = None, annotations: P
     if "reconstruct" in stages:
         reconstruct(rconf, images, ws.root, overwrite=overwrite)
         _done(ws, "reconstruct", plan)
+    prior = None
+    if use_prior:
+        prior = run_prior(ws, conf["prior"], overwrite) if "segment" in stages else ws.prior
+        if model is None and segments is None and found_figures(prior) == 0:
+            from .segment.default import segmenter
+            logger.warning("run: the pose prior found no human figure; training the default segmenter")
+            model = segmenter()
+            plan["segment"]["inputs"] = {"model": file_record(model)}
     if model is not None and segments is None:
         if "segment" in stages:
             segments = segment(ws.images)
-            _done(ws, "segment", plan)
         else:
             segments = ws.segments
+    if "segment" in stages:
+        _done(ws, "segment", plan)
     if "fuse" in stages:
-        fuse.main(conf["fuse"], ws.root, segments=segments, annotations=annotations, overwrite=overwrite)
+        fuse.main({**conf["fuse"], "prior": use_prior}, ws.root, segments=segments, annotations=annotations,
+                  overwrite=overwrite, prior=prior)
         _done(ws, "fuse", plan)
     if "export" in stages:  # export keeps what it made with these options and adds missing formats
         export.main({**conf["export"], "formats": conf["formats"]}, ws.root, overwrite=overwrite)
     return read_model(ws.model)["parts"] if (ws.model / "manifest.json").exists() else None
+
+
+def run_prior(ws: Workspace, conf: dict, overwrite: bool) -> Path:
+    """The pose prior of the workspace's views into ``WS/prior`` (searched again where SfM
+    puts the figure), unless it is there already (run's record says with which options)."""
+    from .colmap_io import read_views
+    from .prior import main as prior
+
+    if not overwrite and (ws.prior / "segments.json").exists():
+        logger.info("run: %s exists (same options), prior skipped", ws.prior)
+        return ws.prior
+    return prior(conf, ws.images, ws.prior, views=read_views(ws.sparse), overwrite=True)
+
+
+def found_figures(prior: Path) -> int:
+    """How many photos the prior of ``prior`` (its segments.json) found a figure or face in."""
+    path = Path(prior) / "segments.json"
+    return int(read_json(path).get("found", 0)) if path.exists() else 0
 
 
 def summary(parts) -> str:

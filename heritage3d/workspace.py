@@ -6,6 +6,7 @@
 ``WS/dense/stereo/normal_maps/<name>.geometric.bin``   (H, W, 3) camera-frame normals
 ``WS/dense/stereo/consistency_maps/<name>.geometric.bin`` confirming neighbour views
 ``WS/segments/``                                        the segment stage's output
+``WS/prior/``                                           the pose prior's (segment format)
 ``WS/keypoint_masks/<name>.png``                        SfM keypoint masks (--mask-background)
 ``WS/model/``                                           the indexed model (fuse)
 ``WS/exports/``                                         export
@@ -40,6 +41,7 @@ class Workspace:
     images = property(lambda self: self.dense / "images")
     stereo = property(lambda self: self.dense / "stereo")
     segments = property(lambda self: self.root / "segments")
+    prior = property(lambda self: self.root / "prior")
     keypoint_masks = property(lambda self: self.root / "keypoint_masks")
     model = property(lambda self: self.root / "model")
     exports = property(lambda self: self.root / "exports")

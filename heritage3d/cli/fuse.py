@@ -19,16 +19,18 @@ _file = click.Path(exists=True, dir_okay=False, path_type=Path)
 @workspace_option("Workspace with dense/ (from reconstruct). [required]")
 @click.option("--segments", type=_dir, default=None, help="Segment stage output (probs/*.npz).")
 @click.option("--annotations", type=_file, default=None, help="COCO annotations or results of the views.")
+@click.option("--prior-dir", type=_dir, default=None,
+              help="A pose prior's output (`heritage3d prior`), combined with the masks; default SEG/prior.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing WS/model (needed when options changed).")
 @configured(FuseConfig)
-def fuse(workspace, segments, annotations, overwrite, conf):
+def fuse(workspace, segments, annotations, prior_dir, overwrite, conf):
     """Label every 3D point of WORKSPACE from the masks of all views and write the
     indexed model WS/model (points.ply, labels.json, parts.csv/.parquet, clouds/, manifest.json)."""
     from ..fuse import main
     from ..index import read_model
     from ..pipeline import summary
 
-    path = main(conf, workspace, segments=segments, annotations=annotations, overwrite=overwrite)
+    path = main(conf, workspace, segments=segments, annotations=annotations, overwrite=overwrite, prior=prior_dir)
     model = read_model(path)
     click.echo(summary(model["parts"]))
     frame, sides = model["manifest"].get("frame"), model["manifest"].get("sides") or {}
@@ -73,11 +75,11 @@ def evaluate(workspace, gt, json_out, conf):
 @click.argument("images", type=_dir)
 @workspace_option("Workspace folder to write (created). [required]", exists=False, aliases=("-o",))
 @click.option("--model", type=_file, default=None,
-              help="Segmenter checkpoint (from `heritage3d train`); default: the default segmenter, "
-                   "trained on first use and cached.")
+              help="Segmenter checkpoint (from `heritage3d train`); default: the default segmenter once "
+                   "trained (`heritage3d train-default`), until then the pose prior alone.")
 @click.option("--annotations", type=_file, default=None, help="COCO masks of the photos instead of a model.")
 @click.option("--overwrite", is_flag=True, help="Redo every stage (needed when options changed).")
-@configured(RunConfig, exclude=("export.formats",))
+@configured(RunConfig, exclude=("export.formats", "fuse.prior"))
 def run(images, workspace, model, annotations, overwrite, conf):
     """reconstruct -> segment -> fuse -> index -> export; prints the part table. Options of
     a stage are --STAGE.OPTION (or a STAGE: section of --config); all are checked, and the

@@ -46,13 +46,29 @@ def train(conf):
 @click.option("--model", type=_PATH, default=None,
               help="RUN/model.pth (or a checkpoint.pth); default: the default segmenter.")
 @click.option("--out", type=_PATH, required=True, help="Segments folder to write.")
+@click.option("--prior/--no-prior", default=True,
+              help="Also run the pose prior into OUT/prior (fuse combines it). [default: prior]")
 @configured(PredictConfig)
-def segment(images, model, out, conf):
+def segment(images, model, out, prior, conf):
     """Segment every photo in IMAGES: COCO instances (RLE), per-pixel class probabilities
-    (probs/<stem>.npz) and colour previews, into OUT (format: docs/segment.md)."""
+    (probs/<stem>.npz) and colour previews, into OUT (format: docs/segment.md); with the
+    pose prior, its probabilities in OUT/prior (docs/prior.md)."""
     from ..segment import predict
 
-    click.echo(f"wrote {predict.main(conf, _model_or_default(model), images, out)}")
+    out = predict.main(conf, _model_or_default(model), images, out)
+    if prior:
+        from ..prior import main as run_prior
+        run_prior(None, images, out / "prior")
+    click.echo(f"wrote {out}")
+
+
+@click.command("train-default", short_help="Train the default segmenter once (cached), for run and segment.")
+def train_default():
+    """Train the default segmenter on synthetic statue photos (about 6 min on 2 CPU cores),
+    cached under ~/.cache/heritage3d; `run` uses it with the pose prior from then on."""
+    from ..segment.default import segmenter
+
+    click.echo(f"default segmenter: {segmenter()}")
 
 
 @click.command("evaluate-seg", short_help="COCO mAP, or statue IoU against binary masks, of a segmenter.")
@@ -97,4 +113,4 @@ def _model_or_default(model: Path | None) -> Path:
     return path
 
 
-COMMANDS = [train, segment, evaluate_seg]
+COMMANDS = [train, train_default, segment, evaluate_seg]

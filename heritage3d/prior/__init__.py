@@ -48,10 +48,11 @@ class PriorConfig(Config, name="prior"):
 
 
 def label_photo(rgb: np.ndarray, conf: PriorConfig, schema: LabelSchema,
-                hints: list[Roi] | None = None) -> tuple[np.ndarray | None, np.ndarray | None, dict]:
+                hints: list[Roi] | None = None, faces: bool = True):
     """One (H, W, 3) uint8 photo -> probabilities (K, H, W) float32 over
-    ``[background, body, *parts]``, the prior's weight (H, W) float32, and what was found;
-    (None, None, record) where nothing was."""
+    ``[background, body, *parts]``, the prior's weight (H, W) float32, what was found
+    (a record) and the figure's pose without its mask (None where no figure was found);
+    probabilities and weight are None where nothing was."""
     from .figure import find_face, find_figure
     from .parts import face_probs, part_probs
 
@@ -60,22 +61,67 @@ def label_photo(rgb: np.ndarray, conf: PriorConfig, schema: LabelSchema,
         if not conf.hands:
             fig.hands = {}
         rec = {"found": "figure", "score": round(fig.pose.score, 3), "rotation_deg": round(np.degrees(fig.rotation), 1),
-               "face": None if fig.face is None else round(fig.face.score, 3), "hands": sorted(fig.hands)}
-        return part_probs(fig, rgb.shape[:2], schema), np.ones(rgb.shape[:2], np.float32), rec
-    face = find_face(rgb, None, conf.threads) if conf.faces_alone else None
+               "face": None if fig.face is None else round(fig.face.score, 3), "hands": sorted(fig.hands),
+               "hinted": bool(hints)}
+        probs = part_probs(fig, rgb.shape[:2], schema)
+        fig.pose.mask = None
+        return probs, np.ones(rgb.shape[:2], np.float32), rec, fig.pose
+    face = find_face(rgb, None, conf.threads) if conf.faces_alone and faces else None
     if face is not None and face.score >= conf.min_score:
         p, w = face_probs(face, rgb.shape[:2], schema)
         return p, w, {"found": "face", "score": round(face.score, 3),
-                      "rotation_deg": round(np.degrees(face.roi.rotation), 1)}
-    return None, None, {"found": None}
+                      "rotation_deg": round(np.degrees(face.roi.rotation), 1)}, None
+    return None, None, {"found": None}, None
+
+
+def _write(tmp: Path, name: str, rgb, probs, weight, ids, schema) -> dict:
+    """The probs, weight and preview files of one photo; their record fields."""
+    from ..segment.predict import label_map, preview
+
+    stem = Path(name).stem
+    for old in (tmp / "probs" / f"{stem}.npz", tmp / "preview" / f"{stem}.png"):
+        old.unlink(missing_ok=True)
+    if probs is None:
+        return {}
+    q = np.clip(np.rint(probs * 255), 0, 255).astype(np.uint8)
+    np.savez_compressed(tmp / "probs" / f"{stem}.npz", probs=q, label_ids=ids,
+                        weight=np.clip(np.rint(weight * 255), 0, 255).astype(np.uint8))
+    cv2.imwrite(str(tmp / "preview" / f"{stem}.png"), preview(rgb, label_map(q, ids), schema)[..., ::-1])
+    return {"probs": f"probs/{stem}.npz"}
+
+
+def _second_pass(tmp, images, names, records, poses, views, conf, schema, ids) -> int:
+    """Search again, inside the crop SfM predicts, the views whose figure is missing or
+    disagrees with the others; returns how many views were searched again."""
+    from ..segment.data import read_image
+    from .hints import agrees, figure_frame, hint
+
+    frame = figure_frame(views, poses)
+    if frame is None:
+        return 0
+    redo = 0
+    for name, rec in zip(names, records):
+        roi = hint(views[name], frame) if name in views else None
+        if roi is None or (name in poses and agrees(poses[name], roi)):
+            continue
+        rgb = read_image(images / name)
+        probs, weight, found, _ = label_photo(rgb, conf, schema, [roi], faces=False)
+        if probs is None:
+            continue
+        redo += 1
+        keep = {k: rec[k] for k in ("id", "file_name", "width", "height")}
+        rec.clear()
+        rec.update({**keep, **found, **_write(tmp, name, rgb, probs, weight, ids, schema)})
+    return redo
 
 
 def main(conf: PriorConfig | dict | None, images: Path, out: Path, image_names: list[str] | None = None,
-         hints: dict[str, list[Roi]] | None = None, overwrite: bool = False) -> Path:
-    """Run the prior on every photo of ``images`` (or ``image_names`` in it) into ``out``;
-    ``hints`` are crops per image name where the statue should be (from SfM). Returns ``out``."""
+         views: dict | None = None, overwrite: bool = False) -> Path:
+    """Run the prior on every photo of ``images`` (or ``image_names`` in it) into ``out``.
+    With ``views`` (the SfM cameras by image name, :func:`heritage3d.colmap_io.read_views`
+    of the undistorted model) the views where the figure is missing or disagrees are
+    searched again where SfM puts it (:mod:`.hints`). Returns ``out``."""
     from ..segment.data import list_images, read_image
-    from ..segment.predict import label_map, preview
     from .parts import label_ids
 
     conf = conf if isinstance(conf, PriorConfig) else PriorConfig.from_dict(conf or {})
@@ -84,31 +130,28 @@ def main(conf: PriorConfig | dict | None, images: Path, out: Path, image_names: 
     images, out = Path(images), Path(out)
     names = list_images(images, image_names)
     t0 = time.perf_counter()
-    records = []
+    records, poses = [], {}
     with atomic_dir(out, overwrite) as tmp:
         (tmp / "probs").mkdir()
         (tmp / "preview").mkdir()
         for i, name in enumerate(tqdm(names, desc="prior", unit="photo")):
             rgb = read_image(images / name)
-            probs, weight, rec = label_photo(rgb, conf, schema, (hints or {}).get(name))
-            stem = Path(name).stem
+            probs, weight, rec, pose = label_photo(rgb, conf, schema)
+            if pose is not None:
+                poses[name] = pose
             h, w = rgb.shape[:2]
-            rec = {"id": i + 1, "file_name": name, "width": w, "height": h, **rec}
-            if probs is not None:
-                q = np.clip(np.rint(probs * 255), 0, 255).astype(np.uint8)
-                np.savez_compressed(tmp / "probs" / f"{stem}.npz", probs=q, label_ids=ids,
-                                    weight=np.clip(np.rint(weight * 255), 0, 255).astype(np.uint8))
-                cv2.imwrite(str(tmp / "preview" / f"{stem}.png"), preview(rgb, label_map(q, ids), schema)[..., ::-1])
-                rec["probs"] = f"probs/{stem}.npz"
-            records.append(rec)
+            records.append({"id": i + 1, "file_name": name, "width": w, "height": h, **rec,
+                            **_write(tmp, name, rgb, probs, weight, ids, schema)})
+        redo = _second_pass(tmp, images, names, records, poses, views, conf, schema, ids) if views else 0
         found = sum(r["found"] is not None for r in records)
         elapsed = time.perf_counter() - t0
         write_json(tmp / "segments.json", {
             "version": __version__, "model": "heritage3d pose prior (MediaPipe BlazePose GHUM, BlazeFace, hand "
                                              "landmarks; mediapipe 0.10.21)",
             "config": conf.to_dict(), "schema": schema.to_dict(), "label_ids": ids.tolist(), "images": records,
-            "found": found, "seconds": round(elapsed, 2)})
-    logger.info("prior: a figure or face in %d of %d photos in %.1f s", found, len(names), elapsed)
+            "found": found, "searched_again": redo, "seconds": round(elapsed, 2)})
+    logger.info("prior: a figure or face in %d of %d photos (%d searched again where SfM puts the figure) "
+                "in %.1f s", found, len(names), redo, elapsed)
     if found == 0:
         logger.warning("prior: no human figure or face in any of the %d photos of %s (it knows human "
                        "figures only; the segmenter's masks are used alone)", len(names), images)

@@ -78,12 +78,10 @@ def fine_tune_conf(conf: dict, cache: Path | None = None) -> dict:
     return {**{k: v for k, v in recipe.items() if k in arch_keys}, **conf, "weights": str(segmenter(cache))}
 
 
-def segmenter(cache: Path | None = None) -> Path:
-    """Path of the default segmenter's ``model.pth``, trained (and cached) on first use."""
+def _run_dir(cache: Path) -> tuple[Path, dict, object, dict, tuple]:
+    """The default segmenter's cache folder, with its recipe, photo set, schema and maker."""
     from ..synth import STATUE_VERSION
-    from .train import main as train
 
-    cache = Path(cache) if cache else default_cache()
     recipe = yaml.safe_load(RECIPE.read_text())
     photos_conf = photo_config()
     schema = load_schema(recipe.get("labels")).to_dict()
@@ -91,13 +89,27 @@ def segmenter(cache: Path | None = None) -> Path:
     made_by = (__version__, STATUE_VERSION)
     key = _key({k: v for k, v in recipe.items() if k not in ("threads", "device")}, asdict(photos_conf),
                schema, *made_by)
-    run = cache / f"segmenter-{key}"
+    return cache / f"segmenter-{key}", recipe, photos_conf, schema, made_by
+
+
+def cached_segmenter(cache: Path | None = None) -> Path | None:
+    """The default segmenter's ``model.pth`` when it is trained already, else None."""
+    run = _run_dir(Path(cache) if cache else default_cache())[0]
+    return run / "model.pth" if (run / "model.pth").exists() else None
+
+
+def segmenter(cache: Path | None = None) -> Path:
+    """Path of the default segmenter's ``model.pth``, trained (and cached) on first use."""
+    from .train import main as train
+
+    cache = Path(cache) if cache else default_cache()
+    run, recipe, photos_conf, schema, made_by = _run_dir(cache)
     if (run / "model.pth").exists():
         logger.info("default segmenter: %s", run / "model.pth")
         return run / "model.pth"
     logger.warning("default segmenter: training it once (about 10 min on 2 CPU cores) into %s", run)
     photos = synth_once(photos_conf, cache / f"photos-{_key(asdict(photos_conf), schema, *made_by)}")
-    tmp = cache / f".segmenter-{key}.tmp"
+    tmp = cache / f".{run.name}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     train(recipe, photos / "images", photos / "train.json", tmp, val_annotations=photos / "val.json")
     tmp.rename(run)
