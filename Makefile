@@ -25,6 +25,8 @@ $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	# torch/torchvision pinned to the builds on this machine's disk (others download GBs)
 	$(BIN)/pip install -q "torch==2.14.1" "torchvision==0.29.1" -e ".[dev]"
+	@# the pose prior's networks, out of the mediapipe 0.10.21 wheel (docs/prior.md)
+	$(BIN)/heritage3d install-models
 	@touch $@
 
 demo: install

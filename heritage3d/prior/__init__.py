@@ -37,6 +37,7 @@ class PriorConfig(Config, name="prior"):
                              "the window).")
     hands: bool = setting(True, "Refine the hands with the hand-landmark model.")
     faces_alone: bool = setting(True, "Where no figure is found, look for a face alone (busts, heads).")
+    min_face_score: float = setting(0.75, "BlazeFace's score needed for a face found alone (0..1).")
     threads: int = setting(2, "LiteRT CPU threads.", rerun=False)
     labels: str | None = setting(None, "Label schema file (default: the bundled one).")
 
@@ -60,17 +61,18 @@ def label_photo(rgb: np.ndarray, conf: PriorConfig, schema: LabelSchema,
     if fig is not None:
         if not conf.hands:
             fig.hands = {}
-        rec = {"found": "figure", "score": round(fig.pose.score, 3), "rotation_deg": round(np.degrees(fig.rotation), 1),
-               "face": None if fig.face is None else round(fig.face.score, 3), "hands": sorted(fig.hands),
+        rec = {"found": "figure", "score": round(fig.pose.score, 3), "rotation_deg": round(float(np.degrees(fig.rotation)), 1),
+               "face": None if fig.face is None else round(fig.face.score, 3), "facing": fig.facing,
+               "hands": sorted(fig.hands),
                "hinted": bool(hints)}
         probs = part_probs(fig, rgb.shape[:2], schema)
         fig.pose.mask = None
         return probs, np.ones(rgb.shape[:2], np.float32), rec, fig.pose
     face = find_face(rgb, None, conf.threads) if conf.faces_alone and faces else None
-    if face is not None and face.score >= conf.min_score:
+    if face is not None and face.score >= conf.min_face_score:
         p, w = face_probs(face, rgb.shape[:2], schema)
         return p, w, {"found": "face", "score": round(face.score, 3),
-                      "rotation_deg": round(np.degrees(face.roi.rotation), 1)}, None
+                      "rotation_deg": round(float(np.degrees(face.roi.rotation)), 1)}, None
     return None, None, {"found": None}, None
 
 

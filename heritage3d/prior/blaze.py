@@ -188,14 +188,16 @@ class Pose:
     """BlazePose GHUM landmarks of one figure in photo coordinates.
 
     landmarks (39, 2) px (MediaPipe's 33 body points, then its alignment points),
+    depth (39,) px towards the camera's far side, relative to the hips' centre,
     visibility (39,) and presence (39,) in [0, 1], score: the figure's presence in
     [0, 1], mask (H, W) float32 person probability, roi the crop it came from."""
 
     landmarks: np.ndarray
+    depth: np.ndarray
     visibility: np.ndarray
     presence: np.ndarray
     score: float
-    mask: np.ndarray
+    mask: np.ndarray | None
     roi: Roi
 
     def next_roi(self) -> Roi:
@@ -217,8 +219,8 @@ def pose_landmarks(rgb: np.ndarray, roi: Roi, threads: int = 2) -> Pose:
     lm, flag, seg, _heat, _world = net.run(roi.crop(rgb, n))  # outputs by name: Identity, _1, ...
     lm = lm.reshape(39, 5)
     mask = roi.paste(sigmoid(seg[..., 0]), rgb.shape[:2])
-    return Pose(roi.to_image(lm[:, :2], n), sigmoid(lm[:, 3]), sigmoid(lm[:, 4]), float(_prob(flag[0])),
-                mask, roi)
+    return Pose(roi.to_image(lm[:, :2], n), lm[:, 2] / n * roi.size, sigmoid(lm[:, 3]), sigmoid(lm[:, 4]),
+                float(_prob(flag[0])), mask, roi)
 
 
 def _prob(x) -> float:

@@ -29,6 +29,7 @@ class Figure:
     face: Detection | None = None
     hands: dict[str, Hand] = field(default_factory=dict)
     rotation: float = 0.0
+    facing: bool = False  # no BlazeFace face, but the pose's nose is well in front: a face from its points
 
 
 def windows(h: int, w: int, rotation: float, levels: int) -> list[list[Roi]]:
@@ -108,6 +109,14 @@ def head_roi(pose: Pose) -> Roi:
     return aligned_roi(hips, shoulders, size, center=head)
 
 
+def faces_camera(pose: Pose, margin: float = 0.25) -> bool:
+    """Whether the pose's face is turned towards the camera: the nose nearer than the
+    shoulders by ``margin`` x the shoulder width (the back of a head has it farther)."""
+    lm, z = pose.landmarks, pose.depth
+    width = max(float(np.linalg.norm(lm[L_SHOULDER] - lm[R_SHOULDER])), 1.0)
+    return bool(z[NOSE] < z[[L_SHOULDER, R_SHOULDER]].mean() - margin * width)
+
+
 def find_face(rgb: np.ndarray, pose: Pose | None, threads: int = 2, roi: Roi | None = None) -> Detection | None:
     """The BlazeFace detection of the figure's face, or None where none is seen (the back
     of a head, a face turned away). With a pose the search is its head crop, the face
@@ -155,5 +164,6 @@ def find_figure(rgb: np.ndarray, hints: list[Roi] | None = None, levels: int = 2
     pose = None if faces_only else find_pose(rgb, hints, levels, min_score, threads)
     if pose is None:
         return None
-    return Figure(pose, find_face(rgb, pose, threads), find_hands(rgb, pose, threads),
-                  rotation=pose.roi.rotation)
+    face = find_face(rgb, pose, threads)
+    return Figure(pose, face, find_hands(rgb, pose, threads), rotation=pose.roi.rotation,
+                  facing=face is None and faces_camera(pose, 0.5))

@@ -4,7 +4,9 @@ Statue: BlazePose's person mask. Inside it every pixel takes the part of its nea
 skeleton bone (head, torso and arms are body; hand and leg bones their part, with the
 figure's anatomical side), hands only within a hand's reach of the wrist, or the hand
 model's outline where it confirms the hand; the face only where BlazeFace sees one, as
-the ellipse of its box. A part's probability is its confidence, the rest is body.
+the ellipse of its box (or, with no BlazeFace face, where the pose's nose is well in front of
+its shoulders, a disc over the face points). A part's probability is its confidence, the
+rest is body.
 """
 from __future__ import annotations
 
@@ -24,7 +26,7 @@ BONES = [(0, 7, "head"), (0, 8, "head"), (7, 8, "head"), (11, 12, "body"), (11, 
          (24, 26, "right_leg"), (26, 28, "right_leg"), (28, 30, "right_leg"), (30, 32, "right_leg"),
          (28, 32, "right_leg")]
 
-CONFIDENCE = {"face": 0.9, "hand_model": 0.85, "hand_pose": 0.6, "leg": 0.8}
+CONFIDENCE = {"face": 0.9, "face_pose": 0.6, "hand_model": 0.85, "hand_pose": 0.6, "leg": 0.8}
 
 
 def segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -56,6 +58,15 @@ def face_region(face: Detection, shape: tuple[int, int]) -> np.ndarray:
     return _ellipse(shape, face.center, (0.55 * face.size, 0.65 * face.size), angle)
 
 
+def pose_face_region(lm: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) bool: a disc over the eyes, nose and mouth points (landmarks (39, 2)), as
+    wide as the ears apart or 1.8 x the eyes-to-mouth distance (profiles)."""
+    eyes, mouth = lm[[2, 5]].mean(0), lm[[9, 10]].mean(0)
+    r = 0.5 * max(np.linalg.norm(lm[7] - lm[8]), 1.8 * np.linalg.norm(eyes - mouth), 2.0)
+    c = lm[[0, 2, 5, 9, 10]].mean(0)
+    return _ellipse(shape, c, (r, r), 0.0)
+
+
 def hand_region(hand: Hand, shape: tuple[int, int]) -> np.ndarray:
     """(H, W) bool: the hand model's 21 points' convex hull, grown by a tenth of its size."""
     hull = cv2.convexHull(hand.landmarks.astype(np.float32)).reshape(-1, 2)
@@ -72,7 +83,6 @@ def part_probs(fig: Figure, shape: tuple[int, int], schema: LabelSchema) -> np.n
     names = [p.name for p in schema.parts]
     statue = np.clip(fig.pose.mask, 0, 1).astype(np.float32)
     out = np.zeros((2 + len(names), h, w), np.float32)
-    out[0] = 1 - statue
     rows, cols = np.nonzero(statue > 0.05)
     pts = np.stack([cols + 0.5, rows + 0.5], 1)
     bone, bone_names = nearest_bone(pts, fig.pose.landmarks)
@@ -89,13 +99,17 @@ def part_probs(fig: Figure, shape: tuple[int, int], schema: LabelSchema) -> np.n
             reach = 1.6 * max(np.linalg.norm(lm[list(tips)] - lm[wrist], axis=1).max(), 2.0)
             near = (label == name) & (np.linalg.norm(pts - lm[wrist], axis=1) < reach)
             part[near & (part == "")] = name
-            conf[near & (conf == 0)] = CONFIDENCE["hand_pose"] * float(vis[[wrist, *tips]].mean())
+            conf[near & (conf == 0)] = CONFIDENCE["hand_pose"]
     for side, ids in (("left", (23, 25, 27)), ("right", (24, 26, 28))):
         leg = (label == f"{side}_leg") & (part == "")
-        part[leg], conf[leg] = f"{side}_leg", CONFIDENCE["leg"] * float(vis[list(ids)].mean())
+        seen = float(np.clip(vis[list(ids)].mean() / 0.5, 0.25, 1.0))  # half-visible legs count fully
+        part[leg], conf[leg] = f"{side}_leg", CONFIDENCE["leg"] * seen
     if fig.face is not None:
         face = face_region(fig.face, shape)[rows, cols] & (label == "head")
         part[face], conf[face] = "face", CONFIDENCE["face"] * min(1.0, fig.face.score / 0.75)
+    elif fig.facing:
+        face = pose_face_region(lm, shape)[rows, cols] & (label == "head")
+        part[face], conf[face] = "face", CONFIDENCE["face_pose"]
     s = statue[rows, cols]
     out[1, rows, cols] = s
     for k, name in enumerate(names):
@@ -103,6 +117,7 @@ def part_probs(fig: Figure, shape: tuple[int, int], schema: LabelSchema) -> np.n
         if sel.any():
             out[2 + k, rows[sel], cols[sel]] = s[sel] * conf[sel]
             out[1, rows[sel], cols[sel]] = s[sel] * (1 - conf[sel])
+    out[0] = 1 - out[1:].sum(0)
     return out
 
 
