@@ -313,3 +313,40 @@ def test_masks_of_the_photos_are_warped_like_undistortion(small_scene):
                                                         params=[f, 160, 120, 0.05])
     mx, _ = undistort_map(src.photo_cameras["view_000.jpg"], view)
     assert mx[118, 0] < 3 - 0.5 and abs(mx[118, 157] - 160) < 1e-2  # map: photo pixel index
+
+
+def _npz(folder, name, probs, ids, weight=None):
+    (folder / "probs").mkdir(parents=True, exist_ok=True)
+    extra = {} if weight is None else {"weight": weight}
+    np.savez_compressed(folder / "probs" / f"{name}.npz", probs=probs, label_ids=np.array(ids, np.int32), **extra)
+
+
+def test_prior_source_combines_by_weight_and_splits_background_like_the_segmenter(tmp_path):
+    from heritage3d.colmap_io import pinhole_view
+    from heritage3d.fuse.sources import PriorSource, SegmentSource, classes_of
+
+    schema = load_schema(None)
+    classes = classes_of(schema).tolist()  # [255, 0, parts..., 7 plinth]
+    ids = [255, 0, *schema.part_ids]
+    view = pinhole_view("a.jpg", 10, 10, 2, 1, np.eye(3), np.zeros(3), 4, 2)
+    seg = np.zeros((len(ids), 2, 4), np.uint8)
+    seg[ids.index(255), :, :2] = 51  # left half: background 0.2, plinth 0.8
+    seg[ids.index(7), :, :2] = 204
+    seg[ids.index(0), :, 2:] = 255  # right half: body
+    prior = np.zeros_like(seg)
+    prior[ids.index(255), :, :2] = 255  # the prior: background on the left, face on the right
+    prior[ids.index(1), :, 2:] = 255
+    weight = np.full((2, 4), 255, np.uint8)
+    weight[:, 3] = 0  # the last column: the prior knows nothing there
+    _npz(tmp_path / "seg", "a", seg, ids)
+    _npz(tmp_path / "seg", "b", seg, ids)  # a view the prior found nothing in
+    _npz(tmp_path / "prior", "a", prior, ids, weight)
+    src = PriorSource(tmp_path / "prior", SegmentSource(tmp_path / "seg", schema), schema, 0.75)
+    p = src.probs(view)
+    bg, body, face, plinth = (classes.index(c) for c in (255, 0, 1, 7))
+    np.testing.assert_allclose(p[[bg, plinth], 0, 0], [0.2, 0.8], atol=0.01)  # the split is the segmenter's
+    np.testing.assert_allclose(p[[face, body], 0, 2], [0.75, 0.25], atol=0.01)  # weighted mean
+    np.testing.assert_allclose(p[[face, body], 0, 3], [0.0, 1.0], atol=0.01)  # weight 0: the segmenter alone
+    np.testing.assert_allclose(p.sum(0), 1, atol=0.01)
+    other = pinhole_view("b.jpg", 10, 10, 2, 1, np.eye(3), np.zeros(3), 4, 2)
+    np.testing.assert_allclose(src.probs(other), SegmentSource(tmp_path / "seg", schema).probs(other))
