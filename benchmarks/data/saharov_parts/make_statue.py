@@ -1,0 +1,100 @@
+"""Statue outlines of the Sakharov photos, semi-automatic (see README.md): OpenCV GrabCut
+seeded by a hand-set rectangle, a darkness prior and hand strokes; the outline found is
+written as the ``statue`` polygon of each photo into polygons.json (other labels kept).
+
+    .venv/bin/python benchmarks/data/saharov_parts/make_statue.py [SRC_DIR] [STEM ...]
+
+SRC_DIR defaults to /work/shared/data/photogrammetrycourse_saharov32. Coordinates are
+full-resolution pixels of the EXIF-upright photo (728x1092).
+"""
+import json
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+from PIL import Image, ImageOps
+
+HERE = Path(__file__).resolve().parent
+SRC = Path("/work/shared/data/photogrammetrycourse_saharov32")
+
+# rect (x0, y0, x1, y1): outside is sure background. fg / bg: polylines drawn as sure
+# foreground / background strokes {"pts": [[x, y], ...], "w": width} (corrections after looking).
+CONFIG = {
+    "IMG_3023": dict(rect=(195, 5, 490, 700)),
+    "IMG_3026": dict(rect=(160, 5, 410, 700)),
+    "IMG_3029": dict(rect=(185, 5, 440, 700)),
+    "IMG_3032": dict(rect=(200, 5, 450, 700)),
+    "IMG_3035": dict(rect=(250, 5, 490, 700)),
+    "IMG_3038": dict(rect=(230, 5, 510, 700)),
+    "IMG_3041": dict(rect=(260, 5, 490, 700),
+                     bg=[dict(pts=[[479, 290], [475, 400], [467, 500], [452, 585]], w=5)]),
+    "IMG_3044": dict(rect=(300, 5, 530, 700)),
+    "IMG_3047": dict(rect=(270, 5, 510, 700)),
+    "IMG_3050": dict(rect=(240, 5, 490, 700)),
+}
+DARK = 100  # HSV value below which a pixel in the rectangle starts as probable statue (dark bronze)
+ITER = 8
+EPS = 0.6  # px: polygon simplification tolerance (cv2.approxPolyDP)
+
+
+def load(src: Path, stem: str) -> np.ndarray:
+    im = ImageOps.exif_transpose(Image.open(src / f"{stem}.JPG")).convert("RGB")
+    return cv2.cvtColor(np.asarray(im), cv2.COLOR_RGB2BGR)
+
+
+def strokes(mask, items, value):
+    for st in items:
+        cv2.polylines(mask, [np.asarray(st["pts"], np.int32)], False, value, st.get("w", 5))
+
+
+def statue_mask(img: np.ndarray, cfg: dict) -> np.ndarray:
+    """(H, W) uint8 0/1: GrabCut result, largest 8-connected component, holes filled."""
+    h, w = img.shape[:2]
+    x0, y0, x1, y1 = cfg["rect"]
+    m = np.full((h, w), cv2.GC_BGD, np.uint8)
+    m[y0:y1, x0:x1] = cv2.GC_PR_BGD
+    inside = np.zeros((h, w), bool)
+    inside[y0:y1, x0:x1] = True
+    m[inside & (cv2.cvtColor(img, cv2.COLOR_BGR2HSV)[..., 2] < DARK)] = cv2.GC_PR_FGD
+    strokes(m, cfg.get("bg", []), cv2.GC_BGD)
+    strokes(m, cfg.get("fg", []), cv2.GC_FGD)
+    bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
+    cv2.setRNGSeed(0)
+    cv2.grabCut(img, m, None, bgd, fgd, ITER, cv2.GC_INIT_WITH_MASK)
+    r = ((m == cv2.GC_FGD) | (m == cv2.GC_PR_FGD)).astype(np.uint8)
+    n, lab, st, _ = cv2.connectedComponentsWithStats(r, 8)
+    r = (lab == 1 + int(np.argmax(st[1:, cv2.CC_STAT_AREA]))).astype(np.uint8)
+    cs, _ = cv2.findContours(r, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    out = np.zeros_like(r)
+    cv2.drawContours(out, cs, -1, 1, -1)
+    return out
+
+
+def outline(mask: np.ndarray) -> list[list[float]]:
+    """The mask's outer contour as a polygon in pixel-edge coordinates (centres at +0.5)."""
+    cs, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    c = cv2.approxPolyDP(max(cs, key=cv2.contourArea), EPS, True)[:, 0, :]
+    return [[float(x) + 0.5, float(y) + 0.5] for x, y in c]
+
+
+def main(argv):
+    src = SRC
+    if argv and Path(argv[0]).is_dir():
+        src, argv = Path(argv[0]), argv[1:]
+    path = HERE / "polygons.json"
+    data = json.loads(path.read_text()) if path.exists() else {}
+    for stem in argv or sorted(CONFIG):
+        img = load(src, stem)
+        poly = outline(statue_mask(img, CONFIG[stem]))
+        e = data.setdefault(f"{stem}.JPG", {"width": img.shape[1], "height": img.shape[0],
+                                            "orientation": "exif-upright", "polygons": []})
+        e["polygons"] = [{"label": "statue", "points": poly}] + [p for p in e["polygons"] if p["label"] != "statue"]
+        print(stem, len(poly), "vertices", flush=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(dict(sorted(data.items())), indent=1))
+    tmp.replace(path)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
