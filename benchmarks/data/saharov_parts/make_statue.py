@@ -21,7 +21,8 @@ SRC = Path("/work/shared/data/photogrammetrycourse_saharov32")
 # rect (x0, y0, x1, y1): outside is sure background. fg / bg: polylines drawn as sure
 # foreground / background strokes {"pts": [[x, y], ...], "w": width} (corrections after looking).
 CONFIG = {
-    "IMG_3023": dict(rect=(195, 5, 490, 700)),
+    "IMG_3023": dict(rect=(195, 5, 490, 700),
+                     fg=[dict(pts=[[305, 45], [318, 40], [332, 41], [343, 48], [348, 58]], w=3)]),
     "IMG_3026": dict(rect=(160, 5, 410, 700)),
     "IMG_3029": dict(rect=(185, 5, 440, 700)),
     "IMG_3032": dict(rect=(200, 5, 450, 700)),
