@@ -26,16 +26,32 @@ from PIL import Image, ImageOps
 
 from heritage3d.labels import BACKGROUND, BODY, load_schema
 
-SHIFT = 4  # fixed-point bits for cv2.fillPoly: vertices at 1/16 px
-
-
 def polygon_mask(points, height: int, width: int) -> np.ndarray:
-    """(H, W) bool: pixels whose centre lies inside the polygon ``points`` [[x, y], ...]
-    (pixel-edge coordinates, so the pixel centre (j + 0.5, i + 0.5) maps to OpenCV's (j, i))."""
-    p = np.round((np.asarray(points, np.float64) - 0.5) * (1 << SHIFT)).astype(np.int32)
-    m = np.zeros((height, width), np.uint8)
-    cv2.fillPoly(m, [p.reshape(-1, 1, 2)], 1, lineType=cv2.LINE_8, shift=SHIFT)
-    return m.astype(bool)
+    """(H, W) bool: pixels whose centre (j + 0.5, i + 0.5) lies inside the polygon ``points``
+    [[x, y], ...] (even-odd rule; a centre exactly on a left or top edge counts as inside).
+    Exact scanline fill: each pixel row's crossings with the edges, filled pairwise."""
+    p = np.asarray(points, np.float64)
+    q = np.roll(p, -1, axis=0)
+    rows, xs = [], []
+    for (x1, y1), (x2, y2) in zip(p, q):
+        if y1 == y2:
+            continue
+        lo, hi = min(y1, y2), max(y1, y2)
+        # rows whose centre yc satisfies lo <= yc < hi (half-open: a vertex is crossed once)
+        i = np.arange(max(0, int(np.ceil(lo - 0.5))), min(height, int(np.ceil(hi - 0.5))))
+        rows.append(i)
+        xs.append(x1 + (i + 0.5 - y1) * (x2 - x1) / (y2 - y1))
+    m = np.zeros((height, width), bool)
+    if not rows:
+        return m
+    rows, xs = np.concatenate(rows), np.concatenate(xs)
+    order = np.lexsort((xs, rows))
+    rows, xs = rows[order], xs[order]
+    # crossings come in pairs per row (a closed polygon crosses each scanline an even number of times)
+    for i, a, b in zip(rows[0::2], xs[0::2], xs[1::2]):
+        j0, j1 = max(0, int(np.ceil(a - 0.5))), min(width, int(np.ceil(b - 0.5)))
+        m[i, j0:j1] = True
+    return m
 
 
 def rasterize(entry: dict, schema, statue_mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
