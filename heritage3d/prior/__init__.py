@@ -107,7 +107,8 @@ def _second_pass(tmp, images, names, records, poses, views, conf, schema, ids) -
         if roi is None or (name in poses and agrees(poses[name], roi)):
             continue
         rgb = read_image(images / name)
-        probs, weight, found, _ = label_photo(rgb, conf, schema, [roi], faces=False)
+        crops = [roi, Roi(roi.cx, roi.cy, 0.75 * roi.size, roi.rotation)]  # the frame's height is rough
+        probs, weight, found, _ = label_photo(rgb, conf, schema, crops, faces=False)
         if probs is None:
             continue
         redo += 1

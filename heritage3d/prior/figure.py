@@ -77,27 +77,41 @@ def find_pose(rgb: np.ndarray, hints: list[Roi] | None = None, levels: int = 2, 
               threads: int = 2) -> Pose | None:
     """The most prominent figure of an (H, W, 3) uint8 photo, or None.
 
-    Search: the ``hints`` (crops where the statue should be, e.g. projected from SfM)
-    first, then the photo as stored, window level by level (coarse to fine), then turned
-    by 90, 180 and 270 degrees; the first step that detects a person stops it. Of its detections the
-    largest figure is taken (a statue dominates its photo; passers-by are smaller). A
-    hint that detects nothing still gets the landmark network, which needs no detector
-    when the crop is right. None unless BlazePose's presence score is >= ``min_score``."""
+    Search: with ``hints`` (crops where the statue should be, projected from SfM) only
+    inside them (:func:`_hinted_pose`); else the photo as stored, window level by level
+    (coarse to fine), then turned by 90, 180 and 270 degrees; the first step that detects
+    a person stops it. Of its detections the largest figure standing up in its crop is
+    taken (a statue dominates its photo; passers-by are smaller). None unless BlazePose's presence score is >= ``min_score``."""
+    if hints:
+        return _hinted_pose(rgb, hints, min_score, threads)
     h, w = rgb.shape[:2]
-    steps = [list(hints)] if hints else []
-    steps += [level for r in ROTATIONS for level in windows(h, w, r, levels)]
-    for rois in steps:
+    for rois in [level for r in ROTATIONS for level in windows(h, w, r, levels)]:
         found = detect(rgb, rois, threads)
         if found:  # prefer figures standing up in their crop (a sideways hit is often a misreading)
             best = max(found, key=lambda d: (_upright(d), np.linalg.norm(d.keypoints[1] - d.keypoints[0]), d.score))
             pose = refine(rgb, _roi_of(best), threads)
             if pose.score >= min_score:
                 return pose
-    for roi in hints or []:
-        pose = refine(rgb, roi, threads)
-        if pose.score >= min_score:
-            return pose
     return None
+
+
+def _hinted_pose(rgb: np.ndarray, hints: list[Roi], min_score: float, threads: int) -> Pose | None:
+    """The figure inside the crops where it should be: from the detector's best find there,
+    or from the landmark network on the crop itself; the first that agrees with its crop
+    (else the most confident)."""
+    from .hints import agrees
+
+    tried = []
+    for roi in hints:
+        found = [d for d in detect(rgb, [roi], threads) if _upright(d)]
+        if found:
+            tried.append((refine(rgb, _roi_of(max(found, key=lambda d: d.score)), threads), roi))
+        tried.append((refine(rgb, roi, threads), roi))
+    good = [p for p, roi in tried if p.score >= min_score]
+    for pose, roi in tried:
+        if pose.score >= min_score and agrees(pose, roi):
+            return pose
+    return max(good, key=lambda p: p.score) if good else None
 
 
 def head_roi(pose: Pose) -> Roi:
