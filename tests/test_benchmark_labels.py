@@ -53,7 +53,7 @@ def test_rasterize_rules_parts_over_body_clipped_ignore_apart():
     assert (lab[4:8, 5:15] == BODY).all()               # statue without a part: body
     assert (lab[8:10, :] == ids["plinth"]).all() and (lab[6:8, 0:5] == ids["plinth"]).all()
     assert (lab[6:8, 5:15] == BODY).all()               # statue over plinth
-    assert ign.sum() == 4 and ign[2:4, 12:14].all()
+    assert ign.sum() == 4 and ign[2:4, 12:14].all()  # inside the statue: kept
     with pytest.raises(ValueError, match="unknown label"):
         parts_labels.rasterize({**entry, "polygons": [{"label": "hat", "points": [[0, 0], [1, 0], [1, 1]]}]}, schema)
 

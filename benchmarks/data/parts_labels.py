@@ -11,8 +11,8 @@ at (j + 0.5, i + 0.5). A pixel belongs to a polygon when its centre lies inside 
 Label maps (H, W) uint8 hold schema ids (heritage3d/labels.yaml): 255 background, 0 body
 (statue pixels of no part), part ids. Rules: ``plinth`` first, then ``statue`` (body)
 over it, then the parts in schema order, each clipped to the statue (a part polygon may
-overshoot the outline); ``ignore`` polygons go to a separate mask and win over every
-label when scoring. Folders without ``statue`` polygons take the statue from binary
+overshoot the outline); ``ignore`` polygons, clipped to the statue too, go to a separate
+mask and win over every label when scoring. Folders without ``statue`` polygons take the statue from binary
 masks (``statue_masks``: ``<stem>.png``, 255 = statue).
 """
 from __future__ import annotations
@@ -74,7 +74,8 @@ def rasterize(entry: dict, schema, statue_mask: np.ndarray | None = None) -> tup
     for lab in schema.parts:
         if lab.in_statue:
             labels[by.get(lab.name, empty) & statue] = lab.id
-    return labels, by.get("ignore", empty)
+    # ignore marks part-against-part indecision: statue pixels only
+    return labels, by.get("ignore", empty) & statue
 
 
 def load_photo(src: Path, name: str, orientation: str) -> np.ndarray:
