@@ -121,12 +121,12 @@ def main():
         total, per = score(fn, labels)
         s = summary(total)
         rows.append([title, f"{s['miou_sides']:.3f}", f"{s['miou_merged']:.3f}", f"{s['statue']:.3f}",
-                     *(f"{s[p]:.2f}" for p in PARTS)])
+                     *(f"{s[p]:.2f}" for p in [*PARTS, "hand", "leg"])])
         for name, c in per.items():
             ps = summary(c)
             photo_rows.append([title, name, f"{ps['miou_sides']:.3f}", f"{ps['statue']:.3f}",
                                *(f"{iou(c[p]):.2f}" for p in PARTS)])
-    head = ["method", "part mIoU (sides)", "part mIoU (merged)", "statue IoU", *PARTS]
+    head = ["method", "part mIoU (sides)", "part mIoU (merged)", "statue IoU", *PARTS, "hand", "leg"]
     table = md_table(head, rows)
     print(f"{args.labels.name}: {len(labels)} photos with hand-drawn labels\n{table}")
     per_table = md_table(["method", "photo", "mIoU (sides)", "statue IoU", *PARTS], photo_rows)

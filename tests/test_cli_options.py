@@ -17,7 +17,7 @@ from heritage3d.cli.options import _help, cli_fields, option_name
 
 # commands whose options are not generated from a stage config: demo and synth still take
 # --config (run's options; a SynthConfig), catalogue and synth-preview have only paths
-NO_CONFIG = {"catalogue", "demo", "synth", "synth-preview"}
+NO_CONFIG = {"catalogue", "demo", "synth", "synth-preview", "install-models", "train-default"}
 
 
 def _commands():
@@ -46,10 +46,10 @@ def test_every_stage_command_has_its_config_and_one_option_per_field():
     assert checked > 150
 
 
-def test_every_command_but_two_takes_config():
+def test_every_command_with_options_takes_config():
     have = {name for name, cmd in _commands() if any("--config" in p.opts for p in cmd.params
                                                         if isinstance(p, click.Option))}
-    assert have == set(main.commands) - {"catalogue", "synth-preview"}
+    assert have == set(main.commands) - {"catalogue", "synth-preview", "install-models", "train-default"}
 
 
 @pytest.mark.parametrize("command", ["synth", "demo"])

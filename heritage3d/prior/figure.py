@@ -171,12 +171,18 @@ def find_hands(rgb: np.ndarray, pose: Pose, threads: int = 2, min_score: float =
     return out
 
 
+def has_legs(pose: Pose, min_visibility: float = 0.25) -> bool:
+    """Whether the pose is a whole figure: its knees and ankles visible on average at
+    ``min_visibility`` (on a bust or a head BlazePose still draws a body, but unseen)."""
+    return float(pose.visibility[[25, 26, 27, 28]].mean()) >= min_visibility
+
+
 def find_figure(rgb: np.ndarray, hints: list[Roi] | None = None, levels: int = 2, threads: int = 2,
-                min_score: float = 0.5, faces_only: bool = False) -> Figure | None:
-    """:func:`find_pose` with its face and hands; ``faces_only`` or no figure found: a
-    face alone (busts and heads) as a figure without pose, or None."""
-    pose = None if faces_only else find_pose(rgb, hints, levels, min_score, threads)
-    if pose is None:
+                min_score: float = 0.5) -> Figure | None:
+    """:func:`find_pose` with its face and hands, or None where there is no figure or only
+    a bust or head (:func:`has_legs`: for those a face alone is the prior's answer)."""
+    pose = find_pose(rgb, hints, levels, min_score, threads)
+    if pose is None or not has_legs(pose):
         return None
     face = find_face(rgb, pose, threads)
     return Figure(pose, face, find_hands(rgb, pose, threads), rotation=pose.roi.rotation,
