@@ -171,10 +171,19 @@ def find_hands(rgb: np.ndarray, pose: Pose, threads: int = 2, min_score: float =
     return out
 
 
-def has_legs(pose: Pose, min_visibility: float = 0.25) -> bool:
+def has_legs(pose: Pose, min_visibility: float = 0.15, min_leg: float = 0.9) -> bool:
     """Whether the pose is a whole figure: its knees and ankles visible on average at
-    ``min_visibility`` (on a bust or a head BlazePose still draws a body, but unseen)."""
-    return float(pose.visibility[[25, 26, 27, 28]].mean()) >= min_visibility
+    ``min_visibility``, at least three of them on the person mask, and its legs (hips to
+    ankles) at least ``min_leg`` x its torso long. On a bust or a head BlazePose still
+    draws a body, unseen, off the statue or squeezed into it."""
+    idx, lm = [25, 26, 27, 28], pose.landmarks
+    torso = np.linalg.norm(lm[[L_SHOULDER, R_SHOULDER]].mean(0) - lm[[L_HIP, R_HIP]].mean(0))
+    leg = np.mean([np.linalg.norm(lm[L_HIP] - lm[27]), np.linalg.norm(lm[R_HIP] - lm[28])])
+    if float(pose.visibility[idx].mean()) < min_visibility or leg < min_leg * torso:
+        return False
+    h, w = pose.mask.shape
+    x, y = np.clip(pose.landmarks[idx], 0, [w - 1, h - 1]).astype(int).T
+    return int((pose.mask[y, x] > 0.5).sum()) >= 3
 
 
 def find_figure(rgb: np.ndarray, hints: list[Roi] | None = None, levels: int = 2, threads: int = 2,

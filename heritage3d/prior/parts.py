@@ -6,7 +6,8 @@ figure's anatomical side), hands only within a hand's reach of the wrist, or the
 model's outline where it confirms the hand; the face only where BlazeFace sees one, as
 the ellipse of its box (or, with no BlazeFace face, where the pose's nose is well in front of
 its shoulders, a disc over the face points). A part's probability is its confidence, the
-rest is body.
+rest is body. In a side view (the shoulders close together) each pixel of the legs and
+hands is half left, half right: the two cover each other, and which is which is unknown.
 """
 from __future__ import annotations
 
@@ -117,8 +118,22 @@ def part_probs(fig: Figure, shape: tuple[int, int], schema: LabelSchema) -> np.n
         if sel.any():
             out[2 + k, rows[sel], cols[sel]] = s[sel] * conf[sel]
             out[1, rows[sel], cols[sel]] = s[sel] * (1 - conf[sel])
+    for a, b in _overlapping_pairs(lm, names):  # which is which is unknown here: half each
+        both = out[2 + a] + out[2 + b]
+        out[2 + a], out[2 + b] = both / 2, both / 2
     out[0] = 1 - out[1:].sum(0)
     return out
+
+
+def _overlapping_pairs(lm: np.ndarray, names: list[str], side_view: float = 0.35) -> list[tuple[int, int]]:
+    """Indices into ``names`` of the left/right leg and hand pairs, in a side view: the
+    shoulders closer together than ``side_view`` x the torso's length (from the front or
+    the back they are about 0.6 apart), where the two limbs cover each other."""
+    torso = np.linalg.norm(lm[[11, 12]].mean(0) - lm[[23, 24]].mean(0))
+    if np.linalg.norm(lm[11] - lm[12]) >= side_view * max(float(torso), 1.0):
+        return []
+    return [(names.index(a), names.index(b)) for a, b in (("left_leg", "right_leg"), ("left_hand", "right_hand"))
+            if a in names and b in names]
 
 
 def face_probs(face: Detection, shape: tuple[int, int], schema: LabelSchema) -> tuple[np.ndarray, np.ndarray]:
