@@ -12,7 +12,8 @@ z-depth; "statue pixels" are those whose ray hits the statue (GT label != 255).
 
 Datasets: ``synth`` (procedural statue, 36 views), ``temple``/``dino`` (Middlebury sparse
 rings), ``herzjesu`` (Strecha), ``buddha`` (AliceVision subset, estimated cameras) and
-``kermit`` and ``et`` (Bundler's
+``sakharov`` (32 outdoor photos of a bronze monument, the course's Metashape cameras as a
+check, not ground truth), ``kermit`` and ``et`` (Bundler's
 plush-figure examples, 640x480; kermit with Bundler's own reconstruction as the reference
 cameras, et with none: registered views only), ``wide``: the sparse wide-baseline case, 7 portrait 1080x1920 views of the scanned Lucy
 statue rendered with outdoor-like randomised surroundings and lighting, 30-60 deg apart over
@@ -21,7 +22,7 @@ about 250 deg of azimuth (synth's ring cameras turned to fixed azimuths).
 ``--sfm-methods sift,aliked,...`` also runs the SfM stage alone with each ``--features``
 value and prints registered views, median relative rotation error and time per method.
 
-Usage: python benchmarks/reconstruct.py [--datasets synth,temple,dino,herzjesu,buddha,kermit,et,wide]
+Usage: python benchmarks/reconstruct.py [--datasets synth,temple,dino,herzjesu,buddha,sakharov,kermit,et,wide]
        [--views 36] [--size 800x600] [--work DIR] [--sfm-methods M,...] [--sfm-only] [--markdown]
 """
 from __future__ import annotations
@@ -305,6 +306,14 @@ def datasets(args, work: Path):
             gt = bundler_rotations(bundle, names) if bundle.exists() else {}
             yield (f"bundler {name} (640x480, {'Bundler' if gt else 'no'} reference cameras)", folder, gt,
                    None)
+        elif name == "sakharov":
+            folder = SHARED / "photogrammetrycourse_saharov32"
+            if not folder.exists():
+                print(f"{name}: skipped ({folder} absent)")
+                continue
+            order = (folder / "ordered_filenames.txt").read_text().split()[1:]
+            yield ("sakharov 32 photos (728x1092, Metashape cameras as a check)", folder,
+                   bundler_rotations(folder / "cameras.out", order), None)
         elif name == "wide":
             if not (SHARED / "mesh_stanford_lucy_decimated").exists():
                 print(f"{name}: skipped (no Lucy scan in {SHARED})")

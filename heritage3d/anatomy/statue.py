@@ -132,3 +132,45 @@ def grow_statue(xyz: np.ndarray, statue: np.ndarray, floor: np.ndarray, views, v
     info.update({"region_radius": radius, "candidates": int(near.sum()), "added": int(added.sum())})
     logger.info("statue: %d points the masks called background joined to the statue in 3D", added.sum())
     return added, info
+
+
+def look_centre(views) -> np.ndarray:
+    """The point (3,) nearest, in the least-squares sense, to every camera's optical axis
+    (views: list of colmap_io.View): the spot the photographer kept in frame."""
+    A, b = np.zeros((3, 3)), np.zeros(3)
+    for v in views:
+        d = v.R[2]  # optical axis (camera +z) in world coordinates
+        P = np.eye(3) - np.outer(d, d)
+        A += P
+        b += P @ v.center
+    return np.linalg.lstsq(A, b, rcond=None)[0]
+
+
+def statue_region(xyz: np.ndarray, views, region: float = 0.5, margin: float = 0.15) -> dict | None:
+    """The statue's region before any depth map exists, from the sparse points (N, 3) and
+    the cameras (list of colmap_io.View): a vertical cylinder (up from :func:`camera_up`).
+
+    1. axis: the vertical line through :func:`look_centre` (the cameras look at the statue);
+    2. the sparse points within ``region`` x the 10th-percentile horizontal camera distance
+       of the axis (buildings, trees and sky lie beyond the cameras or have no points);
+    3. the cylinder holds their 1st-99th height percentiles and their 98th-percentile
+       horizontal distance, each widened by ``margin`` of the statue's height.
+
+    Returns {"centre" (3,), "up" (3,), "radius", "bottom", "top" (heights along up from
+    centre), "points" (how many sparse points inside), "camera_distance"}, or None with
+    fewer than 20 such points (too little to bound anything)."""
+    up, _, _ = camera_up(views)
+    centre = look_centre(views)
+    cams = np.array([v.center for v in views]) - centre
+    dist = float(np.quantile(np.linalg.norm(cams - (cams @ up)[:, None] * up, axis=1), 0.1))
+    rel = xyz - centre
+    h = rel @ up
+    horiz = np.linalg.norm(rel - h[:, None] * up, axis=1)
+    near = horiz < region * dist
+    if near.sum() < 20:
+        return None
+    lo, hi = np.quantile(h[near], [0.01, 0.99])
+    pad = margin * (hi - lo)
+    radius = float(np.quantile(horiz[near], 0.98)) + pad
+    return {"centre": centre, "up": up, "radius": min(radius, region * dist), "bottom": float(lo - pad),
+            "top": float(hi + pad), "points": int(near.sum()), "camera_distance": dist}

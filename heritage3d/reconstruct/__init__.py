@@ -33,6 +33,8 @@ import shutil
 import time
 from pathlib import Path
 
+import numpy as np
+
 from .. import logger
 from ..errors import InputError
 from ..io import read_json, write_json
@@ -97,27 +99,45 @@ def _check_conf(conf: dict) -> None:
 
 
 def _plan(conf: dict, ws: Path) -> dict[str, dict]:
-    """Per registered view: sweep neighbours, filter neighbours and depth range, from the sparse model."""
+    """Per registered view: sweep neighbours, filter neighbours, depth range and image
+    window (None: the whole image), from the sparse model; unless ``whole_scene``, the
+    window and range are bounded by the statue's region (:mod:`.region`)."""
     import pycolmap
 
+    from ..colmap_io import read_views
     from .mvs import select_neighbors
+    from .region import find_region, view_bounds
     from .sfm import sparse_depth_ranges
     rec = pycolmap.Reconstruction(str(ws / "dense" / "sparse"))
     n_filter = max(int(conf["filter_neighbors"]), int(conf["num_neighbors"]))
     nbs = select_neighbors(rec, n_filter)
     ranges = sparse_depth_ranges(rec)
     names = {iid: img.name for iid, img in rec.images.items()}
+    views = read_views(ws / "dense" / "sparse")
+    region = None
+    if not conf["whole_scene"]:
+        xyz = np.array([p.xyz for p in rec.points3D.values()]).reshape(-1, 3)
+        region = find_region(xyz, list(views.values()), float(conf["region_share"]))
+        if region is None:
+            logger.warning("dense: too few sparse points near where the cameras look to bound the statue; "
+                           "whole frames are swept")
+        else:
+            logger.info("dense: statue region r=%.3g, height %.3g, from %d sparse points", region["radius"],
+                        region["top"] - region["bottom"], region["points"])
     plan = {}
     for iid, near_far in ranges.items():
         ids = nbs.get(iid, [])
+        window, near, far = None, near_far[0], near_far[1]
+        if region is not None:
+            window, near, far = view_bounds(region, views[names[iid]], near, far)
         plan[names[iid]] = {"neighbors": [names[j] for j in ids[:int(conf["num_neighbors"])]],
                             "filter_neighbors": [names[j] for j in ids],
-                            "near": near_far[0], "far": near_far[1]}
+                            "near": near, "far": far, "window": window}
     for iid, name in names.items():
         if iid not in ranges and rec.images[iid].has_pose:
             # an empty map keeps the workspace complete for COLMAP's fusion
             logger.warning("%s: too few sparse points for a depth range; its depth map stays empty", name)
-            plan[name] = {"neighbors": [], "filter_neighbors": [], "near": 0.0, "far": 0.0}
+            plan[name] = {"neighbors": [], "filter_neighbors": [], "near": 0.0, "far": 0.0, "window": None}
     return plan
 
 

@@ -19,7 +19,8 @@ class ReconstructConfig(Config, name="reconstruct"):
                   "XFeat is ~8x faster on a CPU).")
     feature_conf: dict = setting({}, "Per learned method, overrides of its extractor options (--config only).")
     matcher_conf: dict = setting({}, "Per learned method, overrides of its matcher options (--config only).")
-    num_retrieval: int = setting(8, "Learned matching: pairs per image by global-descriptor retrieval...")
+    num_retrieval: int = setting(8, "Exhaustive (SIFT) and learned matching: pairs per image by global-descriptor "
+                                          "retrieval...")
     exhaustive_max_pairs: int = setting(120, "... once there are more pairs than this (16 views = 120: all).")
     max_image_size: int = setting(1600, "SIFT extraction: longest image side in px.")
     max_num_features: int = setting(8192, "SIFT features per image (pycolmap default; 4096 gave worse poses).")
@@ -51,6 +52,11 @@ class ReconstructConfig(Config, name="reconstruct"):
     stereo: Literal["cpu", "colmap"] = setting(
         "cpu", "Dense stereo: cpu plane sweep, or COLMAP PatchMatch (CUDA pycolmap only).")
     device: Literal["cpu", "cuda", "auto"] = setting("auto", "Device of the plane sweep.", rerun=False)
+    whole_scene: bool = setting(False, "Dense stereo over every photo's whole frame and sparse depth range; "
+                                       "off: only in the statue's region found from the sparse points and "
+                                       "where the cameras look.", cli="flag")
+    region_share: float = setting(0.5, "Statue region: sparse points within this x the near cameras' horizontal "
+                                       "distance of the axis they look at.", cli=False)
     dense_max_size: int = setting(1600, "Undistorted images and depth maps: longest side in px.")
     num_neighbors: int = setting(6, "Source views per depth map (8 was 20 % slower, no more accurate).",
                                  option="neighbors")

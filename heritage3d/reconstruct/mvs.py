@@ -104,6 +104,23 @@ def _normalise(img: np.ndarray, k: int) -> np.ndarray:
     return (img - m) / (sd + 0.01)
 
 
+def _halve(size: tuple[int, int], k: int) -> tuple[int, int]:
+    """(w, h) halved ``k`` times, rounding up: the sizes of the sweep's pyramid levels."""
+    w, h = size
+    for _ in range(k):
+        w, h = (w + 1) // 2, (h + 1) // 2
+    return w, h
+
+
+def _halvings(full: tuple[int, int], level: tuple[int, int]) -> int:
+    """How many halvings of ``full`` (w, h) give ``level``: a source is warped at the
+    reference's level of its own pyramid (the reference may be a window of its photo)."""
+    k = 0
+    while _halve(full, k) != tuple(level) and max(_halve(full, k)) > 1:
+        k += 1
+    return k
+
+
 def _source_maps(ref: Frame, srcs: list[Frame], w: int, h: int, win: int, device=None):
     """The reference's normalised image (h, w) and, per source, (normalised image (h, w),
     M (3, 3), b (3,)) such that reference pixel (x, y) at inverse depth rho lands on the
@@ -113,9 +130,10 @@ def _source_maps(ref: Frame, srcs: list[Frame], w: int, h: int, win: int, device
     ref_img, K = ref.level(w, h, win, device)
     to_colmap = np.array([[1, 0, 0.5], [0, 1, 0.5], [0, 0, 1]])
     to_index = np.array([[1, 0, -0.5], [0, 1, -0.5], [0, 0, 1]])
+    k = _halvings(ref.image.shape[::-1], (w, h))
     out = []
     for s in srcs:
-        img, Ks = s.level(w, h, win, device)
+        img, Ks = s.level(*_halve(s.image.shape[::-1], k), win, device)
         R_rel = s.R @ ref.R.T
         t_rel = s.t - R_rel @ ref.t
         out.append((img, to_index @ Ks @ R_rel @ np.linalg.inv(K) @ to_colmap, to_index @ Ks @ t_rel))
@@ -202,18 +220,22 @@ def _no_grad(use_torch: bool):
 
 
 def estimate_depth(ref: Frame, srcs: list[Frame], near: float, far: float, conf: dict,
-                   device: str = "cpu", torch_ops: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   device: str = "cpu", torch_ops: bool | None = None,
+                   pyramid_of: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Depth (H, W) float32 z-depth (0 = no estimate) and NCC score (H, W) of ``ref``
     from its neighbour frames ``srcs``, searched in [near, far] (scene units).
-    ``torch_ops`` forces the torch code path (the CUDA one) also on the CPU."""
+    ``torch_ops`` forces the torch code path (the CUDA one) also on the CPU;
+    ``pyramid_of`` (W, H): the pyramid has as many levels as that image's would (a
+    window of a photo is swept at the photo's scales, not coarser ones)."""
     if not srcs:
         z = np.zeros(ref.image.shape, np.float32)
         return z, z.copy()
     H, W = ref.image.shape
-    levels = [(W, H)]
-    while max(levels[-1]) > conf["coarse_size"]:
+    levels, size = [(W, H)], pyramid_of or (W, H)
+    while max(size) > conf["coarse_size"]:
         w, h = levels[-1]
         levels.append(((w + 1) // 2, (h + 1) // 2))
+        size = ((size[0] + 1) // 2, (size[1] + 1) // 2)
     levels = levels[::-1]
     win, best_k, D = int(conf["ncc_window"]), int(conf["best_k"]), int(conf["num_planes"])
     inv_near, inv_far = 1.0 / near, 1.0 / far
@@ -241,6 +263,30 @@ def estimate_depth(ref: Frame, srcs: list[Frame], near: float, far: float, conf:
     ok = (inv >= inv_far) & (inv <= inv_near) & (score >= conf["min_ncc"])
     depth = np.where(ok, 1.0 / np.maximum(inv, 1e-12), 0.0).astype(np.float32)
     return depth, np.where(ok, score, 0.0).astype(np.float32)
+
+
+def crop(frame: Frame, window: list[int]) -> Frame:
+    """The frame's image window [x0, y0, x1, y1] (px) as a frame of its own (K shifted)."""
+    x0, y0, x1, y1 = window
+    K = frame.K.copy()
+    K[0, 2] -= x0
+    K[1, 2] -= y0
+    return Frame(np.ascontiguousarray(frame.image[y0:y1, x0:x1]), K, frame.R, frame.t)
+
+
+def estimate_view(ref: Frame, srcs: list[Frame], p: dict, conf: dict, device: str = "cpu") -> np.ndarray:
+    """Depth (H, W) float32 of ``ref`` (0 = none) in its plan entry ``p``'s depth range
+    ("near", "far") and image window ("window" [x0, y0, x1, y1], None or absent: the whole
+    image); pixels outside the window are not swept and stay 0."""
+    window = p.get("window")
+    if window is None:
+        return estimate_depth(ref, srcs, p["near"], p["far"], conf, device)[0]
+    x0, y0, x1, y1 = window
+    depth = np.zeros(ref.image.shape, np.float32)
+    if x1 > x0 and y1 > y0:
+        depth[y0:y1, x0:x1] = estimate_depth(crop(ref, window), srcs, p["near"], p["far"], conf, device,
+                                             pyramid_of=ref.image.shape[::-1])[0]
+    return depth
 
 
 def load_frame(path: Path, view) -> Frame:
@@ -274,7 +320,7 @@ def _depth_maps(conf: dict, dense: Path, plan: dict[str, dict], names: list[str]
     out_dir.mkdir(parents=True, exist_ok=True)
     for name in names:
         p = plan[name]
-        depth, _ = estimate_depth(frame(name), [frame(n) for n in p["neighbors"]], p["near"], p["far"], conf, device)
+        depth = estimate_view(frame(name), [frame(n) for n in p["neighbors"]], p, conf, device)
         with atomic_file(out_dir / f"{name}.photometric.bin") as tmp:
             write_array(depth, tmp)
         if bar is not None:
@@ -310,7 +356,8 @@ def _can_start_workers() -> bool:
 
 
 def run_dense(conf: dict, dense: Path, plan: dict[str, dict], device: str) -> int:
-    """Raw depth of every view in ``plan`` ({name: {"neighbors": [...], "near", "far"}})
+    """Raw depth of every view in ``plan`` ({name: {"neighbors": [...], "near", "far", and
+    optionally "window": [x0, y0, x1, y1], the only pixels swept, or None}})
     into ``dense/stereo/depth_maps/<name>.photometric.bin``; views whose file exists are
     skipped (resume). Returns the number of views computed.
 

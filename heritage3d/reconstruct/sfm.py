@@ -24,6 +24,7 @@
 """
 from __future__ import annotations
 
+import os
 import shutil
 import time
 from collections import Counter
@@ -32,6 +33,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pycolmap
+from tqdm import tqdm
 
 from .. import logger
 from ..errors import InputError
@@ -146,7 +148,17 @@ def _verify_options() -> pycolmap.TwoViewGeometryOptions:
     return vo
 
 
-def _sift(conf: dict, db: Path, folder: Path, names: list[str]) -> None:
+def _chunks(items: list, size: int) -> list[list]:
+    return [items[i:i + size] for i in range(0, len(items), size)]
+
+
+def _sift(conf: dict, db: Path, folder: Path, names: list[str]) -> dict:
+    """SIFT features of ``names`` and their matches into ``db``, verified. Exhaustive
+    matching pairs every photo with every other while there are at most
+    ``exhaustive_max_pairs`` pairs, else each photo with its ``num_retrieval`` most similar
+    ones (:func:`.pairs.select`): matching is quadratic in the photos and was most of the
+    SfM time of a 32-photo set. Extraction and matching run in chunks that a progress bar
+    counts. Returns timings and the pairs record."""
     eo = pycolmap.FeatureExtractionOptions()
     eo.max_image_size = int(conf["max_image_size"])
     eo.sift.max_num_features = int(conf["max_num_features"])
@@ -156,21 +168,53 @@ def _sift(conf: dict, db: Path, folder: Path, names: list[str]) -> None:
     ro.camera_model = conf["camera_model"]
     if conf["mask_dir"]:
         ro.mask_path = str(Path(conf["mask_dir"]).resolve())
-    pycolmap.extract_features(db, folder, image_names=names, reader_options=ro, extraction_options=eo,
-                              device=pycolmap.Device.cpu)
+    t = time.perf_counter()
+    logger.info("SfM: SIFT features of %d photos (at most %d px, %d features)", len(names),
+                eo.max_image_size, eo.sift.max_num_features)
+    step = max(4, eo.num_threads if eo.num_threads > 0 else os.cpu_count() or 1)
+    with tqdm(total=len(names), desc="SIFT features", unit="photo", disable=None) as bar:
+        for chunk in _chunks(names, step):
+            pycolmap.extract_features(db, folder, image_names=chunk, reader_options=ro, extraction_options=eo,
+                                      device=pycolmap.Device.cpu)
+            bar.update(len(chunk))
+    extract_s = time.perf_counter() - t
     mo = pycolmap.FeatureMatchingOptions()
     mo.skip_geometric_verification = True  # matching.verify does it, faster
     if conf["num_threads"]:
         mo.num_threads = int(conf["num_threads"])
+    t = time.perf_counter()
     if conf["matcher"] == "sequential":
         po = pycolmap.SequentialPairingOptions()
         po.overlap = int(conf["sequential_overlap"])
         po.quadratic_overlap = False  # COLMAP's default pairs i+1, i+2, i+4, ... instead of the neighbours
         pycolmap.match_sequential(db, matching_options=mo, pairing_options=po, device=pycolmap.Device.cpu)
+        pair_rec = {"mode": "sequential"}
     else:
-        pycolmap.match_exhaustive(db, matching_options=mo, device=pycolmap.Device.cpu)
+        from . import pairs
+        pair_list, pair_rec = pairs.select(folder, names, int(conf["num_retrieval"]), 0,
+                                           int(conf["exhaustive_max_pairs"]))
+        _match_pairs(db, pair_list, mo, db.with_suffix(".pairs.txt"))
+    match_s = time.perf_counter() - t
     from . import matching
+    t = time.perf_counter()
     matching.verify(db, None, _verify_options())
+    return {"extract_s": extract_s, "match_s": match_s, "verify_s": time.perf_counter() - t, "pairs": pair_rec}
+
+
+def _match_pairs(db: Path, pair_list: list[tuple[str, str]], mo: pycolmap.FeatureMatchingOptions,
+                 pairs_file: Path, chunk: int = 48) -> None:
+    """SIFT matches of the named pairs, ``chunk`` pairs per pycolmap call under a progress bar."""
+    logger.info("SfM: matching %d pairs", len(pair_list))
+    try:
+        with tqdm(total=len(pair_list), desc="SIFT matches", unit="pair", disable=None) as bar:
+            for part in _chunks(pair_list, chunk):
+                pairs_file.write_text("".join(f"{a} {b}\n" for a, b in part))
+                po = pycolmap.ImportedPairingOptions()
+                po.match_list_path = pairs_file
+                pycolmap.match_image_pairs(db, matching_options=mo, pairing_options=po, device=pycolmap.Device.cpu)
+                bar.update(len(part))
+    finally:
+        pairs_file.unlink(missing_ok=True)
 
 
 def _learned(conf: dict, method: str, db: Path, folder: Path, names: list[str]) -> dict:
@@ -265,7 +309,15 @@ def _map(conf: dict, db: Path, folder: Path, out: Path) -> pycolmap.Reconstructi
             go.num_threads = int(conf["num_threads"])
         models = pycolmap.global_mapping(db, folder, out, options=go)
     else:
-        models = pycolmap.incremental_mapping(db, folder, out, options=_mapper_options(conf))
+        d = pycolmap.Database.open(db)
+        n = d.num_images()
+        d.close()
+        with tqdm(total=n, desc="mapping", unit="view", disable=None) as bar:
+            def placed(k: int = 1) -> None:
+                bar.update(min(k, n - bar.n))
+            models = pycolmap.incremental_mapping(db, folder, out, options=_mapper_options(conf),
+                                                  initial_image_pair_callback=lambda: placed(2),
+                                                  next_image_callback=placed)
     return max(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D())) if models else None
 
 
@@ -318,9 +370,7 @@ def run_sfm(conf: dict, images: Path, names: list[str], infos: dict, out: Path,
             times = _union(conf, learned, out / "sift" / "database.db", out / learned / "database.db", db)
         else:
             shutil.copy(template, db)
-            times = _learned(conf, label, db, folder, names) if label != "sift" else {}
-            if label == "sift":
-                _sift(conf, db, folder, names)
+            times = _learned(conf, label, db, folder, names) if label != "sift" else _sift(conf, db, folder, names)
         times["features_s"] = time.perf_counter() - t
         t = time.perf_counter()
         models[label] = _map(conf, db, folder, work / "models")
