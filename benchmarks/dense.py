@@ -14,10 +14,13 @@ the GT masks and prints the fused cloud's F-score (``heritage3d.evaluate``).
 
 ``--ws`` takes the undistorted images and cameras of any reconstruct workspace instead
 (a real dataset): then only valid pixels and consistency are printed, unless ``--scene``
-names the synth scene it was reconstructed from.
+names the synth scene it was reconstructed from. ``--region-check`` runs both stages with
+``whole_scene`` and then bounded by the statue region, and compares the clouds (F-score of
+the bounded cloud against the whole-frame cloud's points inside the region).
 
 Usage: python benchmarks/dense.py [--work DIR] [--views 36] [--size 800x600] [--seed 0]
-       [--ws WS [--scene SCENE]] [--conf KEY=VALUE ...] [--fscore] [--markdown [FILE]]
+       [--ws WS [--scene SCENE]] [--conf KEY=VALUE ...] [--fscore] [--region-check [--tau 0.005]]
+       [--markdown [FILE]]
 """
 from __future__ import annotations
 
@@ -123,6 +126,73 @@ def fscore(ws: Path, scene: Path) -> float:
     return evaluate.main(None, ws, scene, out=ws / "report" / "evaluate_dense_bench.json")["cloud"]["fscore"]
 
 
+def filtered_cloud(ws: Path, stride: int = 2) -> np.ndarray:
+    """(N, 3) world points of every view's filtered depth map, every ``stride``-th pixel."""
+    from heritage3d.colmap_io import read_array, read_views
+    from heritage3d.geometry import depth_to_points
+
+    views = read_views(ws / "dense" / "sparse")
+    out = []
+    for name, v in views.items():
+        p = ws / "dense" / "stereo" / "depth_maps" / f"{name}.geometric.bin"
+        if p.exists():
+            d = read_array(p)[::stride, ::stride]
+            K = np.diag([1.0 / stride, 1.0 / stride, 1.0]) @ v.K
+            out.append(depth_to_points(d, K, v.R, v.t).reshape(-1, 3)[d.reshape(-1) > 0])
+    return np.concatenate(out) if out else np.zeros((0, 3))
+
+
+def statue_region(ws: Path, conf: dict) -> dict | None:
+    """The statue region that the dense stage bounds its sweep with (heritage3d.reconstruct.region)."""
+    import pycolmap
+
+    from heritage3d.colmap_io import read_views
+    from heritage3d.reconstruct.region import find_region
+
+    rec = pycolmap.Reconstruction(str(ws / "dense" / "sparse"))
+    xyz = np.array([p.xyz for p in rec.points3D.values()]).reshape(-1, 3)
+    return find_region(xyz, list(read_views(ws / "dense" / "sparse").values()), conf["region_share"])
+
+
+def inside(xyz: np.ndarray, region: dict) -> np.ndarray:
+    """(N,) bool: points (N, 3) inside the region's cylinder."""
+    rel = xyz - region["centre"]
+    h = rel @ region["up"]
+    r = np.linalg.norm(rel - h[:, None] * region["up"], axis=1)
+    return (r < region["radius"]) & (h > region["bottom"]) & (h < region["top"])
+
+
+def point_fscore(est: np.ndarray, ref: np.ndarray, tau: float) -> tuple[float, float, float]:
+    """(F-score, precision, recall) of point sets (N, 3), (M, 3) at distance ``tau``."""
+    from scipy.spatial import cKDTree
+
+    if not len(est) or not len(ref):
+        return 0.0, 0.0, 0.0
+    p = float((cKDTree(ref).query(est, distance_upper_bound=tau)[0] < tau).mean())
+    r = float((cKDTree(est).query(ref, distance_upper_bound=tau)[0] < tau).mean())
+    return (2 * p * r / (p + r) if p + r else 0.0), p, r
+
+
+def region_check(src: Path, work: Path, conf: dict, tau_share: float) -> dict:
+    """The dense and filter stages with the whole frame (``whole_scene``) and bounded by the
+    statue region, each on a fresh copy of ``src``'s cameras; the F-score of the bounded
+    cloud against the whole-frame cloud's points in the region, at ``tau_share`` x the
+    region's height."""
+    from heritage3d.reconstruct import default_conf
+
+    out = {}
+    for key, extra in (("whole", {"whole_scene": True}), ("region", {"whole_scene": False})):
+        ws = run_folder(src, work / f"run_{key}")
+        out[key] = {**run_stages(ws, {**conf, **extra}), **map_stats(ws)}
+        out[key]["cloud"] = filtered_cloud(ws)
+    region = statue_region(src, {**default_conf, **conf})
+    tau = tau_share * (region["top"] - region["bottom"])
+    full = out["whole"]["cloud"][inside(out["whole"]["cloud"], region)]
+    f, prec, rec = point_fscore(out["region"]["cloud"], full, tau)
+    return {"whole": out["whole"], "region": out["region"], "fscore": f, "precision": prec, "recall": rec,
+            "tau": tau, "statue_points_whole": len(full), "points_region": len(out["region"]["cloud"])}
+
+
 def parse_conf(items: list[str]) -> dict:
     out = {}
     for it in items:
@@ -142,9 +212,15 @@ def main() -> None:
     ap.add_argument("--conf", nargs="*", default=[], help="Overrides of reconstruct.default_conf, KEY=VALUE.")
     ap.add_argument("--fscore", action="store_true", help="Also fuse with the GT masks and print the F-score.")
     add_markdown_arg(ap)
+    ap.add_argument("--region-check", action="store_true",
+                    help="Run the two stages with --whole-scene and bounded by the statue region; print both times "
+                         "and the F-score of the bounded cloud against the whole-frame cloud's statue-region points.")
+    ap.add_argument("--tau", type=float, default=0.005, help="--region-check: F-score distance, x the region height.")
     args = ap.parse_args()
 
     scene, src = (args.scene, args.ws) if args.ws else prepare(args.work, args.views, args.size, args.seed)
+    if args.region_check:
+        return print_region_check(args, src, region_check(src, args.work, parse_conf(args.conf), args.tau))
     ws = run_folder(src, args.work / "run")
     r = run_stages(ws, parse_conf(args.conf))
     r.update(map_stats(ws))
@@ -180,6 +256,27 @@ def main() -> None:
         if "fscore" in r:
             body.append(f"Fused cloud F-score with the GT masks: {r['fscore']:.3f}.")
         write_section("dense", body, title="Dense stereo speed", path=args.markdown, notes=args.markdown_note)
+
+
+def print_region_check(args, src: Path, r: dict) -> None:
+    rows = []
+    for key in ("whole", "region"):
+        x = r[key]
+        print(f"{key:<6} dense {x['dense_s']:.1f} s wall ({x['dense_cpu_s']:.1f} s CPU, load {x['dense_load']:.1f}), "
+              f"filter {x['filter_s']:.1f} s wall ({x['filter_cpu_s']:.1f} s CPU), pixels with a filtered depth "
+              f"{100 * x['filtered_valid']:.1f} %, {len(x['cloud'])} points")
+        rows.append([key, x["dense_s"], x["dense_cpu_s"], x["filter_s"], x["filter_cpu_s"], 100 * x["filtered_valid"]])
+    speed = (r["whole"]["dense_s"] + r["whole"]["filter_s"]) / max(r["region"]["dense_s"] + r["region"]["filter_s"], 1e-9)
+    line = (f"dense + filter {speed:.2f}x faster in the statue region; F-score of its cloud against the whole-frame "
+            f"cloud's {r['statue_points_whole']} points in the region: {r['fscore']:.3f} (precision {r['precision']:.3f}, "
+            f"recall {r['recall']:.3f}, tau {r['tau']:.4g} = {args.tau} x the region height)")
+    print(line)
+    if args.markdown:
+        body = [f"`{src}`, {r['whole']['views']} views, {r['whole']['threads']} threads.",
+                md_table(["dense over", "dense wall s", "dense CPU s", "filter wall s", "filter CPU s",
+                          "px with a filtered depth (%)"], rows, floatfmt="{:.1f}"), line + "."]
+        write_section("dense_region", body, title="Dense stereo in the statue region", path=args.markdown,
+                      notes=args.markdown_note)
 
 
 if __name__ == "__main__":

@@ -17,12 +17,14 @@ check, not ground truth), ``kermit`` and ``et`` (Bundler's
 plush-figure examples, 640x480; kermit with Bundler's own reconstruction as the reference
 cameras, et with none: registered views only), ``wide``: the sparse wide-baseline case, 7 portrait 1080x1920 views of the scanned Lucy
 statue rendered with outdoor-like randomised surroundings and lighting, 30-60 deg apart over
-about 250 deg of azimuth (synth's ring cameras turned to fixed azimuths).
+about 250 deg of azimuth (synth's ring cameras turned to fixed azimuths); ``wide-real``: the
+same views as a phone would give them (:func:`realistic_copy`: lens distortion k = -0.06,
+exposure and tone changes, noise, JPEG 82, no EXIF, so the focal length is unknown).
 
 ``--sfm-methods sift,aliked,...`` also runs the SfM stage alone with each ``--features``
 value and prints registered views, median relative rotation error and time per method.
 
-Usage: python benchmarks/reconstruct.py [--datasets synth,temple,dino,herzjesu,buddha,sakharov,kermit,et,wide]
+Usage: python benchmarks/reconstruct.py [--datasets synth,temple,dino,herzjesu,buddha,sakharov,kermit,et,wide,wide-real]
        [--views 36] [--size 800x600] [--work DIR] [--sfm-methods M,...] [--sfm-only] [--markdown]
 """
 from __future__ import annotations
@@ -139,6 +141,43 @@ def wide_baseline(work: Path, seed: int) -> tuple[Path, dict[str, np.ndarray]]:
     az = sorted(float(np.degrees(np.arctan2(v.center[1], v.center[0])) % 360) for v in views.values())
     print("wide-baseline case: azimuths " + ", ".join(f"{a:.0f}" for a in az) + " deg")
     return out / "images", {n: v.R for n, v in views.items()}
+
+
+# realistic_copy: what a phone adds to a render (the GT cameras stay valid: distortion
+# moves pixels about the principal point, exposure and noise only change values)
+REAL_K1 = -0.06  # barrel distortion of the normalised radius (SIMPLE_RADIAL's k)
+REAL_GAIN = (0.7, 1.35)  # per-photo exposure factor
+REAL_GAMMA = (0.85, 1.15)  # per-photo tone curve
+REAL_NOISE = 2.0  # grey levels, Gaussian, before JPEG
+REAL_JPEG = 82  # quality
+
+
+def realistic_copy(src: Path, out: Path, gt_sparse: Path, seed: int) -> Path:
+    """JPEG copies of the rendered photos in ``src`` with lens distortion (REAL_K1 about
+    each GT camera's principal point), exposure changes, sensor noise and JPEG
+    compression, and no EXIF (so the focal length is unknown to SfM). Returns ``out``."""
+    if out.exists():
+        return out
+    tmp = out.with_name(out.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    rng = np.random.default_rng(seed)
+    views = read_views(gt_sparse)
+    for name in sorted(views):
+        v = views[name]
+        img = cv2.imread(str(src / name), cv2.IMREAD_COLOR)
+        h, w = img.shape[:2]
+        grid = np.stack(np.meshgrid(np.arange(w), np.arange(h)), -1).reshape(-1, 1, 2).astype(np.float64)
+        # each distorted output pixel samples the render where its undistorted ray lands
+        und = cv2.undistortPoints(grid, v.K, np.array([REAL_K1, 0, 0, 0.0]), P=v.K).reshape(h, w, 2)
+        img = cv2.remap(img, und[..., 0].astype(np.float32), und[..., 1].astype(np.float32), cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REFLECT)
+        x = (img.astype(np.float64) / 255) ** rng.uniform(*REAL_GAMMA) * rng.uniform(*REAL_GAIN)
+        x = 255 * x + rng.normal(0, REAL_NOISE, x.shape)
+        cv2.imwrite(str(tmp / (Path(name).stem + ".jpg")), np.clip(x, 0, 255).astype(np.uint8),
+                    [cv2.IMWRITE_JPEG_QUALITY, REAL_JPEG])
+    tmp.rename(out)
+    return out
 
 
 # --- SfM figures ----------------------------------------------------------------------
@@ -312,14 +351,26 @@ def datasets(args, work: Path):
                 print(f"{name}: skipped ({folder} absent)")
                 continue
             order = (folder / "ordered_filenames.txt").read_text().split()[1:]
-            yield ("sakharov 32 photos (728x1092, Metashape cameras as a check)", folder,
-                   bundler_rotations(folder / "cameras.out", order), None)
+            # Metashape's cameras are of the stored 1092x728 images; ours of the upright
+            # photos (EXIF orientation 8): a quarter turn about the optical axis apart
+            quarter = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+            gt = {n: quarter @ R for n, R in bundler_rotations(folder / "cameras.out", order).items()}
+            yield "sakharov 32 photos (728x1092, Metashape cameras as a check)", folder, gt, None
         elif name == "wide":
             if not (SHARED / "mesh_stanford_lucy_decimated").exists():
                 print(f"{name}: skipped (no Lucy scan in {SHARED})")
                 continue
             images, gt = wide_baseline(work, args.seed)
             yield "wide-baseline 7 portrait views of the Lucy scan (1080x1920)", images, gt, None
+        elif name == "wide-real":
+            if not (SHARED / "mesh_stanford_lucy_decimated").exists():
+                print(f"{name}: skipped (no Lucy scan in {SHARED})")
+                continue
+            images, gt = wide_baseline(work, args.seed)
+            real = realistic_copy(images, work / "wide_real" / "images", work / "wide" / "gt" / "sparse", args.seed)
+            gt = {Path(n).stem + ".jpg": R for n, R in gt.items()}
+            yield ("wide-real: the wide-baseline views with lens distortion, exposure changes, noise, JPEG, no EXIF",
+                   real, gt, work / "wide" / "gt")
         elif name == "herzjesu":
             folder = SHARED / "strecha_HerzJesu_P8"
             if not folder.exists():
@@ -328,6 +379,20 @@ def datasets(args, work: Path):
             yield "strecha Herz-Jesu P8 (3072x2048)", folder / "images", strecha_rotations(folder / "gt_dense_cameras"), None
         else:
             raise SystemExit(f"unknown dataset {name!r}")
+
+
+def sfm_vs_defaults(label: str, images: Path, gt: dict, work: Path, key: str) -> list:
+    """Our SfM stage (defaults) and then pycolmap's defaults on the same photos: a table row."""
+    rec_o, t_o, record = sfm_method(images, "auto", work / f"sfm_{key}_auto", {})
+    f_o = sfm_figures(rec_o, gt)
+    rec_d, t_d = pycolmap_default(images, work / f"default_{key}")
+    f_d = sfm_figures(rec_d, gt)
+    pairs = record["attempts"][0].get("pairs", {}) if isinstance(record, dict) else {}
+    print(f"SfM ours:     registered {f_o['registered']}/{len(gt) or '?'}, median rel. rotation error "
+          f"{f_o['rot_err_deg']:.4f} deg, {t_o:.1f} s ({pairs.get('mode', '?')} pairs: {pairs.get('pairs', '?')})\n"
+          f"SfM defaults: registered {f_d['registered']}/{len(gt) or '?'}, median rel. rotation error "
+          f"{f_d['rot_err_deg']:.4f} deg, {t_d:.1f} s; ours / defaults {t_o / t_d:.2f}x", flush=True)
+    return [label, f_o["registered"], f_o["rot_err_deg"], t_o, f_d["registered"], f_d["rot_err_deg"], t_d, t_o / t_d]
 
 
 def main() -> None:
@@ -340,10 +405,12 @@ def main() -> None:
     ap.add_argument("--sfm-methods", default="", help="Also run the SfM stage alone with each of these --features "
                     "values (comma-separated: sift,aliked,disk,xfeat,auto,union).")
     ap.add_argument("--sfm-only", action="store_true", help="Skip the whole pipeline and pycolmap's defaults.")
+    ap.add_argument("--sfm-vs-defaults", action="store_true",
+                    help="Only our SfM stage (default options) and pycolmap's defaults, one after the other per set.")
     if _markdown:
         _markdown.add_markdown_arg(ap)
     args = ap.parse_args()
-    rows, sfm_rows = [], []
+    rows, sfm_rows, sfm_rows_vs = [], [], []
     work = args.work or Path(tempfile.mkdtemp(prefix="h3d_bench_"))
     work.mkdir(parents=True, exist_ok=True)
     try:
@@ -369,6 +436,9 @@ def main() -> None:
                           + (", ".join(f"{n} via {c['via']} ({c['scale_from']}, {c['support']} agree, model moved "
                                        f"{c['model_shift_deg']:.3f} deg)" for n, c in chain.get("kept", {}).items())
                              or "none") + f"; rejected {len(last.get('rejected', {}))}")
+            if args.sfm_vs_defaults:
+                sfm_rows_vs.append(sfm_vs_defaults(label, images, gt, work, key))
+                continue
             if args.sfm_only:
                 continue
             ws = work / f"ws_{key}"
@@ -412,6 +482,14 @@ def main() -> None:
             if rows:
                 body.append(_markdown.md_table(["dataset", "registered", "median rel. rot. err (deg)", "SfM s",
                                                 "total s"], rows, floatfmt="{:.3f}"))
+            if sfm_rows_vs:
+                body += ["SfM stage alone (default options) against pycolmap's defaults (extract_features, "
+                         "match_exhaustive, incremental_mapping), one after the other on the same machine; "
+                         "rotation errors against each set's reference cameras (Sakharov's are Metashape's, a check):",
+                         _markdown.md_table(["dataset", "ours: registered", "ours: median rel. rot. err (deg)",
+                                             "ours: SfM s", "defaults: registered",
+                                             "defaults: median rel. rot. err (deg)", "defaults: SfM s",
+                                             "time ours / defaults"], sfm_rows_vs, floatfmt="{:.3f}")]
             if sfm_rows:
                 body += ["SfM stage alone, per `--features`:",
                          _markdown.md_table(["dataset", "features", "registered", "median rel. rot. err (deg)",

@@ -133,6 +133,11 @@ def _plan(conf: dict, ws: Path) -> dict[str, dict]:
         plan[names[iid]] = {"neighbors": [names[j] for j in ids[:int(conf["num_neighbors"])]],
                             "filter_neighbors": [names[j] for j in ids],
                             "near": near, "far": far, "window": window}
+    if region is not None:
+        swept = [1.0 if p["window"] is None else (p["window"][2] - p["window"][0]) * (p["window"][3] - p["window"][1])
+                 / (views[n].width * views[n].height) for n, p in plan.items()]
+        logger.info("dense: the statue's windows hold %.0f %% of the pixels (mean over %d views)",
+                    100 * np.mean(swept), len(swept))
     for iid, name in names.items():
         if iid not in ranges and rec.images[iid].has_pose:
             # an empty map keeps the workspace complete for COLMAP's fusion

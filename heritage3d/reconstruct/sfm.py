@@ -16,7 +16,8 @@
    3D points for an absolute pose), then registered with relaxed absolute-pose
    thresholds; each such pose is kept only if it passes
    :func:`.register.check_new_views` (relaxing alone registered a back view 100 degrees
-   wrong).
+   wrong). Once any is in, all views and points are adjusted together and the new
+   views checked again (:func:`adjust_last_views`).
 4. Refinement (:func:`.refine.refine`): observations far out in the reprojection-error tail are
    dropped and global bundle adjustment re-run, a few rounds; the principal point and a
    lens distortion the photos do not have are decided there. Mapping itself keeps
@@ -38,7 +39,7 @@ from tqdm import tqdm
 from .. import logger
 from ..errors import InputError
 from . import images as photos
-from .refine import refine
+from .refine import ba_options, refine
 from .chain import chain_views
 from .register import last_views, why_out
 from .verified import choose
@@ -298,7 +299,46 @@ def _last_views(conf: dict, rec: pycolmap.Reconstruction, db: Path, folder: Path
     if chain:
         last["chain"] = chain
         last["rejected"] = {**chain["rejected"], **last.get("rejected", {})}
+    added = list(chain.get("kept", {})) + list(last.get("kept", []))
+    if added:
+        rec, dropped = adjust_last_views(rec, conf, db, added)
+        last["after_global_ba"] = {"checked": added, "dropped": dropped}
+        last["rejected"] = {**last.get("rejected", {}), **dropped}
     return rec, last
+
+
+def adjust_last_views(rec: pycolmap.Reconstruction, conf: dict, db: Path, added: list[str]
+                      ) -> tuple[pycolmap.Reconstruction, dict[str, str]]:
+    """A global bundle adjustment of all views and points once the last views are in, then
+    trim-and-adjust (:func:`.refine.refine`): each of them was placed against the model as
+    it was then, the focal length included. Each added view is then checked again
+    against its verified pairs (:func:`.register.check_new_views`); one that no longer
+    agrees is removed and the rest adjusted once more. Returns the model and
+    {name: why} of the views removed."""
+    from .register import check_new_views
+    from .verified import VerifiedPairs, model_pairs
+
+    # one plain adjustment first: trimming at once would drop the observations of a view
+    # that is still a few degrees off before it is adjusted
+    pycolmap.bundle_adjustment(rec, ba_options(free_pp=False))
+    rec, _ = refine(rec, conf)
+    dbm = VerifiedPairs(db)
+    ids = {img.name: iid for iid, img in rec.images.items() if img.has_pose}
+    added = [n for n in added if n in ids]
+    others = [ids[n] for n in ids if n not in added]
+    errs = [p.error for p in rec.points3D.values()]
+    ref_error = float(np.mean(errs)) if errs else 0.5
+    verdict = check_new_views(rec, added, {n: model_pairs(rec, dbm, ids[n]) for n in added}, ref_error,
+                              "pose after the global adjustment")
+    dropped = {n: why for n, why in verdict.items() if why}
+    for n in dropped:
+        logger.warning("%s: %s", n, dropped[n])
+        rec.deregister_frame(rec.images[ids[n]].frame_id)
+    if dropped and others:
+        pycolmap.bundle_adjustment(rec, ba_options(free_pp=False))
+    logger.info("last views: global adjustment of %d views, %d of the %d added kept", rec.num_reg_images(),
+                len(added) - len(dropped), len(added))
+    return rec, dropped
 
 
 def _map(conf: dict, db: Path, folder: Path, out: Path) -> pycolmap.Reconstruction | None:
