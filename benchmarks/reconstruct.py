@@ -382,17 +382,25 @@ def datasets(args, work: Path):
 
 
 def sfm_vs_defaults(label: str, images: Path, gt: dict, work: Path, key: str) -> list:
-    """Our SfM stage (defaults) and then pycolmap's defaults on the same photos: a table row."""
+    """Our SfM stage (defaults) and then pycolmap's defaults on the same photos, in this
+    process: a table row with wall and CPU seconds of each (on a shared machine the CPU
+    time is the steadier figure; both runs use all cores)."""
+    c = time.process_time()
     rec_o, t_o, record = sfm_method(images, "auto", work / f"sfm_{key}_auto", {})
+    c_o = time.process_time() - c
     f_o = sfm_figures(rec_o, gt)
+    c = time.process_time()
     rec_d, t_d = pycolmap_default(images, work / f"default_{key}")
+    c_d = time.process_time() - c
     f_d = sfm_figures(rec_d, gt)
     pairs = record["attempts"][0].get("pairs", {}) if isinstance(record, dict) else {}
-    print(f"SfM ours:     registered {f_o['registered']}/{len(gt) or '?'}, median rel. rotation error "
-          f"{f_o['rot_err_deg']:.4f} deg, {t_o:.1f} s ({pairs.get('mode', '?')} pairs: {pairs.get('pairs', '?')})\n"
-          f"SfM defaults: registered {f_d['registered']}/{len(gt) or '?'}, median rel. rotation error "
-          f"{f_d['rot_err_deg']:.4f} deg, {t_d:.1f} s; ours / defaults {t_o / t_d:.2f}x", flush=True)
-    return [label, f_o["registered"], f_o["rot_err_deg"], t_o, f_d["registered"], f_d["rot_err_deg"], t_d, t_o / t_d]
+    n = len(gt) or "?"
+    print(f"SfM ours:     registered {f_o['registered']}/{n}, median rel. rotation error {f_o['rot_err_deg']:.4f} deg, "
+          f"{t_o:.1f} s wall, {c_o:.1f} s CPU ({pairs.get('mode', '?')} pairs: {pairs.get('pairs', '?')})\n"
+          f"SfM defaults: registered {f_d['registered']}/{n}, median rel. rotation error {f_d['rot_err_deg']:.4f} deg, "
+          f"{t_d:.1f} s wall, {c_d:.1f} s CPU; ours / defaults: wall {t_o / t_d:.2f}x, CPU {c_o / c_d:.2f}x", flush=True)
+    return [label, f"{f_o['registered']}/{n}", f_o["rot_err_deg"], t_o, c_o, f"{f_d['registered']}/{n}",
+            f_d["rot_err_deg"], t_d, c_d, c_o / c_d]
 
 
 def main() -> None:
@@ -482,21 +490,26 @@ def main() -> None:
             if rows:
                 body.append(_markdown.md_table(["dataset", "registered", "median rel. rot. err (deg)", "SfM s",
                                                 "total s"], rows, floatfmt="{:.3f}"))
-            if sfm_rows_vs:
-                body += ["SfM stage alone (default options) against pycolmap's defaults (extract_features, "
+            if sfm_rows_vs:  # a section of its own: the whole-stage section stays as it was
+                _markdown.write_section("reconstruct_sfm", [
+                    "SfM stage alone (default options) against pycolmap's defaults (extract_features, "
                          "match_exhaustive, incremental_mapping), one after the other on the same machine; "
                          "rotation errors against each set's reference cameras (Sakharov's are Metashape's, a check):",
                          _markdown.md_table(["dataset", "ours: registered", "ours: median rel. rot. err (deg)",
-                                             "ours: SfM s", "defaults: registered",
-                                             "defaults: median rel. rot. err (deg)", "defaults: SfM s",
-                                             "time ours / defaults"], sfm_rows_vs, floatfmt="{:.3f}")]
+                                             "ours: wall s", "ours: CPU s", "defaults: registered",
+                                             "defaults: median rel. rot. err (deg)", "defaults: wall s",
+                                             "defaults: CPU s", "CPU ours / defaults"], sfm_rows_vs,
+                                            floatfmt="{:.3f}")],
+                    title="Reconstruct: SfM against pycolmap's defaults", path=args.markdown,
+                    notes=args.markdown_note)
             if sfm_rows:
                 body += ["SfM stage alone, per `--features`:",
                          _markdown.md_table(["dataset", "features", "registered", "median rel. rot. err (deg)",
                                              "s", "kept", "attempts (before last views, refinement)"], sfm_rows,
                                             floatfmt="{:.3f}")]
-            _markdown.write_section("reconstruct", body or ["(no dataset ran)"], title="Reconstruct (SfM + dense)",
-                                    path=args.markdown, notes=args.markdown_note)
+            if body or not sfm_rows_vs:
+                _markdown.write_section("reconstruct", body or ["(no dataset ran)"], title="Reconstruct (SfM + dense)",
+                                        path=args.markdown, notes=args.markdown_note)
     finally:
         if args.work is None:
             shutil.rmtree(work, ignore_errors=True)

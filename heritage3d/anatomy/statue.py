@@ -146,19 +146,25 @@ def look_centre(views) -> np.ndarray:
     return np.linalg.lstsq(A, b, rcond=None)[0]
 
 
-def statue_region(xyz: np.ndarray, views, region: float = 0.5, margin: float = 0.15) -> dict | None:
+def statue_region(xyz: np.ndarray, views, region: float = 0.5, margin: float = 0.03,
+                  bands: int = 8) -> dict | None:
     """The statue's region before any depth map exists, from the sparse points (N, 3) and
-    the cameras (list of colmap_io.View): a vertical cylinder (up from :func:`camera_up`).
+    the cameras (list of colmap_io.View): a stack of ``bands`` vertical cylinders about one
+    axis (up from :func:`camera_up`), so that a slim figure on a wide boulder is not
+    bounded by the boulder's width all the way up.
 
     1. axis: the vertical line through :func:`look_centre` (the cameras look at the statue);
     2. the sparse points within ``region`` x the 10th-percentile horizontal camera distance
        of the axis (buildings, trees and sky lie beyond the cameras or have no points);
-    3. the cylinder holds their 1st-99th height percentiles and their 98th-percentile
-       horizontal distance, each widened by ``margin`` of the statue's height.
+    3. their 1st-99th height percentiles, split into ``bands`` equal slices; each slice's
+       axis goes through the horizontal median of its points, its radius is their
+       95th-percentile distance from it (an empty slice takes its neighbours' larger
+       radius); heights and radii are widened by ``margin`` of the height.
 
-    Returns {"centre" (3,), "up" (3,), "radius", "bottom", "top" (heights along up from
-    centre), "points" (how many sparse points inside), "camera_distance"}, or None with
-    fewer than 20 such points (too little to bound anything)."""
+    Returns {"centre" (3,), "up" (3,), "bottom", "top" (heights along up from centre),
+    "bands": [(bottom, top, radius, offset (3,) of the slice's axis from centre)],
+    "radius" (the largest), "points" (sparse points
+    inside), "camera_distance"}, or None with fewer than 20 such points."""
     up, _, _ = camera_up(views)
     centre = look_centre(views)
     cams = np.array([v.center for v in views]) - centre
@@ -169,8 +175,21 @@ def statue_region(xyz: np.ndarray, views, region: float = 0.5, margin: float = 0
     near = horiz < region * dist
     if near.sum() < 20:
         return None
-    lo, hi = np.quantile(h[near], [0.01, 0.99])
+    lo, hi = (float(x) for x in np.quantile(h[near], [0.01, 0.99]))
     pad = margin * (hi - lo)
-    radius = float(np.quantile(horiz[near], 0.98)) + pad
-    return {"centre": centre, "up": up, "radius": min(radius, region * dist), "bottom": float(lo - pad),
-            "top": float(hi + pad), "points": int(near.sum()), "camera_distance": dist}
+    edges = np.linspace(lo, hi, bands + 1)
+    slot = np.clip(np.searchsorted(edges, h[near]) - 1, 0, bands - 1)
+    flat = rel[near] - h[near, None] * up  # horizontal offsets from the axis
+    centres, radii = np.zeros((bands, 3)), np.full(bands, np.nan)
+    for b in range(bands):
+        if (slot == b).sum() >= 5:
+            centres[b] = np.median(flat[slot == b], axis=0)  # a leaning figure: each slice its own axis
+            radii[b] = np.quantile(np.linalg.norm(flat[slot == b] - centres[b], axis=1), 0.95)
+    for b in np.flatnonzero(np.isnan(radii)):
+        around = radii[max(b - 1, 0):b + 2]
+        radii[b] = np.nanmax(around) if np.isfinite(around).any() else np.nanmax(radii)
+    radii = np.minimum(radii + pad, region * dist)
+    stack = [(float(edges[b] - (pad if b == 0 else 0)), float(edges[b + 1] + (pad if b == bands - 1 else 0)),
+              float(radii[b]), centres[b]) for b in range(bands)]
+    return {"centre": centre, "up": up, "bottom": lo - pad, "top": hi + pad, "bands": stack,
+            "radius": float(radii.max()), "points": int(near.sum()), "camera_distance": dist}

@@ -43,6 +43,7 @@ from .config import ReconstructConfig
 STAGES = ("sfm", "undistort", "dense", "filter", "report")
 
 default_conf = ReconstructConfig.defaults()  # derived, for reading only (options: config.py)
+MIN_PLANES = 16  # coarse planes of a sweep bounded to the statue, at least
 
 
 def _state_path(ws: Path) -> Path:
@@ -100,8 +101,8 @@ def _check_conf(conf: dict) -> None:
 
 def _plan(conf: dict, ws: Path) -> dict[str, dict]:
     """Per registered view: sweep neighbours, filter neighbours, depth range and image
-    window (None: the whole image), from the sparse model; unless ``whole_scene``, the
-    window and range are bounded by the statue's region (:mod:`.region`)."""
+    windows (None: the whole image), from the sparse model; unless ``whole_scene``, the
+    windows and range are bounded by the statue's region (:mod:`.region`)."""
     import pycolmap
 
     from ..colmap_io import read_views
@@ -127,14 +128,18 @@ def _plan(conf: dict, ws: Path) -> dict[str, dict]:
     plan = {}
     for iid, near_far in ranges.items():
         ids = nbs.get(iid, [])
-        window, near, far = None, near_far[0], near_far[1]
+        windows, near, far = None, near_far[0], near_far[1]
+        planes = int(conf["num_planes"])
         if region is not None:
-            window, near, far = view_bounds(region, views[names[iid]], near, far)
+            windows, near, far = view_bounds(region, views[names[iid]], near, far)
+            # the whole-frame sweep's plane step over the narrower range: the statue's depths are sampled alike
+            share = (1 / near - 1 / far) / (1 / near_far[0] - 1 / near_far[1])
+            planes = int(np.clip(np.ceil(planes * share), min(MIN_PLANES, planes), planes))
         plan[names[iid]] = {"neighbors": [names[j] for j in ids[:int(conf["num_neighbors"])]],
                             "filter_neighbors": [names[j] for j in ids],
-                            "near": near, "far": far, "window": window}
+                            "near": near, "far": far, "windows": windows, "planes": planes}
     if region is not None:
-        swept = [1.0 if p["window"] is None else (p["window"][2] - p["window"][0]) * (p["window"][3] - p["window"][1])
+        swept = [1.0 if p["windows"] is None else sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in p["windows"])
                  / (views[n].width * views[n].height) for n, p in plan.items()]
         logger.info("dense: the statue's windows hold %.0f %% of the pixels (mean over %d views)",
                     100 * np.mean(swept), len(swept))
@@ -142,7 +147,7 @@ def _plan(conf: dict, ws: Path) -> dict[str, dict]:
         if iid not in ranges and rec.images[iid].has_pose:
             # an empty map keeps the workspace complete for COLMAP's fusion
             logger.warning("%s: too few sparse points for a depth range; its depth map stays empty", name)
-            plan[name] = {"neighbors": [], "filter_neighbors": [], "near": 0.0, "far": 0.0, "window": None}
+            plan[name] = {"neighbors": [], "filter_neighbors": [], "near": 0.0, "far": 0.0, "windows": None}
     return plan
 
 

@@ -274,18 +274,28 @@ def crop(frame: Frame, window: list[int]) -> Frame:
     return Frame(np.ascontiguousarray(frame.image[y0:y1, x0:x1]), K, frame.R, frame.t)
 
 
+WINDOW_SEAM = 16  # px swept beyond a window's rows, so that its edge rows see their whole NCC window
+
+
 def estimate_view(ref: Frame, srcs: list[Frame], p: dict, conf: dict, device: str = "cpu") -> np.ndarray:
     """Depth (H, W) float32 of ``ref`` (0 = none) in its plan entry ``p``'s depth range
-    ("near", "far") and image window ("window" [x0, y0, x1, y1], None or absent: the whole
-    image); pixels outside the window are not swept and stay 0."""
-    window = p.get("window")
-    if window is None:
+    ("near", "far", swept with "planes" coarse planes where given) and image windows ("windows" [[x0, y0, x1, y1], ...], disjoint in
+    rows; None or absent: the whole image); pixels outside the windows are not swept and
+    stay 0. Each window is swept with WINDOW_SEAM more rows above and below, at the
+    photo's own pyramid scales."""
+    windows = p.get("windows")
+    if p.get("planes"):
+        conf = {**conf, "num_planes": int(p["planes"])}
+    if windows is None:
         return estimate_depth(ref, srcs, p["near"], p["far"], conf, device)[0]
-    x0, y0, x1, y1 = window
-    depth = np.zeros(ref.image.shape, np.float32)
-    if x1 > x0 and y1 > y0:
-        depth[y0:y1, x0:x1] = estimate_depth(crop(ref, window), srcs, p["near"], p["far"], conf, device,
-                                             pyramid_of=ref.image.shape[::-1])[0]
+    H, W = ref.image.shape
+    depth = np.zeros((H, W), np.float32)
+    for x0, y0, x1, y1 in windows:
+        if x1 <= x0 or y1 <= y0:
+            continue
+        a, e = max(0, y0 - WINDOW_SEAM), min(H, y1 + WINDOW_SEAM)
+        d = estimate_depth(crop(ref, [x0, a, x1, e]), srcs, p["near"], p["far"], conf, device, pyramid_of=(W, H))[0]
+        depth[y0:y1, x0:x1] = d[y0 - a:y1 - a]
     return depth
 
 
@@ -357,7 +367,7 @@ def _can_start_workers() -> bool:
 
 def run_dense(conf: dict, dense: Path, plan: dict[str, dict], device: str) -> int:
     """Raw depth of every view in ``plan`` ({name: {"neighbors": [...], "near", "far", and
-    optionally "window": [x0, y0, x1, y1], the only pixels swept, or None}})
+    optionally "windows": [[x0, y0, x1, y1], ...], the only pixels swept, or None}})
     into ``dense/stereo/depth_maps/<name>.photometric.bin``; views whose file exists are
     skipped (resume). Returns the number of views computed.
 

@@ -62,18 +62,26 @@ def scene():
     return views, frames, np.concatenate([sphere, wall])
 
 
+def _mask(windows) -> np.ndarray:
+    m = np.zeros((H, W), bool)
+    for x0, y0, x1, y1 in windows:
+        m[y0:y1, x0:x1] = True
+    return m
+
+
 def test_region_bounds_the_sphere_and_leaves_out_the_wall(scene):
     views, frames, xyz = scene
     region = find_region(xyz, views, default_conf["region_share"])
     assert region is not None and region["points"] == 400  # the sphere's, none of the wall's
     assert np.linalg.norm(region["centre"]) < 0.05  # the cameras look at the sphere's centre
-    assert SPHERE_R <= region["radius"] < 1.5 * SPHERE_R
+    assert SPHERE_R <= region["radius"] < 1.6 * SPHERE_R  # the front half seen: slices centred off the axis
     for v, (_, gt, sphere) in zip(views, frames):
-        window, near, far = view_bounds(region, v, 0.5, 20.0)
-        x0, y0, x1, y1 = window
-        ys, xs = np.nonzero(sphere)
-        assert x0 <= xs.min() and xs.max() < x1 and y0 <= ys.min() and ys.max() < y1  # all of the sphere
-        assert (x1 - x0) * (y1 - y0) < 0.75 * W * H  # not the whole frame
+        windows, near, far = view_bounds(region, v, 0.5, 20.0)
+        rows = sorted((y0, y1) for _, y0, _, y1 in windows)
+        assert all(a[1] <= b[0] for a, b in zip(rows, rows[1:]))  # disjoint in rows
+        inside = _mask(windows)
+        assert inside[sphere].all()  # all of the sphere ...
+        assert inside.mean() < 0.6  # ... not the whole frame
         assert near <= gt[sphere].min() and gt[sphere].max() <= far  # the sphere's depths ...
         assert far < 0.6 * gt[gt > WALL_Z].min()  # ... and none of the wall's
 
@@ -84,13 +92,12 @@ def test_bounded_sweep_keeps_the_statue_and_skips_the_background(scene):
     conf = {**default_conf, "coarse_size": 100}
     ref, gt, sphere = frames[2]
     srcs = [f[0] for i, f in enumerate(frames) if i != 2]
-    window, near, far = view_bounds(region, views[2], 1.0, 1.1 * gt.max())
+    windows, near, far = view_bounds(region, views[2], 1.0, 1.1 * gt.max())
+    assert len(windows) > 1  # the seams between windows are inside the sphere
     full = estimate_view(ref, srcs, {"near": 1.0, "far": 1.1 * gt.max()}, conf)
-    bounded = estimate_view(ref, srcs, {"near": near, "far": far, "window": window}, conf)
-    x0, y0, x1, y1 = window
-    outside = np.ones((H, W), bool)
-    outside[y0:y1, x0:x1] = False
-    assert (bounded[outside] == 0).all() and outside.mean() > 0.25  # the background is not swept
+    bounded = estimate_view(ref, srcs, {"near": near, "far": far, "windows": windows}, conf)
+    outside = ~_mask(windows)
+    assert (bounded[outside] == 0).all() and outside.mean() > 0.4  # the background is not swept
     assert (full[outside] > 0).mean() > 0.9  # ... where the full sweep found depths
     inner = cv2.erode(sphere.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
     for d in (full, bounded):
