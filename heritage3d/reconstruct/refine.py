@@ -8,6 +8,9 @@ import pycolmap
 from .. import logger
 
 
+FEWER_PARAMS_TOLERANCE = 0.002  # relative error increase allowed to a model with one free parameter fewer
+
+
 def ba_options(free_pp: bool, free_distortion: bool = True) -> pycolmap.BundleAdjustmentOptions:
     ba = pycolmap.BundleAdjustmentOptions()
     ba.refine_principal_point = free_pp
@@ -101,9 +104,10 @@ def _adjusted(rec: pycolmap.Reconstruction, free_pp: bool, no_distortion: bool =
 def _without_distortion(rec: pycolmap.Reconstruction, conf: dict, free_pp: bool, rounds: list[dict],
                         may_free_pp: bool = False) -> tuple[pycolmap.Reconstruction, list[dict]]:
     """The refined model again with no lens distortion (0 and held there), kept when its
-    mean reprojection error on the same observations is no higher (it has one free
-    parameter fewer, or, with ``may_free_pp``, the principal point freed, within 5 % of
-    the centre and 1 % lower than with it fixed, as the auto rule asks); only where the distortion moves an image corner by 3 px or
+    mean reprojection error on the same observations is no higher (0.2 % higher at most
+    with the principal point as it was: one free parameter fewer; or, with
+    ``may_free_pp``, the principal point freed, within 5 % of the centre, taken only where
+    the model without distortion fails with it fixed); only where the distortion moves an image corner by 3 px or
     more (the temple's by 8 px; the noise of an undistorted 560x420 test scene's k, 1 px,
     freed its principal point through this trial and moved the poses away from the GT). The mapper's distortion can be a false minimum that bends the
     model: the temple ring (undistorted photos, principal point 18 px off the centre,
@@ -116,16 +120,17 @@ def _without_distortion(rec: pycolmap.Reconstruction, conf: dict, free_pp: bool,
     trials = [(free_pp, _adjusted(rec, free_pp, no_distortion=True))]
     if may_free_pp and not free_pp:
         trials.append((True, _adjusted(rec, True, no_distortion=True)))
-    # a principal point freed here must pass the auto rule's test against the same model
-    # with it fixed (an extra parameter always lowers the error a little)
-    fixed_error = trials[0][1].compute_mean_reprojection_error()
+    # without distortion and with the principal point as it was, the model has a parameter
+    # fewer: it may fit a little worse (FEWER_PARAMS_TOLERANCE)
     ok = [(t.compute_mean_reprojection_error(), pp, t) for pp, t in trials
-          if t.compute_mean_reprojection_error() <= before and (
-              not pp or free_pp or (_pp_shift(t) <= 0.05 and t.compute_mean_reprojection_error() <= 0.99 * fixed_error))]
-    logger.info("SfM refinement: without lens distortion the reprojection error is %s px against %.4f: %s",
-                " / ".join(f"{t.compute_mean_reprojection_error():.4f}" for _, t in trials), before,
+          if t.compute_mean_reprojection_error() <= before * (1 + FEWER_PARAMS_TOLERANCE * (pp == free_pp))
+          and (not pp or _pp_shift(t) <= 0.05)]
+    logger.info("SfM refinement: without lens distortion the reprojection error is %s px against %.5f: %s",
+                " / ".join(f"{t.compute_mean_reprojection_error():.5f}" for _, t in trials), before,
                 "kept" if ok else "not kept")
     if not ok:
         return rec, rounds
-    _, pp, trial = min(ok, key=lambda x: x[0])
+    # the fewest free parameters that fit: the principal point is freed only where the
+    # model without distortion needs it (an extra parameter always lowers the error a little)
+    _, pp, trial = ok[0]
     return trial, rounds + trim_and_adjust(trial, conf, pp, free_distortion=False)

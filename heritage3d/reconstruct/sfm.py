@@ -352,6 +352,7 @@ def _map(conf: dict, db: Path, folder: Path, out: Path) -> pycolmap.Reconstructi
         d = pycolmap.Database.open(db)
         n = d.num_images()
         d.close()
+        logger.info("SfM: incremental mapping of %d photos", n)
         with tqdm(total=n, desc="mapping", unit="view", disable=None) as bar:
             def placed(k: int = 1) -> None:
                 bar.update(min(k, n - bar.n))
