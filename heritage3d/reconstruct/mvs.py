@@ -274,7 +274,7 @@ def crop(frame: Frame, window: list[int]) -> Frame:
     return Frame(np.ascontiguousarray(frame.image[y0:y1, x0:x1]), K, frame.R, frame.t)
 
 
-WINDOW_SEAM = 16  # px swept beyond a window's rows, so that its edge rows see their whole NCC window
+WINDOW_SEAM = 8  # px swept beyond a window's rows, so that its edge rows see their whole NCC window
 
 
 def estimate_view(ref: Frame, srcs: list[Frame], p: dict, conf: dict, device: str = "cpu") -> np.ndarray:

@@ -8,7 +8,8 @@ Each cylinder's projection is bounded by the projections of its rims (a convex b
 front of the camera projects to the convex hull of its rims' projections; ``RIM_SAMPLES``
 points per rim), widened by ``WINDOW_MARGIN`` of the image's longer side. The rows of the
 image are then cut into ``ROW_CHUNKS`` runs, each with the columns that any cylinder
-covers there: a slim figure on a wide boulder gets a narrow window above a wide one. The
+covers there (neighbouring runs that differ little are merged, each window costs seams):
+a slim figure on a wide boulder gets a narrow window above a wide one. The
 depth range is the region's z-range (z is linear, so the rims bound it too), within the
 view's sparse range.
 """
@@ -21,6 +22,7 @@ from ..anatomy.statue import statue_region
 RIM_SAMPLES = 72
 WINDOW_MARGIN = 0.02  # x the image's longer side: the rims are sampled, the statue may lean out
 ROW_CHUNKS = 8  # windows per view at most; a window needs rows enough for the coarsest sweep level
+MERGE_SHARE = 0.1  # x the image width: neighbouring runs whose columns differ less are one window
 MIN_DEPTH_SHARE = 0.05  # a rim point nearer than this x the camera distance: the camera is in the region
 
 
@@ -79,6 +81,12 @@ def _row_windows(boxes: np.ndarray, w: int, h: int) -> list[list[int]]:
     out = []
     for a, e in zip(edges[:-1], edges[1:]):
         hit = b[(b[:, 1] < e) & (b[:, 3] > a)]
-        if e > a and len(hit):
-            out.append([int(hit[:, 0].min()), int(a), int(hit[:, 2].max()), int(e)])
+        if e <= a or not len(hit):
+            continue
+        x0, x1 = int(hit[:, 0].min()), int(hit[:, 2].max())
+        last = out[-1] if out else None
+        if last and last[3] == a and abs(last[0] - x0) + abs(last[2] - x1) < MERGE_SHARE * w:
+            last[0], last[2], last[3] = min(last[0], x0), max(last[2], x1), int(e)  # one window, no seam
+        else:
+            out.append([x0, int(a), x1, int(e)])
     return out
