@@ -403,6 +403,19 @@ def sfm_vs_defaults(label: str, images: Path, gt: dict, work: Path, key: str) ->
             f_d["rot_err_deg"], t_d, c_d, c_o / c_d]
 
 
+def write_sfm_vs_defaults(args, rows: list) -> None:
+    """The --sfm-vs-defaults table as a section of its own (the whole-stage section stays)."""
+    _markdown.write_section("reconstruct_sfm", [
+        "SfM stage alone (default options) against pycolmap's defaults (extract_features, match_exhaustive, "
+        "incremental_mapping), one after the other in one process on the same machine; rotation errors against each "
+        "set's reference cameras (Sakharov's are Metashape's, a check). On a shared machine the CPU seconds are the "
+        "steadier figure.",
+        _markdown.md_table(["dataset", "ours: registered", "ours: median rel. rot. err (deg)", "ours: wall s",
+                            "ours: CPU s", "defaults: registered", "defaults: median rel. rot. err (deg)",
+                            "defaults: wall s", "defaults: CPU s", "CPU ours / defaults"], rows, floatfmt="{:.3f}")],
+        title="Reconstruct: SfM against pycolmap's defaults", path=args.markdown, notes=args.markdown_note)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--datasets", default="synth,temple,dino,herzjesu")
@@ -446,6 +459,8 @@ def main() -> None:
                              or "none") + f"; rejected {len(last.get('rejected', {}))}")
             if args.sfm_vs_defaults:
                 sfm_rows_vs.append(sfm_vs_defaults(label, images, gt, work, key))
+                if _markdown and args.markdown:  # after each set: a long run keeps what it measured
+                    write_sfm_vs_defaults(args, sfm_rows_vs)
                 continue
             if args.sfm_only:
                 continue
@@ -490,18 +505,6 @@ def main() -> None:
             if rows:
                 body.append(_markdown.md_table(["dataset", "registered", "median rel. rot. err (deg)", "SfM s",
                                                 "total s"], rows, floatfmt="{:.3f}"))
-            if sfm_rows_vs:  # a section of its own: the whole-stage section stays as it was
-                _markdown.write_section("reconstruct_sfm", [
-                    "SfM stage alone (default options) against pycolmap's defaults (extract_features, "
-                         "match_exhaustive, incremental_mapping), one after the other on the same machine; "
-                         "rotation errors against each set's reference cameras (Sakharov's are Metashape's, a check):",
-                         _markdown.md_table(["dataset", "ours: registered", "ours: median rel. rot. err (deg)",
-                                             "ours: wall s", "ours: CPU s", "defaults: registered",
-                                             "defaults: median rel. rot. err (deg)", "defaults: wall s",
-                                             "defaults: CPU s", "CPU ours / defaults"], sfm_rows_vs,
-                                            floatfmt="{:.3f}")],
-                    title="Reconstruct: SfM against pycolmap's defaults", path=args.markdown,
-                    notes=args.markdown_note)
             if sfm_rows:
                 body += ["SfM stage alone, per `--features`:",
                          _markdown.md_table(["dataset", "features", "registered", "median rel. rot. err (deg)",

@@ -3,8 +3,9 @@
 1. Photos are listed with their EXIF (:mod:`.images`); those that need it get upright /
    decoded / smaller copies, and are imported into the COLMAP database with one camera
    per (EXIF make, model, 35 mm focal, size) and the EXIF focal length as the prior.
-2. Features (``features``): ``sift`` (pycolmap's SIFT, exhaustive or sequential
-   matching), a learned method (:mod:`.features`, :mod:`.matching`, pairs from
+2. Features (``features``): ``sift`` (pycolmap's SIFT, exhaustive matching -- every pair,
+   or above ``exhaustive_max_pairs`` each photo's ``num_retrieval`` most similar ones,
+   :func:`.pairs.select` -- or sequential), a learned method (:mod:`.features`, :mod:`.matching`, pairs from
    :mod:`.pairs`), ``union`` (the verified matches of SIFT and the learned method
    re-verified together) or ``auto``: SIFT first, and only when fewer than
    ``min_registered_fraction`` of the views register, the learned method and the union
