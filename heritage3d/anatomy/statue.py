@@ -132,3 +132,64 @@ def grow_statue(xyz: np.ndarray, statue: np.ndarray, floor: np.ndarray, views, v
     info.update({"region_radius": radius, "candidates": int(near.sum()), "added": int(added.sum())})
     logger.info("statue: %d points the masks called background joined to the statue in 3D", added.sum())
     return added, info
+
+
+def look_centre(views) -> np.ndarray:
+    """The point (3,) nearest, in the least-squares sense, to every camera's optical axis
+    (views: list of colmap_io.View): the spot the photographer kept in frame."""
+    A, b = np.zeros((3, 3)), np.zeros(3)
+    for v in views:
+        d = v.R[2]  # optical axis (camera +z) in world coordinates
+        P = np.eye(3) - np.outer(d, d)
+        A += P
+        b += P @ v.center
+    return np.linalg.lstsq(A, b, rcond=None)[0]
+
+
+def statue_region(xyz: np.ndarray, views, region: float = 0.5, margin: float = 0.03,
+                  bands: int = 8) -> dict | None:
+    """The statue's region before any depth map exists, from the sparse points (N, 3) and
+    the cameras (list of colmap_io.View): a stack of ``bands`` vertical cylinders about one
+    axis (up from :func:`camera_up`), so that a slim figure on a wide boulder is not
+    bounded by the boulder's width all the way up.
+
+    1. axis: the vertical line through :func:`look_centre` (the cameras look at the statue);
+    2. the sparse points within ``region`` x the 10th-percentile horizontal camera distance
+       of the axis (buildings, trees and sky lie beyond the cameras or have no points);
+    3. their 1st-99th height percentiles, split into ``bands`` equal slices; each slice's
+       axis goes through the horizontal median of its points, its radius is their
+       95th-percentile distance from it (an empty slice takes its neighbours' larger
+       radius); heights and radii are widened by ``margin`` of the height.
+
+    Returns {"centre" (3,), "up" (3,), "bottom", "top" (heights along up from centre),
+    "bands": [(bottom, top, radius, offset (3,) of the slice's axis from centre)],
+    "radius" (the largest), "points" (sparse points
+    inside), "camera_distance"}, or None with fewer than 20 such points."""
+    up, _, _ = camera_up(views)
+    centre = look_centre(views)
+    cams = np.array([v.center for v in views]) - centre
+    dist = float(np.quantile(np.linalg.norm(cams - (cams @ up)[:, None] * up, axis=1), 0.1))
+    rel = xyz - centre
+    h = rel @ up
+    horiz = np.linalg.norm(rel - h[:, None] * up, axis=1)
+    near = horiz < region * dist
+    if near.sum() < 20:
+        return None
+    lo, hi = (float(x) for x in np.quantile(h[near], [0.01, 0.99]))
+    pad = margin * (hi - lo)
+    edges = np.linspace(lo, hi, bands + 1)
+    slot = np.clip(np.searchsorted(edges, h[near]) - 1, 0, bands - 1)
+    flat = rel[near] - h[near, None] * up  # horizontal offsets from the axis
+    centres, radii = np.zeros((bands, 3)), np.full(bands, np.nan)
+    for b in range(bands):
+        if (slot == b).sum() >= 5:
+            centres[b] = np.median(flat[slot == b], axis=0)  # a leaning figure: each slice its own axis
+            radii[b] = np.quantile(np.linalg.norm(flat[slot == b] - centres[b], axis=1), 0.95)
+    for b in np.flatnonzero(np.isnan(radii)):
+        around = radii[max(b - 1, 0):b + 2]
+        radii[b] = np.nanmax(around) if np.isfinite(around).any() else np.nanmax(radii)
+    radii = np.minimum(radii + pad, region * dist)
+    stack = [(float(edges[b] - (pad if b == 0 else 0)), float(edges[b + 1] + (pad if b == bands - 1 else 0)),
+              float(radii[b]), centres[b]) for b in range(bands)]
+    return {"centre": centre, "up": up, "bottom": lo - pad, "top": hi + pad, "bands": stack,
+            "radius": float(radii.max()), "points": int(near.sum()), "camera_distance": dist}
