@@ -43,13 +43,14 @@ def fuse(workspace, segments, annotations, overwrite, conf):
     click.echo(f"wrote {path}")
 
 
-@click.command("export", short_help="Export the indexed model as PLY, LAS, STL/3MF or GLB.")
+@click.command("export", short_help="Export the indexed model: PLY, LAS/LAZ, E57, STL/3MF, GLB, IIIF, deposit.")
 @workspace_option("Workspace with the indexed model (from fuse). [required]", positional=True)
 @click.option("--overwrite", is_flag=True, help="Replace what an earlier export with other options wrote.")
 @configured(ExportConfig)
 def export(workspace, overwrite, conf):
-    """Write WS/exports/: points.ply, points.las, parts/<part>.stl|.3mf, model.glb (and
-    export.json: the options and model they were made from)."""
+    """Write WS/exports/: points.ply, points.las|.laz|.e57, parts/<part>.stl|.3mf, model.glb,
+    iiif/manifest.json (the parts on every photo), deposit/ + deposit.zip (a BagIt archive
+    deposit), and export.json: the options and model they were made from."""
     from ..export import main
 
     for p in main(conf, workspace, overwrite=overwrite):

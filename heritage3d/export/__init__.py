@@ -1,4 +1,5 @@
-"""``heritage3d export``: the indexed model -> PLY, LAS, STL/3MF, GLB in ``WS/exports/``.
+"""``heritage3d export``: the indexed model -> PLY, LAS/LAZ, E57, STL/3MF, GLB, IIIF and
+an archive deposit in ``WS/exports/``.
 
 =========  =================================================================
 ply        ``exports/points.ply``: the labelled cloud of the selected parts
@@ -6,9 +7,16 @@ las        ``exports/points.las``: LAS 1.4 point format 7 (RGB), classification 
            label id, a classification-lookup VLR naming each class (LAS allows
            letters, digits and spaces: ``left_hand`` is stored as ``left hand``),
            extra bytes ``confidence`` (float32), ``views`` (uint16), ``part`` (int32)
+laz        ``exports/points.laz``: the same LAS 1.4, LASzip-compressed (lazrs)
+e57        ``exports/points.e57``: one Data3D per part instance, the views as
+           Images2D, the statue frame as coordinate metadata (:mod:`.e57`)
 stl, 3mf   ``exports/parts/<part>.stl|.3mf``: one watertight mesh per part instance
 glb        ``exports/model.glb``: part meshes in their label colours (nodes named by
            part) and the body as a coloured point cloud, for AR viewers
+iiif       ``exports/iiif/manifest.json``: IIIF Presentation 3, the parts on every
+           photo as Web Annotations (:mod:`.iiif`; writes ``glb`` too, linked)
+deposit    ``exports/deposit/`` and ``deposit.zip``: a BagIt bag of the exports with
+           ``metadata.json`` and a README (:mod:`.deposit`), rebuilt on each request
 =========  =================================================================
 
 Units: the model is taken to be in metres times ``scale`` (``heritage3d synth``
@@ -23,16 +31,16 @@ from typing import Literal
 
 import numpy as np
 
-from . import logger
-from .config import Config, setting
-from .errors import InputError
-from .index import read_model
-from .io import atomic_file, read_json, write_json, write_ply
-from .mesh import part_mesh
-from .reruns import differences, file_record, record, refuse
-from .workspace import Workspace
+from .. import logger
+from ..config import Config, setting
+from ..errors import InputError
+from ..index import read_model
+from ..io import atomic_file, read_json, write_json, write_ply
+from ..mesh import part_mesh
+from ..reruns import differences, file_record, record, refuse
+from ..workspace import Workspace
 
-FORMATS = ("ply", "las", "stl", "3mf", "glb")
+FORMATS = ("ply", "las", "laz", "e57", "stl", "3mf", "glb", "iiif", "deposit")  # written in this order
 UNITS = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
 RECORD = "export.json"  # in WS/exports: the config, model and files of the export there
 
@@ -40,13 +48,18 @@ RECORD = "export.json"  # in WS/exports: the config, model and files of the expo
 class ExportConfig(Config, name="export"):
     """Options of ``heritage3d export`` (the export stage of ``run``)."""
 
-    formats: list[str] = setting(["ply"], "Comma-separated: ply, las, stl, 3mf, glb.", option="format")
+    formats: list[str] = setting(["ply"], "Comma-separated: ply, las, laz, e57, stl, 3mf, glb, iiif, deposit.",
+                                 option="format")
     parts: list[str] | None = setting(None, "Comma-separated part or label names (default: all).")
     units: Literal["m", "cm", "mm"] = setting("m", "Units of the files written.")
     scale: float = setting(1.0, "Metres per model unit (SfM models are up to scale).")
     poisson_depth: int | None = setting(None, "Poisson octree depth of the part meshes (default: from the "
                                               "part's extent / point spacing, 5..9).")
     trim_quantile: float = setting(0.05, "Poisson vertices of the lowest density share are trimmed.")
+    images: str | None = setting(None, "The original photos (iiif canvases, deposit EXIF); default: the "
+                                       "workspace's copies (WS/images, WS/dense/images).")
+    iiif_base_url: str = setting("http://127.0.0.1:8000/", "iiif: the URL WS/exports/iiif/ is published at "
+                                                           "(the manifest's ids and links start with it).")
 
     def check(self):
         bad = [f for f in self.formats if f not in FORMATS]
@@ -55,6 +68,10 @@ class ExportConfig(Config, name="export"):
                              f"(choose from {', '.join(FORMATS)})")
         if not self.scale > 0:
             raise InputError(f"scale must be positive, got {self.scale}")
+        if not str(self.iiif_base_url).startswith(("http://", "https://")):
+            raise InputError(f"iiif-base-url must be an http(s) URL, got {self.iiif_base_url!r}")
+        if self.images is not None and not Path(self.images).is_dir():
+            raise InputError(f"{self.images}: --images is not a folder of photos")
 
 
 default_conf = ExportConfig.defaults()  # derived, for reading only
@@ -70,12 +87,13 @@ def _rerun_plan(ws: Workspace, conf: dict, inputs: dict, overwrite: bool) -> tup
     if overwrite:
         for f in [p for files in ((old or {}).get("files") or {}).values() for p in files]:
             (ws.root / f).unlink(missing_ok=True)
-        shutil.rmtree(ws.exports / "parts", ignore_errors=True)
+        for d in ("parts", "iiif", "deposit"):
+            shutil.rmtree(ws.exports / d, ignore_errors=True)
         path.unlink(missing_ok=True)
         return {}, list(conf["formats"])
     if old is None:
-        ours = [p for p in (ws.exports / "points.ply", ws.exports / "points.las", ws.exports / "model.glb",
-                            ws.exports / "parts") if p.exists()]
+        ours = [ws.exports / n for n in ("points.ply", "points.las", "points.laz", "points.e57", "model.glb",
+                                         "parts", "iiif", "deposit", "deposit.zip") if (ws.exports / n).exists()]
         if ours:
             raise InputError(f"export: {ours[0]} exists and no {RECORD} says how it was made; "
                              "use --overwrite to replace it")
@@ -83,18 +101,26 @@ def _rerun_plan(ws: Workspace, conf: dict, inputs: dict, overwrite: bool) -> tup
     changed = differences(old, same, inputs)
     if changed:
         raise refuse("export", ws.exports, changed)
-    done = {f: old["files"][f] for f in conf["formats"] if f in old["files"]}
+    done = {f: old["files"][f] for f in conf["formats"] if f in old["files"] and f != "deposit"}
     return done, [f for f in conf["formats"] if f not in done]
 
 
-def _write_record(ws: Workspace, conf: dict, inputs: dict, formats: list[str], written: list[Path]) -> None:
-    """Add the files of ``formats`` to WS/exports/export.json (see :func:`_rerun_plan`)."""
+def _write_record(ws: Workspace, conf: dict, inputs: dict, written: dict[str, list[Path]]) -> None:
+    """Add the files written per format to WS/exports/export.json (see :func:`_rerun_plan`)."""
     path = ws.exports / RECORD
     old = read_json(path) if path.exists() else {}
     files = dict(old.get("files") or {})
-    for fmt in formats:
-        files[fmt] = sorted(str(p.relative_to(ws.root)) for p in written if p.suffix == f".{fmt}")
+    for fmt, paths in written.items():
+        files[fmt] = sorted(str(p.relative_to(ws.root)) for p in paths)
     write_json(path, {**record({k: v for k, v in conf.items() if k != "formats"}, inputs), "files": files})
+
+
+def _inputs(ws: Workspace) -> dict:
+    """The inputs an export records: the model's manifest, and the propagated photo labels."""
+    out = {"model": file_record(ws.model / "manifest.json")}
+    if (ws.model / "annotations.json").exists():
+        out["annotations"] = file_record(ws.model / "annotations.json")
+    return out
 
 
 def _selected(model: dict, parts: list[str] | None) -> np.ndarray:
@@ -111,8 +137,9 @@ def _selected(model: dict, parts: list[str] | None) -> np.ndarray:
     return np.isin(pts["scalar_part"], ids.to_numpy())
 
 
-def write_las(path: Path, fields: dict, labels: dict, factor: float) -> Path:
-    """LAS 1.4 (point format 7) of PLY-style fields, coordinates multiplied by `factor`."""
+def write_las(path: Path, fields: dict, labels: dict, factor: float, compress: bool = False) -> Path:
+    """LAS 1.4 (point format 7) of PLY-style fields, coordinates multiplied by `factor`;
+    LASzip-compressed (LAZ, with lazrs) when `compress`."""
     import laspy
     from laspy.vlrs.known import ClassificationLookupVlr
 
@@ -136,7 +163,10 @@ def write_las(path: Path, fields: dict, labels: dict, factor: float) -> Path:
     las.views = fields["scalar_views"]
     las.part = fields["scalar_part"]
     with atomic_file(path) as tmp:
-        las.write(str(tmp))
+        if compress:
+            las.write(str(tmp), do_compress=True, laz_backend=laspy.LazBackend.Lazrs)
+        else:
+            las.write(str(tmp))
     return path
 
 
@@ -168,75 +198,122 @@ def _part_meshes(ws: Workspace, model: dict, parts: list[str] | None, conf: dict
     return out
 
 
+def _write_meshes(ws: Workspace, meshes: list, fmt: str, factor: float) -> list[Path]:
+    """``exports/parts/<part>.<fmt>`` of every part mesh, scaled by ``factor``."""
+    written = []
+    for name, _, mesh in meshes:
+        m = mesh.copy()
+        m.apply_scale(factor)
+        if not m.is_watertight:
+            logger.warning("export: %s mesh is not watertight", name)
+        path = ws.exports / "parts" / f"{name}.{fmt}"
+        with atomic_file(path) as tmp:
+            m.export(tmp, file_type=fmt)
+        written.append(path)
+    return written
+
+
+def _write_glb(ws: Workspace, meshes: list, model: dict, fields: dict, factor: float) -> Path:
+    """``exports/model.glb``: part meshes in their label colours and the body as points."""
+    import trimesh
+
+    scene = trimesh.Scene()
+    for name, lab, mesh in meshes:
+        m = mesh.copy()
+        m.apply_scale(factor)
+        m.visual = trimesh.visual.ColorVisuals(m, vertex_colors=np.tile(
+            [*model["labels"][lab]["color"], 255], (len(m.vertices), 1)).astype(np.uint8))
+        scene.add_geometry(m, node_name=name, geom_name=name)
+    body = fields["scalar_label"] == 0
+    if body.any():
+        xyz = np.stack([fields["x"], fields["y"], fields["z"]], 1)[body] * factor
+        rgb = np.stack([fields["red"], fields["green"], fields["blue"]], 1)[body]
+        scene.add_geometry(trimesh.PointCloud(xyz, colors=np.c_[rgb, np.full(len(rgb), 255)]),
+                           node_name="body", geom_name="body")
+    with atomic_file(ws.exports / "model.glb") as tmp:
+        scene.export(tmp, file_type="glb")
+    return ws.exports / "model.glb"
+
+
+def _writer(ws: Workspace, model: dict, conf: dict, sel: np.ndarray, files: dict):
+    """fmt -> list of written paths, for the formats of the module doc; ``files``: the
+    files per format exported so far (kept or written), which iiif and deposit read."""
+    units, scale, parts = conf["units"], conf["scale"], conf["parts"]
+    factor = UNITS[units] * scale
+    fields = {k: v[sel] for k, v in model["points"].items()}
+    images = Path(conf["images"]) if conf["images"] else None
+    cache = {}
+
+    def meshes():
+        if "meshes" not in cache:
+            cache["meshes"] = _part_meshes(ws, model, parts, conf)
+        return cache["meshes"]
+
+    def ply():
+        f = dict(fields)
+        for c in "xyz":
+            f[c] = (f[c] * factor).astype(np.float32)
+        return [write_ply(ws.exports / "points.ply", f)]
+
+    def iiif():
+        from .iiif import write_iiif
+        ids = None if not parts else set(model["parts"].loc[model["parts"]["name"].isin(parts)
+                                                           | model["parts"]["label"].isin(parts), "part_id"])
+        return write_iiif(ws, model, ids, conf["iiif_base_url"], images, ws.root / files["glb"][0])
+
+    def deposit():
+        from .deposit import write_deposit
+        exported = [ws.root / p for fmt, paths in files.items() if fmt != "deposit" for p in paths]
+        return write_deposit(ws, model, exported, {k: v for k, v in conf.items() if k != "formats"}, images)
+
+    def e57():
+        from .e57 import write_e57
+        return [write_e57(ws.exports / "points.e57", ws, model, sel, scale)]  # E57 is in metres
+    return {"ply": ply, "iiif": iiif, "deposit": deposit, "e57": e57,
+            "las": lambda: [write_las(ws.exports / "points.las", fields, model["labels"], factor)],
+            "laz": lambda: [write_las(ws.exports / "points.laz", fields, model["labels"], factor, compress=True)],
+            "stl": lambda: _write_meshes(ws, meshes(), "stl", factor),
+            "3mf": lambda: _write_meshes(ws, meshes(), "3mf", factor),
+            "glb": lambda: [_write_glb(ws, meshes(), model, fields, factor)]}
+
+
 def main(conf: dict | None, workspace: Path, formats=None, parts: list[str] | None = None,
          units: str | None = None, scale: float | None = None, overwrite: bool = False) -> list[Path]:
     """Write the requested ``formats`` (see the module doc) of the parts named in
     ``parts`` (all when None) into ``WS/exports``; the keywords override ``conf``
     (:class:`ExportConfig`). Formats already exported with the same options from the
-    same model are kept; other options are refused unless ``overwrite``. Returns the
-    files of the requested formats."""
-    import trimesh
-
+    same model are kept; other options are refused unless ``overwrite``. ``iiif`` also
+    writes ``glb`` (it links it). Returns the files of the requested formats (for iiif
+    and deposit, the files and folders they consist of)."""
     given = {"formats": formats, "parts": parts, "units": units, "scale": scale}
     conf = ExportConfig.resolve({**(conf or {}), **{k: v for k, v in given.items() if v is not None}})
-    formats, parts, units, scale = conf["formats"], conf["parts"], conf["units"], conf["scale"]
     ws = Workspace(workspace)
-    if "3mf" in formats:
+    if "3mf" in conf["formats"]:
         try:
             import lxml  # noqa: F401  trimesh's 3MF writer needs it
         except ImportError:
             raise InputError("--format 3mf needs the lxml package (pip install lxml)") from None
     model = read_model(ws.model)
-    sel = _selected(model, parts)  # bad part names are refused before anything else
-    inputs = {"model": file_record(ws.model / "manifest.json")}
-    done, formats = _rerun_plan(ws, conf, inputs, overwrite)
-    kept = [ws.root / p for files in done.values() for p in files]
-    if not formats:
+    sel = _selected(model, conf["parts"])  # bad part names are refused before anything else
+    inputs = _inputs(ws)
+    requested = list(conf["formats"]) + (["glb"] if "iiif" in conf["formats"] and "glb" not in conf["formats"]
+                                         else [])
+    done, todo = _rerun_plan(ws, {**conf, "formats": requested}, inputs, overwrite)
+    if not todo:
         logger.info("export: %s is up to date (%s)", ws.exports, ", ".join(done))
-        return kept
-    factor = UNITS[units] * scale
-    logger.info("export %s: formats=%s parts=%s units=%s scale=%g", ws.root, formats, parts, units, scale)
-    fields = {k: v[sel] for k, v in model["points"].items()}
-    out = ws.exports
-    written = []
-    if "ply" in formats:
-        f = dict(fields)
-        for c in "xyz":
-            f[c] = (f[c] * factor).astype(np.float32)
-        written.append(write_ply(out / "points.ply", f))
-    if "las" in formats:
-        written.append(write_las(out / "points.las", fields, model["labels"], factor))
-    meshes = _part_meshes(ws, model, parts, conf) if {"stl", "3mf", "glb"} & set(formats) else []
-    for fmt in ("stl", "3mf"):
-        if fmt not in formats:
-            continue
-        for name, _, mesh in meshes:
-            m = mesh.copy()
-            m.apply_scale(factor)
-            if not m.is_watertight:
-                logger.warning("export: %s mesh is not watertight", name)
-            path = out / "parts" / f"{name}.{fmt}"
-            with atomic_file(path) as tmp:
-                m.export(tmp, file_type=fmt)
-            written.append(path)
-    if "glb" in formats:
-        scene = trimesh.Scene()
-        for name, lab, mesh in meshes:
-            m = mesh.copy()
-            m.apply_scale(factor)
-            m.visual = trimesh.visual.ColorVisuals(m, vertex_colors=np.tile(
-                [*model["labels"][lab]["color"], 255], (len(m.vertices), 1)).astype(np.uint8))
-            scene.add_geometry(m, node_name=name, geom_name=name)
-        body = fields["scalar_label"] == 0
-        if body.any():
-            xyz = np.stack([fields["x"], fields["y"], fields["z"]], 1)[body] * factor
-            rgb = np.stack([fields["red"], fields["green"], fields["blue"]], 1)[body]
-            scene.add_geometry(trimesh.PointCloud(xyz, colors=np.c_[rgb, np.full(len(rgb), 255)]),
-                               node_name="body", geom_name="body")
-        with atomic_file(out / "model.glb") as tmp:
-            scene.export(tmp, file_type="glb")
-        written.append(out / "model.glb")
-    for p in written:
-        logger.info("export: wrote %s", p)
-    _write_record(ws, conf, inputs, formats, written)
-    return kept + written
+        return [ws.root / p for f in conf["formats"] for p in done.get(f, [])]
+    logger.info("export %s: formats=%s parts=%s units=%s scale=%g", ws.root, todo, conf["parts"],
+                conf["units"], conf["scale"])
+    old = read_json(ws.exports / RECORD) if (ws.exports / RECORD).exists() and not overwrite else {}
+    files = {f: list(p) for f, p in (old.get("files") or {}).items()}
+    writers, written = _writer(ws, model, conf, sel, files), {}
+    for fmt in sorted(todo, key=FORMATS.index):
+        written[fmt] = writers[fmt]()
+        files[fmt] = [str(p.relative_to(ws.root)) for p in written[fmt]]
+        for p in written[fmt]:
+            logger.info("export: wrote %s", p)
+    _write_record(ws, conf, inputs, written)
+    out = []
+    for f in conf["formats"]:
+        out += [ws.root / p for p in done.get(f, [])] + list(written.get(f, []))
+    return out

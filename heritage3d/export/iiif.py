@@ -1,0 +1,227 @@
+"""``heritage3d export --format iiif``: the photos as a IIIF Presentation 3 manifest, the
+model's parts on every photo as W3C Web Annotations.
+
+``WS/exports/iiif/`` (publish the folder at ``--iiif-base-url``, e.g.
+``python -m http.server -d WS/exports/iiif 8000`` for the default)::
+
+    manifest.json          the Manifest: one Canvas per registered photo
+    images/<photo name>    the photos, as static images painted on their canvases
+    model.glb              the part meshes and body (linked as ``rendering``)
+    parts.csv              the part table (linked as ``seeAlso``)
+
+Each canvas has the photo's size in pixels and an AnnotationPage of part annotations
+(one per part instance seen in the photo): motivation ``tagging``; TextualBodies: the
+part's instance name (``purpose: tagging``, as in the part table) and its side
+(``tagging``, hands and legs), ``part_id=<id>`` (``identifying``: the row of the part
+table), ``confidence=<mean vote confidence>`` (``assessing``) and a sentence
+(``describing``); target: the canvas with an ``SvgSelector`` whose ``<path>`` traces the
+part's outline in that photo (the instance masks of ``WS/model/annotations.json``, i.e.
+the propagated label maps ``WS/model/views``), holes as opposite-turning sub-paths,
+stroked and filled in the label's colour.
+"""
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from .. import __version__, logger
+from ..errors import InputError
+from ..io import atomic_dir, read_json
+from ..workspace import Workspace
+
+UPSAMPLE = 4  # outlines are traced on a 4x grid: vertices within 1/8 px of the pixel edges
+TOLERANCE_PX = 0.25  # polygon simplification (Douglas-Peucker), in photo pixels
+MIME = {".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".png": "image/png"}
+
+
+def outlines(mask: np.ndarray) -> list[np.ndarray]:
+    """Closed polygons (K, 2) float, x/y in pixel-edge coordinates ((0, 0) = the top-left
+    corner of the top-left pixel), of a boolean mask (H, W): outer boundaries and holes,
+    holes turning the other way (so both the non-zero and even-odd rules fill the mask)."""
+    ys, xs = np.nonzero(mask)
+    if not len(ys):
+        return []
+    y0, x0 = ys.min() - 1, xs.min() - 1  # one pixel of margin: contours never touch the crop
+    crop = np.pad(mask[ys.min():ys.max() + 1, xs.min():xs.max() + 1], 1).astype(np.uint8)
+    big = np.kron(crop, np.ones((UPSAMPLE, UPSAMPLE), np.uint8))
+    contours, _ = cv2.findContours(big, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    out = []
+    for c in contours:
+        c = cv2.approxPolyDP(c, TOLERANCE_PX * UPSAMPLE, True)[:, 0, :].astype(np.float64)
+        if len(c) >= 3:
+            out.append((c + 0.5) / UPSAMPLE + [x0, y0])
+    return out
+
+
+def svg_path(polygons: list[np.ndarray]) -> str:
+    """SVG path data ``M x,y L x,y ... Z`` of closed polygons, 0.01 px precision."""
+    return " ".join("M " + " L ".join(f"{x:.2f},{y:.2f}" for x, y in p) + " Z" for p in polygons)
+
+
+def parse_svg_path(d: str) -> list[np.ndarray]:
+    """The polygons (K, 2) of an ``M ... L ... Z`` path (the inverse of :func:`svg_path`)."""
+    return [np.array([[float(v) for v in xy.split(",")] for xy in re.findall(r"-?[\d.]+,-?[\d.]+", sub)])
+            for sub in d.split("Z") if sub.strip()]
+
+
+def raster(polygons: list[np.ndarray], width: int, height: int) -> np.ndarray:
+    """Boolean mask (H, W) of the pixels whose centre is inside the polygons (even-odd rule)."""
+    from matplotlib.path import Path as MPath
+
+    out = np.zeros((height, width), bool)
+    for p in polygons:
+        x0, y0 = np.clip(np.floor(p.min(0)).astype(int), 0, None)
+        x1, y1 = np.minimum(np.ceil(p.max(0)).astype(int), (width, height))
+        if x1 <= x0 or y1 <= y0:
+            continue
+        jj, ii = np.meshgrid(np.arange(x0, x1) + 0.5, np.arange(y0, y1) + 0.5)
+        inside = MPath(p).contains_points(np.stack([jj.ravel(), ii.ravel()], 1))
+        out[y0:y1, x0:x1] ^= inside.reshape(y1 - y0, x1 - x0)
+    return out
+
+
+def svg_selector(polygons: list[np.ndarray], color, width: int, height: int) -> str:
+    """An SVG document of one ``<path>``: the polygons, stroked and filled in ``color``."""
+    hexc = "#%02x%02x%02x" % tuple(int(c) for c in color)
+    return (f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}">'
+            f'<path d="{svg_path(polygons)}" stroke="{hexc}" stroke-width="2" fill="{hexc}" '
+            f'fill-opacity="0.35"/></svg>')
+
+
+def side_of(label: str) -> str | None:
+    """The anatomical side a label names (``left_hand`` -> ``left``), or None."""
+    head = label.split("_", 1)[0]
+    return head if head in ("left", "right") else None
+
+
+def find_photo(ws: Workspace, name: str, size: tuple[int, int], images: Path | None, what: Path) -> Path:
+    """The photo ``name`` of ``size`` (w, h): from ``images``, the upright copies in WS/images,
+    or the views in WS/dense/images, in that order; an InputError naming ``what`` if none fits."""
+    from PIL import Image
+
+    places = [p for p in (images, ws.root / "images", ws.images) if p is not None]
+    for folder in places:
+        path = Path(folder) / name
+        if path.is_file():
+            with Image.open(path) as im:
+                if im.size == tuple(size):
+                    return path
+    raise InputError(f"{what}: no photo {name} of {size[0]}x{size[1]} px in "
+                     f"{', '.join(str(p) for p in places)} (give the original photos with --images)")
+
+
+def _instances(ws: Workspace) -> tuple[dict, dict]:
+    """(image name -> image record, image id -> [part annotations]) of WS/model/annotations.json."""
+    path = ws.model / "annotations.json"
+    if not path.exists() or not (ws.model / "views").is_dir():
+        raise InputError(f"{path}: the model's labels were not propagated to the photos "
+                         "(fuse without --no-views first)")
+    coco = read_json(path)
+    images = {im["file_name"]: im for im in coco.get("images", [])}
+    by_image: dict[int, list] = {}
+    for a in coco.get("annotations", []):
+        if (a.get("attributes") or {}).get("part"):
+            by_image.setdefault(a["image_id"], []).append(a)
+    return images, by_image
+
+
+def _annotation(canvas_id: str, row, polygons, color, size) -> dict:
+    """The Web Annotation (dict) of one part instance on one canvas."""
+    name, label = str(row["name"]), str(row["label"])
+    side = side_of(label)
+    pid, confidence = int(row["part_id"]), float(row["mean_confidence"])
+    text = (f"{label.replace('_', ' ')}: part {pid} of the 3D model's part table (parts.csv), "
+            f"mean vote confidence {confidence:.3f}")
+    bodies = [("tagging", name)] + ([("tagging", side)] if side else []) + \
+        [("identifying", f"part_id={pid}"), ("assessing", f"confidence={confidence:.4f}"), ("describing", text)]
+    return {
+        "id": f"{canvas_id}/parts/{pid}", "type": "Annotation", "motivation": "tagging",
+        "label": {"en": [label.replace("_", " ")]},
+        "body": [{"type": "TextualBody", "purpose": p, "value": v, "format": "text/plain", "language": "en"}
+                 for p, v in bodies],
+        "target": {"type": "SpecificResource", "source": {"id": canvas_id, "type": "Canvas"},
+                   "selector": {"type": "SvgSelector", "value": svg_selector(polygons, color, *size)}},
+    }
+
+
+def _canvas(manifest, base: str, i: int, name: str, image_url: str, mime: str, size, annotations: list):
+    """Add the canvas of photo ``name`` (its image, its part annotations) to ``manifest``."""
+    from iiif_prezi3 import Annotation, AnnotationPage
+
+    cid = f"{base}/canvas/{i}"
+    canvas = manifest.make_canvas(id=cid, width=int(size[0]), height=int(size[1]), label={"none": [name]})
+    canvas.add_image(image_url, anno_id=f"{cid}/image", anno_page_id=f"{cid}/page", format=mime,
+                     width=int(size[0]), height=int(size[1]))
+    canvas.annotations = [AnnotationPage(id=f"{cid}/parts", items=[Annotation(**a) for a in annotations])]
+    return canvas
+
+
+def _links(manifest, base: str, ws_name: str) -> None:
+    manifest.rendering = [{"id": f"{base}/model.glb", "type": "Model", "format": "model/gltf-binary",
+                           "label": {"en": [f"{ws_name}: 3D model, part meshes in their label colours (GLB)"]}}]
+    manifest.seeAlso = [{"id": f"{base}/parts.csv", "type": "Dataset", "format": "text/csv",
+                         "label": {"en": ["Part table of the 3D model (one row per part instance)"]}}]
+
+
+def build(ws: Workspace, model: dict, parts: set[int] | None, base: str, images: Path | None,
+          tmp: Path) -> dict:
+    """Write the photos into ``tmp/images`` and return the manifest (JSON dict); ``parts``:
+    the part ids to annotate (None = all)."""
+    from iiif_prezi3 import Manifest
+    from pycocotools import mask as mask_utils
+
+    base = base.rstrip("/")
+    records, by_image = _instances(ws)
+    table = model["parts"].set_index("part_id", drop=False)
+    colors = {int(k): v["color"] for k, v in model["labels"].items()}
+    name = ws.root.resolve().name
+    manifest = Manifest(id=f"{base}/manifest.json", label={"en": [f"{name}: photos with the 3D model's parts"]},
+                        summary={"en": [f"{len(records)} registered photos; every part of the indexed 3D model "
+                                        f"outlined where it is visible (heritage3d {__version__})"]})
+    _links(manifest, base, name)
+    (tmp / "images").mkdir()
+    for i, (fname, im) in enumerate(tqdm(sorted(records.items()), desc="iiif", unit="photo", leave=False)):
+        size = (int(im["width"]), int(im["height"]))
+        photo = find_photo(ws, fname, size, images, ws.model / "views" / f"{Path(fname).stem}.png")
+        if photo.suffix.lower() in MIME:
+            dest = tmp / "images" / fname
+            shutil.copy2(photo, dest)
+        else:  # TIFF, HEIC, ...: browsers show JPEG and PNG
+            dest = tmp / "images" / f"{Path(fname).stem}.jpg"
+            cv2.imwrite(str(dest), cv2.imread(str(photo), cv2.IMREAD_COLOR))
+        cid = f"{base}/canvas/{i}"
+        annos = []
+        for a in sorted(by_image.get(im["id"], []), key=lambda a: a["id"]):
+            row = table[table["name"] == a["attributes"]["part"]]
+            if row.empty or (parts is not None and int(row.iloc[0]["part_id"]) not in parts):
+                continue
+            polygons = outlines(mask_utils.decode(a["segmentation"]).astype(bool))
+            if polygons:
+                r = row.iloc[0]
+                annos.append(_annotation(cid, r, polygons, colors[int(r["label_id"])], size))
+        _canvas(manifest, base, i, fname, f"{base}/images/{dest.name}", MIME[dest.suffix.lower()], size, annos)
+    return json.loads(manifest.json())
+
+
+def write_iiif(ws: Workspace, model: dict, parts: set[int] | None, base: str, images: Path | None,
+               glb: Path) -> list[Path]:
+    """WS/exports/iiif/ (see the module doc), validated by loading it back with iiif-prezi3;
+    ``glb``: the model.glb to link. Returns its files."""
+    from iiif_prezi3 import Manifest
+
+    out = ws.exports / "iiif"
+    with atomic_dir(out, overwrite=True) as tmp:
+        data = build(ws, model, parts, base, images, tmp)
+        Manifest(**data)  # validation: the manifest loads back into iiif-prezi3's models
+        (tmp / "manifest.json").write_text(json.dumps(data, indent=1))
+        shutil.copy2(glb, tmp / "model.glb")
+        shutil.copy2(ws.model / "parts.csv", tmp / "parts.csv")
+    n = sum(len(c.get("annotations", [{}])[0].get("items", [])) for c in data["items"])
+    logger.info("iiif: %d canvases, %d part annotations -> %s", len(data["items"]), n, out / "manifest.json")
+    return sorted(p for p in out.rglob("*") if p.is_file())
