@@ -18,7 +18,7 @@ def _run(small_scene, ws, *args):
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--format", "ply,obj"], "error: run: formats: unknown obj (choose from ply, las, stl, 3mf, glb)"),
+    (["--format", "ply,obj"], "error: run: formats: unknown obj (choose from ply, las, laz, e57, stl, 3mf, glb, iiif, deposit)"),
     (["--fuse.part-share", "0.9"], "error: run: fuse: part_share must be in (0, 0.5], got 0.9"),
     (["--reconstruct.max-image-size", "8"], "error: run: reconstruct: max_image_size and dense_max_size must be "
                                             "at least 32 px"),
