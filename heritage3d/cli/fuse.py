@@ -53,8 +53,16 @@ def export(workspace, overwrite, conf):
     deposit), and export.json: the options and model they were made from."""
     from ..export import main
 
+    folders: dict[Path, int] = {}  # iiif/ and deposit/ hold many files: one line each
+    exports = Path(workspace) / "exports"
     for p in main(conf, workspace, overwrite=overwrite):
-        click.echo(f"wrote {p}")
+        top = next((d for d in (exports / "iiif", exports / "deposit") if p.is_relative_to(d)), None)
+        if top is None:
+            click.echo(f"wrote {p}")
+        else:
+            folders[top] = folders.get(top, 0) + 1
+    for d, n in folders.items():
+        click.echo(f"wrote {d}/ ({n} files)")
 
 
 @click.command("evaluate", short_help="Compare the model with synth ground truth.")
