@@ -100,20 +100,36 @@ def side_of(label: str) -> str | None:
     return head if head in ("left", "right") else None
 
 
-def find_photo(ws: Workspace, name: str, size: tuple[int, int], images: Path | None, what: Path) -> Path:
-    """The photo ``name`` of ``size`` (w, h): from ``images``, the upright copies in WS/images,
-    or the views in WS/dense/images, in that order; an InputError naming ``what`` if none fits."""
+def photo_folders(ws: Workspace, images: Path | None) -> list[tuple[Path, set[str] | None]]:
+    """Where the photos may be, in order, each with the names it may serve (None: all):
+    ``images``, the upright copies in WS/images, then WS/dense/images for the views that
+    are the photos themselves (pinhole, same size: propagation drew their label maps there)."""
+    from ..colmap_io import read_views
+    from ..views import photo_cameras
+
+    out = [(Path(p), None) for p in (images, ws.root / "images") if p is not None]
+    if ws.images.is_dir():
+        cams = photo_cameras(ws)
+        views = read_views(ws.sparse)
+        same = {n for n, v in views.items() if n not in cams or (
+            "PINHOLE" in str(cams[n].model) and (cams[n].width, cams[n].height) == (v.width, v.height))}
+        out.append((ws.images, same))
+    return out
+
+
+def find_photo(folders: list[tuple[Path, set[str] | None]], name: str, size: tuple[int, int], what: Path) -> Path:
+    """The photo ``name`` of ``size`` (w, h) from the first of ``folders`` (see
+    :func:`photo_folders`) that has it; an InputError naming ``what`` if none does."""
     from PIL import Image
 
-    places = [p for p in (images, ws.root / "images", ws.images) if p is not None]
-    for folder in places:
-        path = Path(folder) / name
-        if path.is_file():
+    for folder, names in folders:
+        path = folder / name
+        if (names is None or name in names) and path.is_file():
             with Image.open(path) as im:
                 if im.size == tuple(size):
                     return path
     raise InputError(f"{what}: no photo {name} of {size[0]}x{size[1]} px in "
-                     f"{', '.join(str(p) for p in places)} (give the original photos with --images)")
+                     f"{', '.join(str(f) for f, _ in folders)} (give the original photos with --images)")
 
 
 def _instances(ws: Workspace) -> tuple[dict, dict]:
@@ -186,9 +202,10 @@ def build(ws: Workspace, model: dict, parts: set[int] | None, base: str, images:
                                         f"outlined where it is visible (heritage3d {__version__})"]})
     _links(manifest, base, name)
     (tmp / "images").mkdir()
+    folders = photo_folders(ws, images)
     for i, (fname, im) in enumerate(tqdm(sorted(records.items()), desc="iiif", unit="photo", leave=False)):
         size = (int(im["width"]), int(im["height"]))
-        photo = find_photo(ws, fname, size, images, ws.model / "views" / f"{Path(fname).stem}.png")
+        photo = find_photo(folders, fname, size, ws.model / "views" / f"{Path(fname).stem}.png")
         if photo.suffix.lower() in MIME:
             dest = tmp / "images" / fname
             shutil.copy2(photo, dest)
