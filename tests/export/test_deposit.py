@@ -80,3 +80,18 @@ def test_metadata_has_capture_processing_accuracy_and_parts(deposit):
     table = pd.read_csv(ws / "model" / "parts.csv")
     assert [r["name"] for r in meta["parts"]] == list(table["name"])
     assert [r["points"] for r in meta["parts"]] == list(table["points"])
+
+
+def test_deposit_is_rebuilt_with_what_was_exported_since_and_iiif_is_reused(ws):
+    def payload():
+        lines = (ws / "exports" / "deposit" / "manifest-sha256.txt").read_text().splitlines()
+        return {ln.split(maxsplit=1)[1] for ln in lines}
+
+    export.main(None, ws, formats=["laz", "iiif", "deposit"])
+    first = payload()
+    assert "data/exports/points.laz" in first and "data/exports/points.e57" not in first
+    stamp = (ws / "exports" / "iiif" / "manifest.json").stat().st_mtime_ns
+    written = export.main(None, ws, formats=["iiif", "e57", "deposit"])
+    assert (ws / "exports" / "iiif" / "manifest.json").stat().st_mtime_ns == stamp  # same options: kept
+    assert ws / "exports" / "iiif" / "manifest.json" in written
+    assert payload() >= first | {"data/exports/points.e57"}
