@@ -99,7 +99,7 @@ README = """Archive deposit of a heritage3d model ({title})
 
 Made by heritage3d {version} on {created}. This folder is a BagIt bag (RFC 8493):
 the files under data/ are the deposit, manifest-sha256.txt lists their SHA-256
-checksums (check them with `bagit.py --validate .` or, in data/'s parent,
+checksums (check them in this folder with `bagit.py --validate .` or
 `sha256sum -c manifest-sha256.txt`), bag-info.txt summarises it.
 
 data/metadata.json   what was photographed and how (photos, EXIF dates, cameras), the
