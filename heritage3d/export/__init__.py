@@ -256,10 +256,17 @@ def _writer(ws: Workspace, model: dict, conf: dict, sel: np.ndarray, files: dict
         return [write_ply(ws.exports / "points.ply", f)]
 
     def iiif():
-        from .iiif import write_iiif
+        from .iiif import photos, write_iiif
         ids = None if not parts else set(model["parts"].loc[model["parts"]["name"].isin(parts)
                                                            | model["parts"]["label"].isin(parts), "part_id"])
-        return write_iiif(ws, model, ids, conf["iiif_base_url"], images, ws.root / files["glb"][0])
+        return write_iiif(ws, model, ids, conf["iiif_base_url"], cache.get("photos") or photos(ws, images),
+                          ws.root / files["glb"][0])
+
+    def check(todo: list[str]):
+        """The errors the formats to write can meet on their inputs, raised before any file is written."""
+        if "iiif" in todo:
+            from .iiif import photos
+            cache["photos"] = photos(ws, images)
 
     def deposit():
         from .deposit import write_deposit
@@ -269,7 +276,7 @@ def _writer(ws: Workspace, model: dict, conf: dict, sel: np.ndarray, files: dict
     def e57():
         from .e57 import write_e57
         return [write_e57(ws.exports / "points.e57", ws, model, sel, scale)]  # E57 is in metres
-    return {"ply": ply, "iiif": iiif, "deposit": deposit, "e57": e57,
+    return {"check": check, "ply": ply, "iiif": iiif, "deposit": deposit, "e57": e57,
             "las": lambda: [write_las(ws.exports / "points.las", fields, model["labels"], factor)],
             "laz": lambda: [write_las(ws.exports / "points.laz", fields, model["labels"], factor, compress=True)],
             "stl": lambda: _write_meshes(ws, meshes(), "stl", factor),
@@ -307,12 +314,13 @@ def main(conf: dict | None, workspace: Path, formats=None, parts: list[str] | No
     old = read_json(ws.exports / RECORD) if (ws.exports / RECORD).exists() and not overwrite else {}
     files = {f: list(p) for f, p in (old.get("files") or {}).items()}
     writers, written = _writer(ws, model, conf, sel, files), {}
+    writers["check"](todo)
     for fmt in sorted(todo, key=FORMATS.index):
         written[fmt] = writers[fmt]()
         files[fmt] = [str(p.relative_to(ws.root)) for p in written[fmt]]
         for p in written[fmt]:
             logger.info("export: wrote %s", p)
-    _write_record(ws, conf, inputs, written)
+        _write_record(ws, conf, inputs, {fmt: written[fmt]})  # each format recorded once complete
     out = []
     for f in conf["formats"]:
         out += [ws.root / p for p in done.get(f, [])] + list(written.get(f, []))

@@ -147,6 +147,16 @@ def _instances(ws: Workspace) -> tuple[dict, dict]:
     return images, by_image
 
 
+def photos(ws: Workspace, images: Path | None) -> dict[str, Path]:
+    """Image name -> the photo to show for it on its canvas, for every photo the labels were
+    propagated to; InputErrors (no labels, no photo of the label map's size) before anything
+    is written."""
+    records, _ = _instances(ws)
+    folders = photo_folders(ws, images)
+    return {name: find_photo(folders, name, (int(im["width"]), int(im["height"])),
+                             ws.model / "views" / f"{Path(name).stem}.png") for name, im in records.items()}
+
+
 def _annotation(canvas_id: str, row, polygons, color, size) -> dict:
     """The Web Annotation (dict) of one part instance on one canvas."""
     name, label = str(row["name"]), str(row["label"])
@@ -185,10 +195,10 @@ def _links(manifest, base: str, ws_name: str) -> None:
                          "label": {"en": ["Part table of the 3D model (one row per part instance)"]}}]
 
 
-def build(ws: Workspace, model: dict, parts: set[int] | None, base: str, images: Path | None,
+def build(ws: Workspace, model: dict, parts: set[int] | None, base: str, shown: dict[str, Path],
           tmp: Path) -> dict:
-    """Write the photos into ``tmp/images`` and return the manifest (JSON dict); ``parts``:
-    the part ids to annotate (None = all)."""
+    """Write the photos ``shown`` (see :func:`photos`) into ``tmp/images`` and return the
+    manifest (JSON dict); ``parts``: the part ids to annotate (None = all)."""
     from iiif_prezi3 import Manifest
     from pycocotools import mask as mask_utils
 
@@ -202,10 +212,8 @@ def build(ws: Workspace, model: dict, parts: set[int] | None, base: str, images:
                                         f"outlined where it is visible (heritage3d {__version__})"]})
     _links(manifest, base, name)
     (tmp / "images").mkdir()
-    folders = photo_folders(ws, images)
     for i, (fname, im) in enumerate(tqdm(sorted(records.items()), desc="iiif", unit="photo", leave=False)):
-        size = (int(im["width"]), int(im["height"]))
-        photo = find_photo(folders, fname, size, ws.model / "views" / f"{Path(fname).stem}.png")
+        size, photo = (int(im["width"]), int(im["height"])), shown[fname]
         if photo.suffix.lower() in MIME:
             dest = tmp / "images" / fname
             shutil.copy2(photo, dest)
@@ -226,15 +234,16 @@ def build(ws: Workspace, model: dict, parts: set[int] | None, base: str, images:
     return json.loads(manifest.json())
 
 
-def write_iiif(ws: Workspace, model: dict, parts: set[int] | None, base: str, images: Path | None,
+def write_iiif(ws: Workspace, model: dict, parts: set[int] | None, base: str, shown: dict[str, Path],
                glb: Path) -> list[Path]:
-    """WS/exports/iiif/ (see the module doc), validated by loading it back with iiif-prezi3;
-    ``glb``: the model.glb to link. Returns its files."""
+    """WS/exports/iiif/ (see the module doc) of the photos ``shown`` (:func:`photos`),
+    validated by loading it back with iiif-prezi3; ``glb``: the model.glb to link. Returns
+    its files."""
     from iiif_prezi3 import Manifest
 
     out = ws.exports / "iiif"
     with atomic_dir(out, overwrite=True) as tmp:
-        data = build(ws, model, parts, base, images, tmp)
+        data = build(ws, model, parts, base, shown, tmp)
         Manifest(**data)  # validation: the manifest loads back into iiif-prezi3's models
         (tmp / "manifest.json").write_text(json.dumps(data, indent=1))
         shutil.copy2(glb, tmp / "model.glb")
