@@ -45,17 +45,26 @@ def fuse(workspace, segments, annotations, prior_dir, overwrite, conf):
     click.echo(f"wrote {path}")
 
 
-@click.command("export", short_help="Export the indexed model as PLY, LAS, STL/3MF or GLB.")
+@click.command("export", short_help="Export the indexed model: PLY, LAS/LAZ, E57, STL/3MF, GLB, IIIF, deposit.")
 @workspace_option("Workspace with the indexed model (from fuse). [required]", positional=True)
 @click.option("--overwrite", is_flag=True, help="Replace what an earlier export with other options wrote.")
 @configured(ExportConfig)
 def export(workspace, overwrite, conf):
-    """Write WS/exports/: points.ply, points.las, parts/<part>.stl|.3mf, model.glb (and
-    export.json: the options and model they were made from)."""
+    """Write WS/exports/: points.ply, points.las|.laz|.e57, parts/<part>.stl|.3mf, model.glb,
+    iiif/manifest.json (the parts on every photo), deposit/ + deposit.zip (a BagIt archive
+    deposit), and export.json: the options and model they were made from."""
     from ..export import main
 
+    folders: dict[Path, int] = {}  # iiif/ and deposit/ hold many files: one line each
+    exports = Path(workspace) / "exports"
     for p in main(conf, workspace, overwrite=overwrite):
-        click.echo(f"wrote {p}")
+        top = next((d for d in (exports / "iiif", exports / "deposit") if p.is_relative_to(d)), None)
+        if top is None:
+            click.echo(f"wrote {p}")
+        else:
+            folders[top] = folders.get(top, 0) + 1
+    for d, n in folders.items():
+        click.echo(f"wrote {d}/ ({n} files)")
 
 
 @click.command("evaluate", short_help="Compare the model with synth ground truth.")
