@@ -15,8 +15,10 @@ Fixed names::
     annotations.json    COCO instances of those label maps (anatomy.propagate)
 
 Part ids: 0 is the body (every point no named part won), 1.. the instances of the
-named parts, numbered by label id, then by size. ``scalar_views`` = the views whose
-own best class at the point is the point's label.
+named parts, numbered by label id, then by size; fragments below ``min_part_share``
+of the statue join the label around them. ``scalar_views`` = the views whose own
+votes, by fusion's rule, give the point its label (0 for fragment points that joined
+another label); a part's ``views`` = the union of its points' views.
 """
 from __future__ import annotations
 
@@ -26,6 +28,8 @@ from pathlib import Path
 
 
 import numpy as np
+from scipy import sparse
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from . import __version__, logger
@@ -43,7 +47,13 @@ class IndexConfig(Config, name="index"):
     sor_neighbors: int = setting(16, "Statistical outlier removal: neighbours considered.")
     sor_std: float = setting(3.0, "Statistical outlier removal: mean-distance threshold in std devs (0 = off).")
     instance_radius: float = setting(3.0, "Connectivity radius of part instances, in voxels.")
-    min_part_points: int = setting(30, "Smaller components of a part label become body.")
+    instance_gap: float = setting(
+        0.02, "Pieces of one part label closer than this share of the statue's bounding-box diagonal are one "
+              "instance.")
+    min_part_share: float = setting(
+        0.005, "Part instances with fewer than this share of the statue's points are fragments: they join the "
+               "label around them (a neighbouring part or the body).")
+    min_part_points: int = setting(30, "... and so are instances with fewer points than this.")
     meshes: bool = setting(True, "Build a watertight mesh per part instance.")
     mesh_body: bool = setting(False, "Also mesh the body (slow on large models).")
     frame: str | None = setting(
@@ -52,6 +62,10 @@ class IndexConfig(Config, name="index"):
               "for another reconstruction's cameras.")
 
     def check(self):
+        if not 0 <= self.min_part_share < 1:
+            raise InputError(f"min_part_share must be in [0, 1), got {self.min_part_share}")
+        if self.instance_gap < 0:
+            raise InputError(f"instance_gap must be >= 0, got {self.instance_gap}")
         if self.frame is not None and not Path(self.frame).is_file():
             raise InputError(f"{self.frame}: no such frame file")
 
@@ -84,27 +98,89 @@ def oriented_extents(xyz: np.ndarray) -> np.ndarray:
     return np.sort(proj.max(0) - proj.min(0))[::-1]
 
 
+def instances(xyz: np.ndarray, touch: float, gap: float) -> np.ndarray:
+    """(N,) instance index of points (N, 3), numbered by decreasing size: points closer
+    than ``touch`` are linked, and so are the pieces this makes when any of their points
+    lie within ``gap`` of each other."""
+    comp = components(xyz, touch)
+    n = comp.max(initial=-1) + 1
+    if gap <= touch or n < 2:
+        return comp
+    members = [np.flatnonzero(comp == c) for c in range(n)]
+    lo = np.array([xyz[m].min(0) for m in members]) - gap
+    hi = np.array([xyz[m].max(0) for m in members]) + gap
+    trees, links = {}, []
+    for i in range(n):
+        # boxes grown by the gap overlap: only then can the pieces be within it
+        for j in np.flatnonzero((lo[i + 1:] <= hi[i]).all(1) & (hi[i + 1:] >= lo[i]).all(1)) + i + 1:
+            big, small = (i, j) if len(members[i]) >= len(members[j]) else (j, i)
+            if big not in trees:
+                trees[big] = cKDTree(xyz[members[big]])
+            d, _ = trees[big].query(xyz[members[small]], k=1, distance_upper_bound=gap)
+            if np.isfinite(d).any():
+                links.append((i, j))
+    if not links:
+        return comp
+    e = np.array(links)
+    g = sparse.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    _, joined = connected_components(g, directed=False)
+    joined = joined[comp]
+    order = np.argsort(-np.bincount(joined), kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return rank[joined]
+
+
+def _neighbour_label(tree: cKDTree, xyz: np.ndarray, label: np.ndarray, members: np.ndarray,
+                     radius: float) -> int:
+    """The most common label among the points within ``radius`` of ``members`` that are
+    not members themselves (BODY when there are none)."""
+    near = np.concatenate([np.asarray(n, np.int64) for n in tree.query_ball_point(xyz[members], radius)])
+    near = np.setdiff1d(near, members)
+    if len(near) == 0:
+        return BODY
+    ids, counts = np.unique(label[near], return_counts=True)
+    return int(ids[counts.argmax()])
+
+
 def assign_parts(xyz: np.ndarray, label: np.ndarray, schema: LabelSchema, conf: dict, voxel: float):
-    """Split each named part label into 3D instances. Returns (label (N,) with tiny
-    components turned into body, part (N,) int32 part ids, [(part_id, label_id, name)])."""
+    """Split each named part label into 3D instances (points within
+    ``instance_radius`` voxels touch; pieces within ``instance_gap`` x the statue's
+    bounding-box diagonal are one instance). An instance below ``min_part_share`` of
+    the statue's points (or ``min_part_points``) is a fragment: it takes the most common
+    other label around it (a neighbouring part, or the body), and is body when that
+    leaves it still too small. Returns (label (N,), part (N,) int32 part ids,
+    [(part_id, label_id, name)])."""
     label = label.copy()
+    touch = conf["instance_radius"] * voxel
+    gap = conf["instance_gap"] * float(np.linalg.norm(xyz.max(0) - xyz.min(0))) if len(xyz) else 0.0
+    smallest = max(conf["min_part_points"], int(np.ceil(conf["min_part_share"] * len(xyz))))
+    tree = cKDTree(xyz) if len(xyz) else None
+    for final in (False, False, True):  # joining can make a neighbour big enough: twice, then body
+        changed = False
+        for lab in schema.parts:
+            idx = np.flatnonzero(label == lab.id)
+            if len(idx) == 0:
+                continue
+            comp = instances(xyz[idx], touch, gap)
+            for c in np.flatnonzero(np.bincount(comp) < smallest):
+                members = idx[comp == c]
+                new = BODY if final else _neighbour_label(tree, xyz, label, members, max(touch, gap))
+                label[members] = new
+                changed = True
+        if not changed:
+            break
     part = np.zeros(len(label), np.int32)
     rows = [(0, BODY, schema.body.name)]
     for lab in schema.parts:
         idx = np.flatnonzero(label == lab.id)
         if len(idx) == 0:
             continue
-        comp = components(xyz[idx], conf["instance_radius"] * voxel)
-        k = 0
-        for c in range(comp.max() + 1):
-            members = idx[comp == c]
-            if len(members) < conf["min_part_points"]:
-                label[members] = BODY
-                continue
-            k += 1
+        comp = instances(xyz[idx], touch, gap)
+        for k in range(comp.max() + 1):
             pid = len(rows)
-            part[members] = pid
-            rows.append((pid, lab.id, lab.name if k == 1 else f"{lab.name}_{k}"))
+            part[idx[comp == k]] = pid
+            rows.append((pid, lab.id, lab.name if k == 0 else f"{lab.name}_{k + 1}"))
     return label, part, rows
 
 
@@ -188,9 +264,14 @@ def build_model(conf: dict, fused: dict, schema: LabelSchema, out: Path, inputs:
                 conf["min_part_points"])
             fused.update(arrays)
     label, part, rows = assign_parts(fused["xyz"], fused["label"], schema, conf, fused["voxel_size"])
+    moved = label != fused["label"]
+    if "support" in fused:  # a fragment's views voted for its old label, not the one it joined
+        fused["support"] = np.where(moved[:, None], 0, fused["support"]).astype(np.uint8)
+        fused["views"] = popcount(fused["support"]).astype(np.uint16)
     fused["label"], fused["part"] = label, part
     timings["index"] = time.perf_counter() - t
-    logger.info("index: %d outliers removed, %d part instances", int(bad.sum()), len(rows) - 1)
+    logger.info("index: %d outliers removed, %d part instances, %d fragment points relabelled", int(bad.sum()),
+                len(rows) - 1, int(moved.sum()))
 
     with atomic_dir(out, overwrite) as tmp:
         t = time.perf_counter()

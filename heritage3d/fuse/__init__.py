@@ -15,7 +15,7 @@ Two methods:
     except that a body winner takes its best part where that part has at least
     ``part_share`` (0.3) of the part + body votes (see :func:`decide`);
     confidence = the winner's share of the weighted votes, supporting views =
-    the views whose own best class is the winner. A mirror check then finds views
+    the views whose own votes, by the same rule, give the winner. A mirror check then finds views
     whose left/right labels agree with the consensus far better when swapped (a
     typical segmenter confusion) and counts their votes mirrored.
 
@@ -110,7 +110,9 @@ def fuse_cloud(conf: dict, workspace: Path, source: MaskSource, schema: LabelSch
         confidence = np.ones(len(cls), np.float32)
         support = res["sources"]
     else:
-        acc, view_class = vote(res["xyz"], res["normal"], views, source, len(classes), conf, voxel)
+        pairs = pair_channels(schema) if sides == "3d" else []
+        acc, view_class, view_pick = vote(res["xyz"], res["normal"], views, source, len(classes), conf, voxel,
+                                          pairs)
         if conf["mirror_check"]:
             perm = mirror_permutation(schema)
             flipped = swapped_views(view_class, acc.argmax(1), perm)
@@ -118,8 +120,8 @@ def fuse_cloud(conf: dict, workspace: Path, source: MaskSource, schema: LabelSch
                 mirrored = [views[i].view.name for i in flipped]
                 logger.warning("fuse: left/right labels look swapped in %d views (%s); using them mirrored",
                                len(flipped), ", ".join(mirrored))
-                unswap(acc, view_class, res["xyz"], res["normal"], views, source, perm, conf, voxel, flipped)
-        pairs = pair_channels(schema) if sides == "3d" else []
+                unswap(acc, view_class, res["xyz"], res["normal"], views, source, perm, conf, voxel, flipped,
+                       view_pick)
         merged = merge_pairs(acc, pairs)  # 3d: part vs body decided side-free, the side later in 3D
         cls = decide(merged, float(conf["part_share"]))
         total = acc.sum(1)
@@ -129,7 +131,8 @@ def fuse_cloud(conf: dict, workspace: Path, source: MaskSource, schema: LabelSch
         fold = np.arange(256, dtype=np.uint8)
         for a, b in pairs:
             fold[b] = a
-        support = np.packbits(fold[view_class] == cls[:, None], axis=1)
+        # a view supports a point when its own votes, by the fused rule, give the point's class
+        support = np.packbits(fold[view_pick] == cls[:, None], axis=1)
         for a, b in pairs:  # the 2D-voted side, kept for the report
             cls[(cls == a) & (acc[:, b] > acc[:, a])] = b
         keep = (cls != 0) & (total > 0)

@@ -40,15 +40,18 @@ def visible_in(vd: ViewData, points: np.ndarray, pts32: np.ndarray, normals: np.
 
 
 def vote(points: np.ndarray, normals: np.ndarray, views: list[ViewData], source: MaskSource,
-         n_classes: int, conf: dict, voxel: float):
+         n_classes: int, conf: dict, voxel: float, pairs: list[tuple[int, int]] = ()):
     """Occlusion-aware voting of points (N, 3) with normals (N, 3) in every view.
 
-    Returns acc (N, C) float32 weighted class votes and view_class (N, V) uint8:
+    Returns acc (N, C) float32 weighted class votes, view_class (N, V) uint8:
     the class index each view's probabilities favour at the point (255 = not seen
-    or the view has no masks)."""
+    or the view has no masks), and view_pick (N, V) uint8: the class each view alone
+    would give the point by the fused rule (:func:`decide` with ``part_share`` on the
+    view's votes, mirror ``pairs`` merged), which names the views supporting a label."""
     N = len(points)
     acc = np.zeros((N, n_classes), np.float32)
     view_class = np.full((N, len(views)), 255, np.uint8)
+    view_pick = np.full((N, len(views)), 255, np.uint8)
     pts32 = points.astype(np.float32)
     for vi, vd in enumerate(tqdm(views, desc="vote", unit="view", leave=False)):
         probs = source.probs(vd.view)
@@ -58,7 +61,8 @@ def vote(points: np.ndarray, normals: np.ndarray, views: list[ViewData], source:
         p = probs.reshape(len(probs), -1)[:, lin].T  # (M, C)
         acc[idx] += w[:, None] * p
         view_class[idx, vi] = p.argmax(1)
-    return acc, view_class
+        view_pick[idx, vi] = decide(merge_pairs(p, pairs), float(conf["part_share"]))
+    return acc, view_class, view_pick
 
 
 def decide(acc: np.ndarray, part_share: float) -> np.ndarray:
@@ -106,7 +110,7 @@ def swapped_views(view_class: np.ndarray, consensus: np.ndarray, perm: np.ndarra
     return out
 
 
-def unswap(acc, view_class, points, normals, views, source, perm, conf, voxel, swapped) -> None:
+def unswap(acc, view_class, points, normals, views, source, perm, conf, voxel, swapped, view_pick=None) -> None:
     """Replace, in place, the votes of the `swapped` views by their mirrored votes."""
     pts32 = points.astype(np.float32)
     for vi in swapped:
@@ -115,6 +119,8 @@ def unswap(acc, view_class, points, normals, views, source, perm, conf, voxel, s
         p = probs.reshape(len(probs), -1)[:, lin].T
         acc[idx] += w[:, None] * (p[:, perm] - p)
         view_class[idx, vi] = perm[view_class[idx, vi]]
+        if view_pick is not None:
+            view_pick[idx, vi] = perm[view_pick[idx, vi]]
 
 
 def sides_mode(conf: dict, schema: LabelSchema) -> str:
