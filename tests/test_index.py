@@ -19,28 +19,29 @@ def scene():
     """A body slab 1.0 x 0.2 x 0.02 m (diagonal ~1.02 m) carrying, on top:
     left_hand, 2 000 points at x 0.00..0.19, touching right_hand (x 0.20..0.39);
     left_leg in two pieces 2.5 cm apart (x 0.50..0.64 and 0.665..0.805);
-    a 4-point right_leg fragment inside the first left_leg piece, and a 6-point
-    face fragment alone 0.3 m above the slab. Returns xyz (N, 3), label (N,)."""
+    a 40-point right_leg fragment on the first left_leg piece, and a 45-point face
+    fragment alone 0.3 m above the slab (both above min_part_points, below 0.5 % of
+    the 11 085 points). Returns xyz (N, 3), label (N,)."""
     s = load_schema()
     pieces = [(block((0, 0, 0), (0.99, 0.19, 0.01)), BODY),
               (block((0.00, 0, 0.03), (0.19, 0.19, 0.07)), s["left_hand"].id),
               (block((0.20, 0, 0.03), (0.39, 0.19, 0.07)), s["right_hand"].id),
               (block((0.50, 0, 0.03), (0.64, 0.19, 0.07)), s["left_leg"].id),
               (block((0.665, 0, 0.03), (0.805, 0.19, 0.07)), s["left_leg"].id),
-              (block((0.55, 0.05, 0.08), (0.56, 0.06, 0.08)), s["right_leg"].id),
-              (block((0.5, 0.1, 0.37), (0.52, 0.11, 0.37)), s["face"].id)]
+              (block((0.55, 0.05, 0.08), (0.58, 0.09, 0.09)), s["right_leg"].id),
+              (block((0.5, 0.1, 0.37), (0.52, 0.12, 0.41)), s["face"].id)]
     xyz = np.concatenate([p for p, _ in pieces])
     label = np.concatenate([np.full(len(p), lab) for p, lab in pieces]).astype(np.uint8)
     return xyz, label
 
 
 def conf(**kw):
-    """Points touch within 1.5 cm; pieces within 3 % of the ~1.07 m diagonal (3.2 cm) join."""
+    """Points touch within 1.5 cm; pieces within 3 % of the ~1.09 m diagonal (3.3 cm) join."""
     return IndexConfig.resolve({"instance_radius": 1.5, "instance_gap": 0.03, **kw})
 
 
 def test_fragments_join_their_neighbour_or_the_body_and_gaps_join_instances():
-    """Fragments < 0.5 % of the 11 010 points (the default share): the right_leg
+    """Fragments < 0.5 % of the 11 085 points (the default share): the right_leg
     fragment on left_leg becomes left_leg, the lone face fragment becomes body; the two
     left_leg pieces 2.5 cm apart are one instance; the touching hands stay two
     instances of their own labels."""
@@ -56,7 +57,7 @@ def test_fragments_join_their_neighbour_or_the_body_and_gaps_join_instances():
     leg = [pid for pid, _, name in rows if name == "left_leg"][0]
     assert (part == leg).sum() == was("left_leg").sum() + was("right_leg").sum()
     smallest = min((part == pid).sum() for pid, _, _ in rows[1:])
-    assert smallest >= 0.005 * len(xyz)
+    assert smallest >= 0.005 * len(xyz) and len(xyz) == 11085
 
 
 def test_a_gap_wider_than_the_setting_keeps_two_instances():
@@ -71,7 +72,7 @@ def test_a_gap_wider_than_the_setting_keeps_two_instances():
 
 
 def test_min_part_share_is_the_stated_share():
-    """A share of 10 % of the 11 010 points: the hands (2 000 points each, 18 %) and
+    """A share of 10 % of the 11 085 points: the hands (2 000 points each, 18 %) and
     the joined leg pieces (3 000, 27 %) stay; at 20 % the hands are fragments whose
     surroundings are mostly body, and become body."""
     s = load_schema()

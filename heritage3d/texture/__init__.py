@@ -47,6 +47,10 @@ class TextureConfig(Config, name="texture"):
     blending: bool = setting(True, "Local blending at seams (off with --method best).")
     images: str | None = setting(None, "The original photos (full resolution; used when their camera model has "
                                        "no distortion; default: the dense images).")
+    masks: str = setting("auto", "Statue masks at the surface's outline, so no background pixel textures it: "
+                                 "auto (WS/segments when it has probs/), off, or a segments folder.")
+    mask_band: int = setting(12, "Masks count within this many photo px of the surface's outline in a view.",
+                             cli=False)
     trim_quantile: float = setting(0.1, "Poisson vertices of the lowest density share (and far from the points) "
                                         "are removed.", cli=False)
     min_component: float = setting(0.01, "Surface pieces with fewer faces than this share are removed.", cli=False)
@@ -271,8 +275,11 @@ def run(conf: dict | None, workspace: Path) -> tuple[Path, Context, np.ndarray]:
     t0 = time.perf_counter()
     model = read_model(ws.model)
     photos, source = photos_of(ws, conf["images"])
-    logger.info("texture %s: %d photos (%s), budget %s, atlas %d", ws.root, len(photos), source,
-                conf["budget"], conf["texture_size"])
+    from .masks import attach_masks
+
+    masked = attach_masks(ws, photos, conf["masks"])
+    logger.info("texture %s: %d photos (%s, %d with statue masks), budget %s, atlas %d", ws.root, len(photos),
+                source, masked, conf["budget"], conf["texture_size"])
     times = {}
     V, F = build_surface(model, conf)
     times["surface"] = time.perf_counter() - t0
@@ -313,7 +320,7 @@ def run(conf: dict | None, workspace: Path) -> tuple[Path, Context, np.ndarray]:
 
     seam = seam_cost(tex, V, F, ctx.adj, ctx.edges)
     times["total"] = time.perf_counter() - t0
-    report = {"workspace": str(ws.root), "photos": source, "views": len(photos),
+    report = {"workspace": str(ws.root), "photos": source, "views": len(photos), "masked_views": masked,
               "parameters": {k: (str(v) if isinstance(v, Path) else v) for k, v in conf.items()},
               "vertices": int(len(V)), "faces": int(len(F)),
               "unseen_faces": int((tex.labels < 0).sum()),

@@ -20,11 +20,13 @@ INVISIBLE = 1e3  # data cost of a view that does not see the face (finite: graph
 @dataclass
 class Photo:
     """A photo to texture from: its pinhole camera at the photo's resolution and file;
-    ``depth`` is the workspace's MVS depth map file (or None)."""
+    ``depth`` is the workspace's MVS depth map file (or None), ``mask`` its (H, W) bool
+    statue pixels (or None, see :mod:`heritage3d.texture.masks`)."""
     name: str
     view: View
     path: Path
     depth: Path | None = None
+    mask: np.ndarray | None = None
 
 
 def read_rgb(path: Path) -> np.ndarray:
@@ -65,7 +67,9 @@ def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[P
     at up to ``visibility_max_size`` px) is compared with the depth of 4 points of the
     face (its centroid and its corners pulled 20 % towards it); a point is also occluded
     where the workspace's MVS depth map sees something more than ``depth_tolerance``
-    nearer (an occluder missing from the mesh). Per-point tests rather than counting
+    nearer (an occluder missing from the mesh), and where the photo's statue mask says
+    background within ``mask_band`` px of the surface's outline in the view (a surface a
+    little larger than the statue would take the sky's colour there). Per-point tests rather than counting
     ray hits: faces of an ``ar`` mesh cover only a few pixels, and hit counts of such
     faces are 0 in views that do see them, which breaks patches apart.
     Returns (M, L) float32 arrays: ``share`` (of the 4 test points unoccluded; 0 for
@@ -105,6 +109,11 @@ def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[P
         if ph.depth is not None and ph.depth.exists():
             mvs = cv2.resize(read_array(ph.depth), (w, h), interpolation=cv2.INTER_NEAREST)[row, col]
             ok &= ~((mvs > 0) & (zp > mvs * (1 + conf["depth_tolerance"])))
+        if ph.mask is not None:
+            from .masks import silhouette_background
+
+            band = max(1, round(conf["mask_band"] * scale))
+            ok &= ~silhouette_background(fid >= 0, ph.mask, band)[row, col]
         share = ok.reshape(M, 4).mean(1)
         uvf = uv.reshape(M, 4, 2)[:, 1:]  # pulled corners: area x 0.64 of the face's
         a = 0.5 * np.abs(np.cross(uvf[:, 1] - uvf[:, 0], uvf[:, 2] - uvf[:, 0])) / 0.64

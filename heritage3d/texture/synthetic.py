@@ -64,11 +64,14 @@ def render(V: np.ndarray, F: np.ndarray, colour: Callable[[np.ndarray], np.ndarr
 
 def build_workspace(ws: Path, V: np.ndarray, F: np.ndarray, colour, views: list[View],
                     part_of: Callable[[np.ndarray], np.ndarray], part_names: dict[int, str],
-                    gains=None, points: int = 40000, seed: int = 0) -> Workspace:
+                    gains=None, points: int = 40000, seed: int = 0, model=None, statue=None) -> Workspace:
     """A workspace for ``heritage3d texture``: dense cameras, rendered photos (PNG) and
     depth maps of the views, and an indexed model of ``points`` surface points (visible
     in some view) with normals, colours and part ids from ``part_of`` (points (K, 3) ->
-    part ids (K,), 0 = body; label id = part id). Returns the workspace."""
+    part ids (K,), 0 = body; label id = part id). ``model`` (V, F): the surface the
+    model points are sampled from (default: the rendered one); ``statue`` (V, F): also
+    write statue masks (``WS/segments/probs``, channels background and body) where
+    this surface covers each photo. Returns the workspace."""
     import pandas as pd
     import trimesh
 
@@ -81,6 +84,10 @@ def build_workspace(ws: Path, V: np.ndarray, F: np.ndarray, colour, views: list[
         img, depth, _ = render(V, F, colour, v, g)
         cv2.imwrite(str(ws.images / v.name), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
         write_array(depth, ws.depth_map(v.name))
+        if statue is not None:
+            write_statue_probs(ws, v, render(*statue, lambda p: np.zeros((len(p), 3)), v)[2])
+    if model is not None:
+        V, F = model
     mesh = trimesh.Trimesh(V, F, process=False)
     xyz, fi = trimesh.sample.sample_surface_even(mesh, points, seed=seed)
     nrm = mesh.face_normals[fi]
@@ -107,6 +114,16 @@ def build_workspace(ws: Path, V: np.ndarray, F: np.ndarray, colour, views: list[
     spacing = float(np.sqrt(mesh.area / points))
     write_json(ws.model / "manifest.json", {"voxel_size": spacing, "points": n})
     return ws
+
+
+def write_statue_probs(ws: Workspace, view: View, statue: np.ndarray) -> Path:
+    """``WS/segments/probs/<stem>.npz`` of a (H, W) bool statue mask: background 255 /
+    body 0 channels, the segment stage's format."""
+    out = ws.segments / "probs" / f"{Path(view.name).stem}.npz"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    probs = np.stack([~statue, statue]).astype(np.uint8) * 255
+    np.savez_compressed(out, probs=probs, label_ids=np.array([255, 0], np.int64))
+    return out
 
 
 def stripes(period: float = 0.25):
