@@ -144,6 +144,19 @@ def pad(image: np.ndarray, filled: np.ndarray, px: int) -> np.ndarray:
     return out
 
 
+def on_background(photo: Photo, xy: np.ndarray) -> np.ndarray:
+    """(N,) bool: photo pixel positions xy (N, 2) that ``photo.background`` (the statue
+    mask's background near the surface's outline, at the visibility scale; see
+    select.view_stats) marks; all False without one."""
+    bg = photo.background
+    if bg is None or len(xy) == 0:
+        return np.zeros(len(xy), bool)
+    h, w = bg.shape
+    col = np.clip((xy[:, 0] * w / photo.view.width).astype(np.int64), 0, w - 1)
+    row = np.clip((xy[:, 1] * h / photo.view.height).astype(np.int64), 0, h - 1)
+    return bg[row, col]
+
+
 def _project32(P: np.ndarray, view) -> np.ndarray:
     """Pixel positions (N, 2) float32 of world points (N, 3) float32 in a pinhole view."""
     M = (view.K @ np.c_[view.R, view.t]).astype(np.float32)
@@ -210,6 +223,8 @@ def bake(V: np.ndarray, F: np.ndarray, labels: np.ndarray, layout: np.ndarray, p
     s_col = np.zeros((len(sv), 3))
     own = np.zeros((len(tf), 3), np.float32)
     other = np.zeros((len(tf), 3), np.float32)
+    # texels whose photo pixel is background at the statue's outline (the mask's say)
+    own_bg, other_bg = np.zeros(len(tf), bool), np.zeros(len(tf), bool)
     tp = partner[tf]
     for j in range(L):
         need_s, need_t, need_p = (sl == j), (tl == j), (tp == j)
@@ -221,20 +236,26 @@ def bake(V: np.ndarray, F: np.ndarray, labels: np.ndarray, layout: np.ndarray, p
             blur = cv2.GaussianBlur(img, (0, 0), conf["level_blur_px"])
             xy, _ = project(V[sv[need_s]], v.K, v.R, v.t)
             s_col[need_s] = sample(blur, xy)
-        for need, out in ((need_t, own), (need_p, other)):
+        for need, out, bg in ((need_t, own, own_bg), (need_p, other, other_bg)):
             if need.any():
                 xy = _project32(P[need], v)
                 out[need] = sample(img, xy)
+                bg[need] = on_background(photos[j], xy)
     unseen_t = tl < 0
-    own[unseen_t] = (vertex_rgb[F[tf[unseen_t]]] * tb[unseen_t][..., None]).sum(1)
+    # an own texel on background takes the seam partner's photo if that sees statue there,
+    # else the fused cloud's colour, like a face no photo sees
+    swap = own_bg & (tp >= 0) & ~other_bg
+    cloud = unseen_t | (own_bg & ~swap)
+    own[cloud] = (vertex_rgb[F[tf[cloud]]] * tb[cloud][..., None]).sum(1)
     g = np.zeros((len(sv), 3))
+    gain = None
     t_level = 0.0
     mode = conf["level_mode"]
     photo_s = sl < L
     if levelling and mode in ("view", "view+vertex"):
         t1 = time.perf_counter()
         gain = view_gains(sv, sview, s_col, L, valid=photo_s).astype(np.float32)
-        seen_t, has_pt = tl >= 0, tp >= 0
+        seen_t, has_pt = (tl >= 0) & ~cloud, tp >= 0
         own[seen_t] *= gain[tl[seen_t]]
         other[has_pt] *= gain[tp[has_pt]]
         s_col[photo_s] *= gain[sview[photo_s]]
@@ -261,7 +282,8 @@ def bake(V: np.ndarray, F: np.ndarray, labels: np.ndarray, layout: np.ndarray, p
             pos = np.clip(np.searchsorted(key[order], want), 0, len(key) - 1)
             found = key[order][pos] == want
             gp[pf, k] = np.where(found[:, None], g[order[pos]], g[sf[pf, k]])
-        wb = (beta[tf[has_p]] * tb[has_p]).sum(1)
+        wb = np.where(other_bg[has_p], 0.0, (beta[tf[has_p]] * tb[has_p]).sum(1))
+        wb[swap[has_p]] = 1.0
         other_l = other[has_p] + (gp[tf[has_p]] * tb[has_p][..., None]).sum(1)
         col[has_p] = (1 - wb)[:, None] * col[has_p] + wb[:, None] * other_l
     image = np.zeros((H, W, 3), np.float32)
@@ -269,6 +291,8 @@ def bake(V: np.ndarray, F: np.ndarray, labels: np.ndarray, layout: np.ndarray, p
     image = pad(image, hit, conf["padding"] + 2)
     image = np.clip(np.round(image), 0, 255).astype(np.uint8)
     info = {"charts": int(charts), "atlas": [W, H], "texels_used": float(hit.mean()),
+            "texels_off_background": int(own_bg.sum()),
+            "view_gains": None if gain is None else np.round(gain, 4).tolist(),
             "seconds": {"pack": round(t_pack, 2), "level": round(t_level, 2),
                         "bake": round(time.perf_counter() - t0, 2)}}
     logger.info("texture: atlas %dx%d, %d charts, %.0f %% of texels used", W, H, charts, 100 * hit.mean())

@@ -27,6 +27,7 @@ class Photo:
     path: Path
     depth: Path | None = None
     mask: np.ndarray | None = None
+    background: np.ndarray | None = None  # set by view_stats: the mask's background at the outline
 
 
 def read_rgb(path: Path) -> np.ndarray:
@@ -113,7 +114,8 @@ def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[P
             from .masks import silhouette_background
 
             band = max(1, round(conf["mask_band"] * scale))
-            ok &= ~silhouette_background(fid >= 0, ph.mask, band)[row, col]
+            ph.background = silhouette_background(fid >= 0, ph.mask, band)
+            ok &= ~ph.background[row, col]
         share = ok.reshape(M, 4).mean(1)
         uvf = uv.reshape(M, 4, 2)[:, 1:]  # pulled corners: area x 0.64 of the face's
         a = 0.5 * np.abs(np.cross(uvf[:, 1] - uvf[:, 0], uvf[:, 2] - uvf[:, 0])) / 0.64

@@ -1,0 +1,82 @@
+"""Statue masks of the photos for texturing: the segment stage's statue probability
+(``SEG/probs/<stem>.npz``, 1 - background), fitted to each photo's camera. Used at the
+surface's silhouette only, where a mesh a little larger than the statue would
+otherwise take sky, grass or another object's colour."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .. import logger
+from ..labels import BACKGROUND, load_probs
+from ..views import fit_to_view
+from ..workspace import Workspace
+
+
+def masks_folder(ws: Workspace, masks: str) -> Path | None:
+    """The segments folder to read (``masks``: ``auto`` = WS/segments when it has
+    probabilities, ``off``, or a segments folder), or None."""
+    from ..errors import InputError
+
+    if masks == "off":
+        return None
+    if masks == "auto":
+        return ws.segments if (ws.segments / "probs").is_dir() else None
+    path = Path(masks)
+    if not (path / "probs").is_dir():
+        raise InputError(f"{path}: no probs/ folder (a segments folder of heritage3d segment)")
+    return path
+
+
+def statue_mask(folder: Path, photo, camera=None) -> np.ndarray | None:
+    """(H, W) bool statue pixels of ``photo`` (a texture Photo, its view at the photo's
+    size): background probability < 0.5 in ``folder/probs/<stem>.npz``, warped from the
+    original photo with its pycolmap ``camera`` when the photo is an undistorted view;
+    None when the file is missing."""
+    path = folder / "probs" / f"{Path(photo.name).stem}.npz"
+    if not path.exists():
+        return None
+    probs, ids = load_probs(path)
+    if BACKGROUND not in ids:
+        return None
+    statue = (1.0 - probs[list(ids).index(BACKGROUND)])[None].astype(np.float32)
+    fitted = fit_to_view(statue, photo.view, camera, nearest=False, what=str(path))[0]
+    return fitted >= 0.5
+
+
+def attach_masks(ws: Workspace, photos: list, masks: str) -> int:
+    """Set ``photo.mask`` (H, W) bool of each photo from the segments folder chosen by
+    ``masks`` (see :func:`masks_folder`); returns how many photos got one."""
+    from ..views import photo_cameras
+
+    folder = masks_folder(ws, masks)
+    if folder is None:
+        return 0
+    cams = photo_cameras(ws)
+    n = 0
+    for ph in photos:
+        ph.mask = statue_mask(folder, ph, cams.get(ph.name))
+        n += ph.mask is not None
+    if n < len(photos):
+        logger.warning("texture: %d of %d photos have no statue mask in %s (depth test only there)",
+                       len(photos) - n, len(photos), folder)
+    return n
+
+
+def silhouette_background(hit: np.ndarray, mask: np.ndarray, band: int, edge: int = 2) -> np.ndarray:
+    """(h, w) bool: pixels within ``band`` px of the surface's silhouette (inside or out
+    of ``hit``, the surface's own coverage of the view) that the statue ``mask`` (H, W),
+    less its outer ``edge`` px and resized to (h, w), calls background. The mask's own
+    edge pixels mix statue and background colours in the photo; inside the surface,
+    away from its outline, the mask is not trusted: a segmenter's holes there are not
+    the background."""
+    h, w = hit.shape
+    m = mask.astype(np.uint8)
+    if edge > 0:
+        m = cv2.erode(m, np.ones((2 * edge + 1, 2 * edge + 1), np.uint8))
+    m = cv2.resize(m, (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
+    k = np.ones((2 * band + 1, 2 * band + 1), np.uint8)
+    inner = cv2.erode(hit.astype(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    return ~inner & ~m
