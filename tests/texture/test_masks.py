@@ -135,15 +135,16 @@ def _patch_ratio(ws, levelling: bool) -> tuple[np.ndarray, list | None]:
 
 def test_levelling_two_photos_with_a_known_gain(two_photo_ws):
     """The levelling's gains undo the second photo's gain (1.25, 0.9, 1.1): gain 1 /
-    gain 0 = 1 / GAIN within 2 % (measured 0.2-0.9 %). On the rendered texture,
-    unlevelled, the view-1 patch is off by GAIN within 4 % (misregistration of the
-    oblique patch; measured 2.4 %); levelled, the patches agree within 5 % (measured
-    0-3 %) in every channel, where unlevelled one channel is 10 % off or more."""
+    gain 0 = 1 / GAIN within 4 % (measured 0.2-2.5 %; the Poisson surface varies
+    between runs). On the rendered texture, unlevelled, the view-1 patch is off by GAIN
+    within 4 % (misregistration of the oblique patch; measured 2.4 %); levelled, the
+    patches agree within 7 % (measured 0-5 %) in every channel, where unlevelled the red
+    channel is 20 % off or more."""
     raw, gains = _patch_ratio(two_photo_ws, levelling=False)
     assert gains is None
     np.testing.assert_allclose(raw, GAIN, rtol=0.04)
     levelled, gains = _patch_ratio(two_photo_ws, levelling=True)
     gains = np.asarray(gains)
-    np.testing.assert_allclose(gains[1] / gains[0], 1 / GAIN, rtol=0.02)
-    np.testing.assert_allclose(levelled, 1.0, atol=0.05)
-    assert np.abs(raw - 1).max() >= 0.1
+    np.testing.assert_allclose(gains[1] / gains[0], 1 / GAIN, rtol=0.04)
+    np.testing.assert_allclose(levelled, 1.0, atol=0.07)
+    assert raw[0] >= 1.2
