@@ -12,7 +12,12 @@ selection + atlas, and leave-one-view-out PSNR / SSIM on statue pixels (texture 
 view k, rendered into view k) over --holdout views. The ``ar`` stage time is the
 whole ``heritage3d texture WS --budget ar`` (surface, visibility, MRF, atlas, files).
 
-    python benchmarks/texture.py [--work DIR] [--scene DIR] [--holdout 4] [--only demo|real] [--markdown [FILE]]
+  photos  real photo workspaces given with --ws NAME=WS (after heritage3d run: SfM
+          cameras, MVS depth, the segmenter's statue masks in WS/segments); LOO PSNR
+          counts the held-out photo's statue-mask pixels only.
+
+    python benchmarks/texture.py [--work DIR] [--scene DIR] [--holdout 4] [--only demo|real|photos]
+        [--ws NAME=WS ...] [--markdown [FILE]]
 
 ``--markdown`` also writes the tables into this benchmark's section of docs/benchmarks.md.
 """
@@ -110,7 +115,8 @@ def evaluate(name: str, ws: Path, holdout: int, masks=None) -> list[str]:
         sec = time.perf_counter() - t
         sc = seam_cost(tex, V, F, ctx.adj, ctx.edges)
         loo = [leave_one_out(ctx, conf, rgb, int(k), method, lev, ble,
-                             None if masks is None else masks(photos[k].name)) for k in held]
+                             photos[k].mask if masks == "photo" else None if masks is None else masks(photos[k].name))
+               for k in held]
         rows.append((label, np.mean([r["psnr"] for r in loo]), np.mean([r["ssim"] for r in loo]),
                      sc["seam_cost"], sc["seam_edges"], sc["seam_mean"], patches(F, ctx.adj, tex.labels), sec,
                      [round(r["psnr"], 2) for r in loo]))
@@ -141,7 +147,9 @@ def main() -> None:
     ap.add_argument("--scene", type=Path, default=None, help="an existing synth scene (36 views, 800x600, seed 0)")
     ap.add_argument("--mesh", type=Path, default=SHARED / "mesh_stanford_lucy_decimated" / "lucy.obj")
     ap.add_argument("--holdout", type=int, default=4)
-    ap.add_argument("--only", choices=["demo", "real"], default=None)
+    ap.add_argument("--only", choices=["demo", "real", "photos"], default=None)
+    ap.add_argument("--ws", action="append", default=[], metavar="NAME=WS",
+                    help="a real photo workspace with its indexed model (repeatable)")
     add_markdown_arg(ap)
     args = ap.parse_args()
     md = []
@@ -160,6 +168,10 @@ def main() -> None:
         else:
             md += evaluate(f"real scanned statue ({args.mesh.parent.name}, rendered)",
                            real_workspace(args.work, args.mesh), args.holdout)
+    if args.only in (None, "photos"):
+        for item in args.ws:
+            name, _, path = item.partition("=")
+            md += evaluate(f"real photos ({name})", Path(path), args.holdout, "photo")
     if args.markdown:
         write_section("texture", md, title="Textured meshes", path=args.markdown,
                   notes=args.markdown_note)

@@ -49,10 +49,10 @@ class IndexConfig(Config, name="index"):
     instance_radius: float = setting(3.0, "Connectivity radius of part instances, in voxels.")
     instance_gap: float = setting(
         0.02, "Pieces of one part label closer than this share of the statue's bounding-box diagonal are one "
-              "instance.")
+              "instance (the statue: body and parts in it, not the plinth).")
     min_part_share: float = setting(
-        0.005, "Part instances with fewer than this share of the statue's points are fragments: they join the "
-               "label around them (a neighbouring part or the body).")
+        0.005, "Part instances with fewer than this share of the statue's points (plinth excluded) are fragments: "
+               "they join the label around them (a neighbouring part or the body).")
     min_part_points: int = setting(30, "... and so are instances with fewer points than this.")
     meshes: bool = setting(True, "Build a watertight mesh per part instance.")
     mesh_body: bool = setting(False, "Also mesh the body (slow on large models).")
@@ -146,15 +146,19 @@ def _neighbour_label(tree: cKDTree, xyz: np.ndarray, label: np.ndarray, members:
 def assign_parts(xyz: np.ndarray, label: np.ndarray, schema: LabelSchema, conf: dict, voxel: float):
     """Split each named part label into 3D instances (points within
     ``instance_radius`` voxels touch; pieces within ``instance_gap`` x the statue's
-    bounding-box diagonal are one instance). An instance below ``min_part_share`` of
-    the statue's points (or ``min_part_points``) is a fragment: it takes the most common
+    bounding-box diagonal are one instance; the statue: the points of labels in the
+    statue, so not the plinth). An instance below ``min_part_share`` of the statue's
+    points (or ``min_part_points``) is a fragment: it takes the most common
     other label around it (a neighbouring part, or the body), and is body when that
     leaves it still too small. Returns (label (N,), part (N,) int32 part ids,
     [(part_id, label_id, name)])."""
     label = label.copy()
     touch = conf["instance_radius"] * voxel
-    gap = conf["instance_gap"] * float(np.linalg.norm(xyz.max(0) - xyz.min(0))) if len(xyz) else 0.0
-    smallest = max(conf["min_part_points"], int(np.ceil(conf["min_part_share"] * len(xyz))))
+    # the statue is the figure: a plinth or base (labels outside the statue) can be larger than it
+    figure = xyz[~np.isin(label, schema.outside_ids)] if len(xyz) else xyz
+    figure = figure if len(figure) else xyz
+    gap = conf["instance_gap"] * float(np.linalg.norm(figure.max(0) - figure.min(0))) if len(xyz) else 0.0
+    smallest = max(conf["min_part_points"], int(np.ceil(conf["min_part_share"] * len(figure))))
     tree = cKDTree(xyz) if len(xyz) else None
     for final in (False, False, True):  # joining can make a neighbour big enough: twice, then body
         changed = False
