@@ -1,5 +1,6 @@
 """Statue masks of the photos for texturing: the segment stage's statue probability
-(``SEG/probs/<stem>.npz``, 1 - background), fitted to each photo's camera. Used at the
+(``SEG/probs/<stem>.npz``, 1 - background), or else the model's own labels rendered
+into the photos (``WS/model/views``), fitted to each photo's camera. Used at the
 surface's silhouette only, where a mesh a little larger than the statue would
 otherwise take sky, grass or another object's colour."""
 from __future__ import annotations
@@ -16,14 +17,17 @@ from ..workspace import Workspace
 
 
 def masks_folder(ws: Workspace, masks: str) -> Path | None:
-    """The segments folder to read (``masks``: ``auto`` = WS/segments when it has
-    probabilities, ``off``, or a segments folder), or None."""
+    """The folder to read statue masks from (``masks``: ``auto`` = WS/segments when it
+    has probabilities, else the model's label maps WS/model/views; ``off``; or a
+    segments folder), or None."""
     from ..errors import InputError
 
     if masks == "off":
         return None
     if masks == "auto":
-        return ws.segments if (ws.segments / "probs").is_dir() else None
+        if (ws.segments / "probs").is_dir():
+            return ws.segments
+        return ws.model / "views" if (ws.model / "views").is_dir() else None
     path = Path(masks)
     if not (path / "probs").is_dir():
         raise InputError(f"{path}: no probs/ folder (a segments folder of heritage3d segment)")
@@ -32,23 +36,32 @@ def masks_folder(ws: Workspace, masks: str) -> Path | None:
 
 def statue_mask(folder: Path, photo, camera=None) -> np.ndarray | None:
     """(H, W) bool statue pixels of ``photo`` (a texture Photo, its view at the photo's
-    size): background probability < 0.5 in ``folder/probs/<stem>.npz``, warped from the
-    original photo with its pycolmap ``camera`` when the photo is an undistorted view;
-    None when the file is missing."""
-    path = folder / "probs" / f"{Path(photo.name).stem}.npz"
-    if not path.exists():
-        return None
-    probs, ids = load_probs(path)
-    if BACKGROUND not in ids:
-        return None
-    statue = (1.0 - probs[list(ids).index(BACKGROUND)])[None].astype(np.float32)
-    fitted = fit_to_view(statue, photo.view, camera, nearest=False, what=str(path))[0]
+    size), warped from the original photo with its pycolmap ``camera`` when the photo
+    is an undistorted view; None when its file is missing. From a segments folder:
+    background probability < 0.5 in ``probs/<stem>.npz``; from WS/model/views: the
+    label map ``<stem>.png`` is not background (255)."""
+    stem = Path(photo.name).stem
+    if (folder / "probs").is_dir():
+        path = folder / "probs" / f"{stem}.npz"
+        if not path.exists():
+            return None
+        probs, ids = load_probs(path)
+        if BACKGROUND not in ids:
+            return None
+        statue = 1.0 - probs[list(ids).index(BACKGROUND)]
+    else:
+        path = folder / f"{stem}.png"
+        labels = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.exists() else None
+        if labels is None:
+            return None
+        statue = (labels != BACKGROUND).astype(np.float32)
+    fitted = fit_to_view(statue[None].astype(np.float32), photo.view, camera, nearest=False, what=str(path))[0]
     return fitted >= 0.5
 
 
 def attach_masks(ws: Workspace, photos: list, masks: str) -> int:
-    """Set ``photo.mask`` (H, W) bool of each photo from the segments folder chosen by
-    ``masks`` (see :func:`masks_folder`); returns how many photos got one."""
+    """Set ``photo.mask`` (H, W) bool of each photo from the folder chosen by ``masks``
+    (see :func:`masks_folder`); returns how many photos got one."""
     from ..views import photo_cameras
 
     folder = masks_folder(ws, masks)
@@ -59,6 +72,7 @@ def attach_masks(ws: Workspace, photos: list, masks: str) -> int:
     for ph in photos:
         ph.mask = statue_mask(folder, ph, cams.get(ph.name))
         n += ph.mask is not None
+    logger.info("texture: statue masks of %d of %d photos from %s", n, len(photos), folder)
     if n < len(photos):
         logger.warning("texture: %d of %d photos have no statue mask in %s (depth test only there)",
                        len(photos) - n, len(photos), folder)
