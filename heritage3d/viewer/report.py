@@ -1,5 +1,6 @@
 """``WS/report/index.html``: one page linking the viewer, the SfM diagnostics plots, the
-depth coverage, the segmentation contact sheet and the part table (whatever exists)."""
+depth coverage, the segmentation contact sheet, the part labels rendered into six of the
+photos, the texture summary and the part table (whatever exists)."""
 from __future__ import annotations
 
 import html
@@ -62,6 +63,29 @@ def write_report(ws: Workspace, viewer: Path | None = None) -> Path:
     section("Segmentation contact sheet", f"<a href=\"{_rel(sheet, here)}\"><img src=\"{_rel(sheet, here)}\" "
                                           "alt=\"contact sheet\"></a>" if sheet.exists() else None,
             "no segments/contact_sheet.png")
+
+    previews = sorted((ws.model / "views").glob("*_preview.jpg")) if (ws.model / "views").is_dir() else []
+    pick = [previews[i] for i in sorted({round(k * (len(previews) - 1) / 5) for k in range(6)})] if previews else []
+    section("Part labels in the photos", "".join(
+        f"<a href=\"{_rel(p, here)}\"><img src=\"{_rel(p, here)}\" alt=\"{html.escape(p.name)}\" "
+        "style=\"height:260px;margin:2px\"></a>" for p in pick) +
+        f"<p>{len(pick)} of {len(previews)} photos; all in model/views/</p>" if pick else None,
+        "no model/views (fuse with views on)")
+
+    tex = here / "texture.json"
+    body = None
+    if tex.exists():
+        t = read_json(tex)
+        gains = t.get("view_gains") or []
+        rows = {"faces": t.get("faces"), "patches": t.get("patches"), "photos": t.get("views"),
+                "photos with statue masks": t.get("masked_views"), "faces no photo sees": t.get("unseen_faces"),
+                "texels moved off the background": t.get("texels_off_background"),
+                "photo gains (min..max over channels)":
+                    f"{min(map(min, gains)):.3f}..{max(map(max, gains)):.3f}" if gains else "-"}
+        glb = ws.exports / "textured.glb"
+        body = _table([{"": k, "value": v} for k, v in rows.items()], ["", "value"]) + \
+            (f"<p><a href=\"{_rel(glb, here)}\">textured.glb</a></p>" if glb.exists() else "")
+    section("Texture", body, "no report/texture.json (heritage3d texture WS)")
 
     parts = ws.model / "parts.csv"
     body = None

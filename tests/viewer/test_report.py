@@ -25,6 +25,9 @@ def test_report_links_resolve(model_ws, viewer_index, tmp_path):
         (ws / png).parent.mkdir(exist_ok=True)
         (ws / png).write_bytes(b"\x89PNG")
     (ws / "report" / "evaluate.json").write_text("{}")
+    (ws / "report" / "texture.json").write_text(json.dumps({
+        "faces": 1000, "patches": 7, "views": 2, "masked_views": 2, "unseen_faces": 3,
+        "texels_off_background": 5, "view_gains": [[1.0, 0.98, 1.02], [0.91, 1.0, 1.12]]}))
     page = write_report(Workspace(ws))
     assert page == ws / "report" / "index.html"
     links = _links(page)
@@ -37,6 +40,11 @@ def test_report_links_resolve(model_ws, viewer_index, tmp_path):
     for name in pd.read_csv(ws / "model" / "parts.csv")["name"]:
         assert f"<td>{name}</td>" in text        # the part table is on the page
     assert "<td>registered</td><td>12</td>" in text
+    assert "<td>photos with statue masks</td><td>2</td>" in text and "<td>0.910..1.120</td>" in text
+    previews = sorted((ws / "model" / "views").glob("*_preview.jpg"))
+    shown = [link for link in links if link.endswith("_preview.jpg")]
+    assert len(previews) >= 6 and len(set(shown)) == 6  # six photos, spread over the set
+    assert f"../model/views/{previews[0].name}" in shown and f"../model/views/{previews[-1].name}" in shown
     assert text.count("<p class=missing>") == 1 and "no exports" in text  # only the exports are absent
 
 
@@ -45,6 +53,6 @@ def test_report_names_what_is_missing(model_ws, tmp_path):
     shutil.copytree(model_ws / "model", ws / "model")
     text = write_report(Workspace(ws)).read_text()
     for what in ("no viewer yet", "no report/sfm.json", "no report/sfm_views.png",
-                 "no segments/contact_sheet.png", "no exports"):
+                 "no segments/contact_sheet.png", "no exports", "no report/texture.json"):
         assert what in text, what
     assert "../model/parts.csv" in _links(ws / "report" / "index.html")
