@@ -39,12 +39,13 @@ v.validateBytes(data, {maxIssues: 1000}).then(r => console.log(JSON.stringify(r.
 
 
 def build(images: Path, ws: Path) -> None:
-    """heritage3d run, texture and view on ``images`` into ``ws`` (what is missing)."""
+    """heritage3d run (unless ``ws`` has a model), texture (unless it has a textured
+    GLB) and view on ``images`` into ``ws``."""
     from heritage3d.pipeline import run
     from heritage3d.texture import main as texture
     from heritage3d.viewer import main as view
 
-    if not (ws / "exports" / "export.json").exists():
+    if not (ws / "model" / "manifest.json").exists():
         run(images, ws)
     if not (ws / "exports" / "textured.glb").exists():
         texture({}, ws)
@@ -138,7 +139,8 @@ def textured_sheet(ws: Path, out: Path, count: int = 3, height: int = 420) -> li
         w = np.stack([1 - bary[hit, 0] - bary[hit, 1], bary[hit, 0], bary[hit, 1]], 1)
         uv = (UV[f] * w[..., None]).sum(1)
         render = np.full((v.height, v.width, 3), 255, np.uint8)
-        xy = np.stack([uv[:, 0] * atlas.shape[1], uv[:, 1] * atlas.shape[0]], 1)
+        # trimesh gives glTF's UVs with v up (it flips them on loading)
+        xy = np.stack([uv[:, 0] * atlas.shape[1], (1 - uv[:, 1]) * atlas.shape[0]], 1)
         render[hit] = np.clip(sample(atlas.astype(np.float32), xy), 0, 255).astype(np.uint8)
         photo = read_rgb(ws / "dense" / "images" / name)
         rows, cols = crop_box(hit)
@@ -149,18 +151,32 @@ def textured_sheet(ws: Path, out: Path, count: int = 3, height: int = 420) -> li
     return picked
 
 
-def labels_sheet(ws: Path, out: Path, height: int = 520) -> list[str]:
-    """The model's labels over two photos (WS/model/views previews), cropped to the statue."""
-    stems = sorted(p.name[:-4] for p in (ws / "model" / "views").glob("*.png"))
-    picked = [stems[0], stems[len(stems) // 2]] if len(stems) > 1 else stems
+def labels_sheet(ws: Path, images: Path, out: Path, height: int = 520) -> list[str]:
+    """The model's part labels (WS/model/views/<stem>.png, the photo's grid) in their
+    schema colours over two photos, the rest of the photo dimmed, cropped to the statue."""
+    from heritage3d.index import read_model
+
+    colours = {k: v["color"] for k, v in read_model(ws.model)["labels"].items()}
+    maps = sorted((ws / "model" / "views").glob("*.png"))
+    maps = [p for p in maps if not p.stem.endswith("_preview")]
+    picked = [maps[0], maps[len(maps) // 2]] if len(maps) > 1 else maps
     tiles = []
-    for stem in picked:
-        lab = cv2.imread(str(ws / "model" / "views" / f"{stem}.png"), cv2.IMREAD_UNCHANGED)
-        prev = cv2.imread(str(ws / "model" / "views" / f"{stem}_preview.jpg"), cv2.IMREAD_COLOR)
-        rows, cols = crop_box(cv2.resize(lab, prev.shape[1::-1], interpolation=cv2.INTER_NEAREST) != 255)
-        tiles.append(np.pad(fit_height(prev[rows, cols], height), ((0, 0), (0, 8), (0, 0)), constant_values=255))
-    cv2.imwrite(str(out / "quickstart_labels.png"), np.concatenate(tiles, 1))
-    return picked
+    for path in picked:
+        lab = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        photo = next((images / f"{path.stem}{ext}" for ext in (".JPG", ".jpg", ".png", ".PNG", ".jpeg")
+                      if (images / f"{path.stem}{ext}").exists()), None)
+        img = cv2.imread(str(photo), cv2.IMREAD_COLOR)[..., ::-1].astype(np.float32)
+        lab = cv2.resize(lab, img.shape[1::-1], interpolation=cv2.INTER_NEAREST)
+        paint = np.zeros_like(img)
+        for k, c in colours.items():
+            paint[lab == k] = c
+        fg = lab != 255
+        blend = np.where(fg[..., None], 0.45 * img + 0.55 * paint, 0.5 * img)
+        rows, cols = crop_box(fg)
+        tile = fit_height(np.clip(blend, 0, 255).astype(np.uint8)[rows, cols], height)
+        tiles.append(np.pad(tile, ((0, 0), (0, 8), (0, 0)), constant_values=255))
+    cv2.imwrite(str(out / "quickstart_labels.png"), cv2.cvtColor(np.concatenate(tiles, 1), cv2.COLOR_RGB2BGR))
+    return [p.stem for p in picked]
 
 
 def main() -> None:
@@ -175,7 +191,7 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     browser_shots(ws, args.out)
     shown = textured_sheet(ws, args.out)
-    labelled = labels_sheet(ws, args.out)
+    labelled = labels_sheet(ws, args.images, args.out)
     import pandas as pd
 
     parts = pd.read_csv(ws / "model" / "parts.csv")
