@@ -119,14 +119,14 @@ def evaluate(name: str, ws: Path, holdout: int, masks=None) -> list[str]:
                for k in held]
         rows.append((label, np.mean([r["psnr"] for r in loo]), np.mean([r["ssim"] for r in loo]),
                      sc["seam_cost"], sc["seam_edges"], sc["seam_mean"], patches(F, ctx.adj, tex.labels), sec,
-                     [round(r["psnr"], 2) for r in loo]))
+                     [round(r["psnr"], 2) for r in loo], np.mean([r["psnr_gain"] for r in loo])))
     print(f"leave-one-view-out over views {held.tolist()}:")
     print("| method | LOO PSNR dB | LOO SSIM | seam cost | seam edges | mean jump | patches | time s |")
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r[0]} | {r[1]:.2f} | {r[2]:.4f} | {r[3]:.0f} | {r[4]} | {r[5]:.1f} | {r[6]} | {r[7]:.1f} |")
     for r in rows:
-        print(f"  {r[0]}: per held-out view PSNR {r[8]}")
+        print(f"  {r[0]}: per held-out view PSNR {r[8]}; exposure-matched LOO PSNR {r[9]:.2f} dB")
     b, m = rows[0], rows[-1]
     print(f"MRF + levelling vs best view: PSNR {m[1] - b[1]:+.2f} dB (target >= +1), "
           f"seam cost x{m[3] / max(b[3], 1e-9):.2f} (target <= 0.5)")
@@ -134,10 +134,14 @@ def evaluate(name: str, ws: Path, holdout: int, masks=None) -> list[str]:
             f"{rep['parameters']['texture_size']}²; `heritage3d texture --budget ar` {t_ar:.1f} s wall, "
             f"{c_ar:.1f} s CPU, GLB {os.path.getsize(glb) / 1e6:.2f} MB. Leave-one-view-out over views "
             f"{held.tolist()}:",
-            md_table(["method", "LOO PSNR", "LOO SSIM", "seam cost", "seam edges", "mean jump", "patches", "time"],
-                     [[r[0], f"{r[1]:.2f} dB", f"{r[2]:.4f}", f"{r[3]:.0f}", r[4], f"{r[5]:.1f}", r[6],
-                       f"{r[7]:.1f} s"] for r in rows]),
-            f"MRF + levelling + blending against best view: PSNR {m[1] - b[1]:+.2f} dB, seam cost "
+            md_table(["method", "LOO PSNR", "exposure-matched", "LOO SSIM", "seam cost", "seam edges", "mean jump",
+                      "patches", "time"],
+                     [[r[0], f"{r[1]:.2f} dB", f"{r[9]:.2f} dB", f"{r[2]:.4f}", f"{r[3]:.0f}", r[4], f"{r[5]:.1f}",
+                       r[6], f"{r[7]:.1f} s"] for r in rows]),
+            "Exposure-matched: the render times the per-channel gain that best fits the held-out photo (its "
+            "exposure, unknown to a texture made without it). "
+            f"MRF + levelling + blending against best view: PSNR {m[1] - b[1]:+.2f} dB "
+            f"({m[9] - b[9]:+.2f} dB exposure-matched), seam cost "
             f"×{m[3] / max(b[3], 1e-9):.2f}."]
 
 

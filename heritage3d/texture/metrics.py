@@ -15,6 +15,15 @@ def psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
     return float("inf") if mse == 0 else 10 * np.log10(255.0 ** 2 / mse)
 
 
+def gain_matched(img: np.ndarray, photo: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``img`` (H, W, 3) times the per-channel gain that best fits ``photo`` on ``mask``
+    (least squares): the held-out photo's own exposure and white balance, which no
+    texture made without it can know."""
+    a, b = img[mask].astype(np.float64), photo[mask].astype(np.float64)
+    g = (a * b).sum(0) / np.maximum((a * a).sum(0), 1e-12)
+    return np.clip(img.astype(np.float64) * g, 0, 255)
+
+
 def ssim(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
     """Mean SSIM (Wang et al. 2004: 11x11 Gaussian window, sigma 1.5, K = 0.01, 0.03) of
     the luma of images (H, W, 3) over the pixels of mask (H, W); pixels off the mask
@@ -36,7 +45,8 @@ def leave_one_out(ctx, conf: dict, vertex_rgb: np.ndarray, k: int, method: str, 
                   blending: bool, mask: np.ndarray | None = None) -> dict:
     """Texture ``ctx`` without view k (by ``method``, with or without levelling and
     blending), render it into view k and compare with photo k on the pixels where the
-    surface is hit (and ``mask`` (H, W), e.g. the ground-truth statue pixels)."""
+    surface is hit (and ``mask`` (H, W), e.g. the ground-truth statue pixels); also
+    the PSNR after matching the render's exposure to photo k (``psnr_gain``)."""
     import time
 
     from . import texture_surface
@@ -52,5 +62,5 @@ def leave_one_out(ctx, conf: dict, vertex_rgb: np.ndarray, k: int, method: str, 
     m = hit if mask is None else hit & mask
     # erode: the silhouette's pixels mix statue and background in the photo
     m = cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-    return {"psnr": psnr(img, photo, m), "ssim": ssim(img, photo, m), "pixels": int(m.sum()),
-            "seconds": seconds}
+    return {"psnr": psnr(img, photo, m), "ssim": ssim(img, photo, m),
+            "psnr_gain": psnr(gain_matched(img, photo, m), photo, m), "pixels": int(m.sum()), "seconds": seconds}
