@@ -177,7 +177,8 @@ def main() -> None:
             name, _, path = item.partition("=")
             md += evaluate(f"real photos ({name})", Path(path), args.holdout, "photo")
     if args.markdown:
-        write_section("texture", md, title="Textured meshes", path=args.markdown,
+        write_section("texture", md, title="Real photo sets" if args.only == "photos" else "Textured meshes",
+                      path=args.markdown,
                   notes=args.markdown_note)
 
 
