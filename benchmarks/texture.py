@@ -12,7 +12,12 @@ selection + atlas, and leave-one-view-out PSNR / SSIM on statue pixels (texture 
 view k, rendered into view k) over --holdout views. The ``ar`` stage time is the
 whole ``heritage3d texture WS --budget ar`` (surface, visibility, MRF, atlas, files).
 
-    python benchmarks/texture.py [--work DIR] [--scene DIR] [--holdout 4] [--only demo|real] [--markdown [FILE]]
+  photos  real photo workspaces given with --ws NAME=WS (after heritage3d run: SfM
+          cameras, MVS depth, the segmenter's statue masks in WS/segments); LOO PSNR
+          counts the held-out photo's statue-mask pixels only.
+
+    python benchmarks/texture.py [--work DIR] [--scene DIR] [--holdout 4] [--only demo|real|photos]
+        [--ws NAME=WS ...] [--markdown [FILE]]
 
 ``--markdown`` also writes the tables into this benchmark's section of docs/benchmarks.md.
 """
@@ -110,17 +115,18 @@ def evaluate(name: str, ws: Path, holdout: int, masks=None) -> list[str]:
         sec = time.perf_counter() - t
         sc = seam_cost(tex, V, F, ctx.adj, ctx.edges)
         loo = [leave_one_out(ctx, conf, rgb, int(k), method, lev, ble,
-                             None if masks is None else masks(photos[k].name)) for k in held]
+                             photos[k].mask if masks == "photo" else None if masks is None else masks(photos[k].name))
+               for k in held]
         rows.append((label, np.mean([r["psnr"] for r in loo]), np.mean([r["ssim"] for r in loo]),
                      sc["seam_cost"], sc["seam_edges"], sc["seam_mean"], patches(F, ctx.adj, tex.labels), sec,
-                     [round(r["psnr"], 2) for r in loo]))
+                     [round(r["psnr"], 2) for r in loo], np.mean([r["psnr_gain"] for r in loo])))
     print(f"leave-one-view-out over views {held.tolist()}:")
     print("| method | LOO PSNR dB | LOO SSIM | seam cost | seam edges | mean jump | patches | time s |")
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r[0]} | {r[1]:.2f} | {r[2]:.4f} | {r[3]:.0f} | {r[4]} | {r[5]:.1f} | {r[6]} | {r[7]:.1f} |")
     for r in rows:
-        print(f"  {r[0]}: per held-out view PSNR {r[8]}")
+        print(f"  {r[0]}: per held-out view PSNR {r[8]}; exposure-matched LOO PSNR {r[9]:.2f} dB")
     b, m = rows[0], rows[-1]
     print(f"MRF + levelling vs best view: PSNR {m[1] - b[1]:+.2f} dB (target >= +1), "
           f"seam cost x{m[3] / max(b[3], 1e-9):.2f} (target <= 0.5)")
@@ -128,10 +134,14 @@ def evaluate(name: str, ws: Path, holdout: int, masks=None) -> list[str]:
             f"{rep['parameters']['texture_size']}²; `heritage3d texture --budget ar` {t_ar:.1f} s wall, "
             f"{c_ar:.1f} s CPU, GLB {os.path.getsize(glb) / 1e6:.2f} MB. Leave-one-view-out over views "
             f"{held.tolist()}:",
-            md_table(["method", "LOO PSNR", "LOO SSIM", "seam cost", "seam edges", "mean jump", "patches", "time"],
-                     [[r[0], f"{r[1]:.2f} dB", f"{r[2]:.4f}", f"{r[3]:.0f}", r[4], f"{r[5]:.1f}", r[6],
-                       f"{r[7]:.1f} s"] for r in rows]),
-            f"MRF + levelling + blending against best view: PSNR {m[1] - b[1]:+.2f} dB, seam cost "
+            md_table(["method", "LOO PSNR", "exposure-matched", "LOO SSIM", "seam cost", "seam edges", "mean jump",
+                      "patches", "time"],
+                     [[r[0], f"{r[1]:.2f} dB", f"{r[9]:.2f} dB", f"{r[2]:.4f}", f"{r[3]:.0f}", r[4], f"{r[5]:.1f}",
+                       r[6], f"{r[7]:.1f} s"] for r in rows]),
+            "Exposure-matched: the render times the per-channel gain that best fits the held-out photo (its "
+            "exposure, unknown to a texture made without it). "
+            f"MRF + levelling + blending against best view: PSNR {m[1] - b[1]:+.2f} dB "
+            f"({m[9] - b[9]:+.2f} dB exposure-matched), seam cost "
             f"×{m[3] / max(b[3], 1e-9):.2f}."]
 
 
@@ -141,7 +151,9 @@ def main() -> None:
     ap.add_argument("--scene", type=Path, default=None, help="an existing synth scene (36 views, 800x600, seed 0)")
     ap.add_argument("--mesh", type=Path, default=SHARED / "mesh_stanford_lucy_decimated" / "lucy.obj")
     ap.add_argument("--holdout", type=int, default=4)
-    ap.add_argument("--only", choices=["demo", "real"], default=None)
+    ap.add_argument("--only", choices=["demo", "real", "photos"], default=None)
+    ap.add_argument("--ws", action="append", default=[], metavar="NAME=WS",
+                    help="a real photo workspace with its indexed model (repeatable)")
     add_markdown_arg(ap)
     args = ap.parse_args()
     md = []
@@ -160,8 +172,13 @@ def main() -> None:
         else:
             md += evaluate(f"real scanned statue ({args.mesh.parent.name}, rendered)",
                            real_workspace(args.work, args.mesh), args.holdout)
+    if args.only in (None, "photos"):
+        for item in args.ws:
+            name, _, path = item.partition("=")
+            md += evaluate(f"real photos ({name})", Path(path), args.holdout, "photo")
     if args.markdown:
-        write_section("texture", md, title="Textured meshes", path=args.markdown,
+        write_section("texture", md, title="Real photo sets" if args.only == "photos" else "Textured meshes",
+                      path=args.markdown,
                   notes=args.markdown_note)
 
 
