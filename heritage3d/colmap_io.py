@@ -15,6 +15,7 @@ import numpy as np
 import pycolmap
 
 from .errors import InputError
+from .io import atomic_file
 from .geometry import intrinsics
 
 
@@ -66,7 +67,10 @@ def read_views(path: Path) -> dict[str, View]:
     """name -> View for every registered image of a COLMAP model folder."""
     if not (Path(path) / "images.bin").exists() and not (Path(path) / "images.txt").exists():
         raise InputError(f"{path}: not a COLMAP model (no images.bin)")
-    rec = pycolmap.Reconstruction(str(path))
+    try:
+        rec = pycolmap.Reconstruction(str(path))
+    except (RuntimeError, ValueError, OSError) as exc:  # pycolmap's reader on a short or foreign file
+        raise InputError(f"{path}: not a readable COLMAP model ({str(exc).strip().splitlines()[-1][:120]})") from None
     out = {}
     for img in rec.images.values():
         if not img.has_pose:
@@ -88,7 +92,7 @@ def write_array(array: np.ndarray, path: Path) -> Path:
     a = np.asarray(array, np.float32)
     a = a[..., None] if a.ndim == 2 else a
     h, w, c = a.shape
-    with open(path, "wb") as f:
+    with atomic_file(path) as tmp, open(tmp, "wb") as f:  # a killed writer leaves no short map behind
         f.write(f"{w}&{h}&{c}&".encode())
         f.write(np.ascontiguousarray(a).tobytes())
     return path
@@ -98,10 +102,13 @@ def read_array(path: Path) -> np.ndarray:
     """Read a COLMAP dense array -> (H, W) float32 for one channel, else (H, W, C)."""
     data = Path(path).read_bytes()
     fields, pos = [], 0
-    for _ in range(3):
-        end = data.index(b"&", pos)
-        fields.append(int(data[pos:end]))
-        pos = end + 1
-    w, h, c = fields
-    a = np.frombuffer(data, np.float32, count=w * h * c, offset=pos).reshape(h, w, c)
+    try:
+        for _ in range(3):
+            end = data.index(b"&", pos, pos + 16)
+            fields.append(int(data[pos:end]))
+            pos = end + 1
+        w, h, c = fields
+        a = np.frombuffer(data, np.float32, count=w * h * c, offset=pos).reshape(h, w, c)
+    except ValueError:
+        raise InputError(f"{path}: not a COLMAP dense array, or truncated ({len(data)} bytes)") from None
     return a[..., 0].copy() if c == 1 else a.copy()

@@ -7,6 +7,7 @@ copy of the schema (annotations/README.md documents it); users pass their own wi
 """
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -150,7 +151,7 @@ def load_probs(path: Path) -> tuple[np.ndarray, np.ndarray]:
     try:
         with np.load(path) as z:
             probs, ids = z["probs"], z["label_ids"]
-    except (OSError, KeyError, ValueError) as exc:
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # short or foreign files
         raise InputError(f"{path}: not a segments probability file ({exc})") from None
     if probs.ndim != 3 or probs.dtype != np.uint8 or ids.shape != (probs.shape[0],):
         raise InputError(f"{path}: probs must be uint8 (K, H, W) with K label_ids")

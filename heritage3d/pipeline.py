@@ -20,6 +20,7 @@ from .errors import InputError
 from .export import FORMATS, ExportConfig
 from .fuse.config import FuseConfig
 from .io import IMAGE_EXTS, read_json, write_json
+from .lock import locked
 from .reconstruct.config import ReconstructConfig
 from .reruns import differences, file_record, files_record, refuse
 from .segment.config import PredictConfig
@@ -110,6 +111,7 @@ def _done(ws: Workspace, stage: str, plan: dict) -> None:
     write_json(path, {**old, stage: plan[stage]})
 
 
+@locked("run")
 def run(images: Path, workspace: Path, model: Path | None = None, annotations: Path | None = None,
         conf: dict | None = None, formats=None, overwrite: bool = False,
         mask_background: bool | None = None, mask_margin: int | None = None, stages=STAGES):

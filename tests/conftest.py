@@ -1,11 +1,20 @@
 """Shared fixtures: small synthetic scenes rendered once per test session."""
 from __future__ import annotations
 
+import os
 import sys
 import types
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, settings
+
+# property tests: few, fixed examples so the default run keeps its time budget and never
+# flakes (HYPOTHESIS_PROFILE=thorough for a longer random search)
+settings.register_profile("ci", max_examples=20, deadline=None, derandomize=True, database=None,
+                          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+settings.register_profile("thorough", max_examples=500, deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 
@@ -41,3 +50,39 @@ def fake_reconstruct(monkeypatch, small_scene):
 
     monkeypatch.setitem(sys.modules, "heritage3d.reconstruct", types.SimpleNamespace(main=reconstruct))
     return calls
+
+
+@pytest.fixture
+def one_line_error():
+    """check(args, message, absent=()): ``heritage3d ARGS`` exits 2 printing one
+    ``error: ...`` line containing ``message``, no traceback, and none of ``absent`` exists."""
+    from click.testing import CliRunner
+
+    from heritage3d.cli import main
+
+    def check(args, message: str, absent=()):
+        r = CliRunner().invoke(main, [str(a) for a in args])
+        errors = [line for line in r.output.splitlines() if line.startswith("error: ")]
+        assert r.exit_code == 2 and "Traceback" not in r.output, (r.output, r.exception)
+        assert len(errors) == 1 and message in errors[0], r.output
+        assert not [p for p in absent if Path(p).exists()], f"written after the error: {absent}"
+        return errors[0]
+    return check
+
+
+@pytest.fixture
+def same_model():
+    """check(ws_a, ws_b): the two workspaces' indexed models are the same: points.ply
+    byte for byte, the part table equal, except the mesh area and volume within 1 %
+    (open3d's surface reconstruction is multi-threaded, so not bit-reproducible)."""
+    import numpy as np
+
+    from heritage3d.index import read_model
+
+    def check(a: Path, b: Path):
+        assert (a / "model" / "points.ply").read_bytes() == (b / "model" / "points.ply").read_bytes()
+        pa, pb = read_model(a / "model")["parts"], read_model(b / "model")["parts"]
+        mesh = ["mesh_area", "mesh_volume"]
+        assert pa.drop(columns=mesh).equals(pb.drop(columns=mesh))
+        np.testing.assert_allclose(pa[mesh].to_numpy(float), pb[mesh].to_numpy(float), rtol=0.01)
+    return check

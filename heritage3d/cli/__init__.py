@@ -2,6 +2,7 @@
 its commands through a ``COMMANDS`` list (stage code stays in the stage modules)."""
 from __future__ import annotations
 
+import errno
 import importlib
 import pkgutil
 import sys
@@ -12,12 +13,21 @@ from .. import __version__, configure_logging
 from ..errors import InputError
 
 
+_USER_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM}
+
+
 class _Group(click.Group):
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
         except InputError as exc:  # expected errors: one line, no traceback
             click.echo(f"error: {exc}", err=True)
+            sys.exit(2)
+        except OSError as exc:  # a full disk, a read-only or forbidden folder: the user's to fix
+            if exc.errno not in _USER_ERRNOS:
+                raise
+            click.echo(f"error: {exc.filename or 'output'}: {exc.strerror} (free space or fix the folder's "
+                       "permissions, then rerun)", err=True)
             sys.exit(2)
 
 

@@ -20,6 +20,7 @@ import click
 
 from ..config import Config, default_of, doc_of, read_config_file
 from ..errors import InputError
+from ..lock import workspace_lock
 
 COMMANDS: list = []  # this module adds no command
 
@@ -180,10 +181,11 @@ class _HiddenArgument(click.Argument):
 
 
 def workspace_option(help: str = "Workspace folder.", exists: bool = True, aliases: tuple[str, ...] = (),
-                     positional: bool = False):
+                     positional: bool = False, lock: bool = True):
     """``-w/--workspace`` (the one spelling), plus hidden old spellings: ``aliases`` such
     as ``-o`` and, with ``positional``, a bare WORKSPACE argument. The command gets
-    ``workspace`` (a Path)."""
+    ``workspace`` (a Path) and, with ``lock``, runs holding its writer lock
+    (:mod:`heritage3d.lock`: a second command on it is refused)."""
     ptype = click.Path(exists=exists, file_okay=False, path_type=Path)
 
     def decorate(fn):
@@ -196,7 +198,10 @@ def workspace_option(help: str = "Workspace folder.", exists: bool = True, alias
                 raise click.UsageError("Missing option '-w' / '--workspace'.")
             if len(set(given)) > 1:
                 raise InputError(f"-w/--workspace given twice: {', '.join(map(str, given))}")
-            return fn(*args, workspace=given[0], **kwargs)
+            if not lock:
+                return fn(*args, workspace=given[0], **kwargs)
+            with workspace_lock(given[0], click.get_current_context().info_name):
+                return fn(*args, workspace=given[0], **kwargs)
 
         cmd = wrapper
         for i, a in enumerate(aliases):

@@ -5,12 +5,13 @@ from pathlib import Path
 
 import click
 
+from ..lock import workspace_lock
 from ..viewer import ViewerConfig
 from .options import configured, workspace_option
 
 
 @click.command("view", short_help="Write (and optionally serve) a browser viewer of the indexed model.")
-@workspace_option("Workspace with the indexed model (from fuse). [required]", positional=True)
+@workspace_option("Workspace with the indexed model (from fuse). [required]", positional=True, lock=False)
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="Viewer folder (default WS/viewer).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing viewer folder.")
@@ -31,7 +32,8 @@ def view(workspace, out, overwrite, serve, port, host, conf):
     port = 8000 if port is None else port
     server = make_server(out or workspace / "viewer", port, host) if serve else None  # port errors before writing
     try:
-        index = main(conf, workspace, out=out, overwrite=overwrite)
+        with workspace_lock(workspace, "view"):  # while writing only: --serve then reads
+            index = main(conf, workspace, out=out, overwrite=overwrite)
         click.echo(f"wrote {index}")
         click.echo(f"report {Path(workspace) / 'report' / 'index.html'}")
         if server is None:

@@ -94,6 +94,8 @@ class AnnotationSource(MaskSource):
                 raise InputError(f"{self.path}: annotation {a.get('id')} has unknown "
                                  f"category {a.get('category_id')}")
             self.by_name[name].append(a)
+        if not data["annotations"]:  # e.g. a wall: nothing to fuse, not a model of everything
+            raise InputError(f"{self.path}: no statue or part mask in any view (no annotations)")
         self.has_statue = any(self.cat_to_label[a["category_id"]] == schema.statue.id
                               for anns in self.by_name.values() for a in anns)
 

@@ -9,7 +9,8 @@ Output folder ``SEG`` (the contract the fusion stage reads; see docs/segment.md)
                           label_ids int32 (K,): 255 background, 0 body, then the part ids
     preview/<stem>.png    colour preview (schema palette over the photo)
     contact_sheet.png     (``sheet``) all previews on one page, with their file names
-    segments.json         manifest: model, schema, thresholds, label_ids, images
+    segments.json         manifest: model, schema, thresholds, label_ids, images, skipped
+                          (photos that could not be decoded, with why)
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from tqdm import tqdm
 
 from .. import __version__, logger
 from ..coco import encode_mask
+from ..errors import InputError
 from ..io import atomic_dir, write_json
 from ..labels import BACKGROUND, BODY, LabelSchema, load_schema
 from .config import PredictConfig
@@ -259,6 +261,21 @@ def contact_sheet(previews: list[tuple[str, np.ndarray]], thumb: int = SHEET_THU
     return page
 
 
+def _readable(images: Path, batch: list[str], skipped: list[dict]) -> tuple[list[str], list[np.ndarray]]:
+    """The names and (H, W, 3) RGB pixels of the photos of ``batch`` that decode; each one
+    that does not is warned about and added to ``skipped`` (a bad file among many photos
+    should not cost the whole folder)."""
+    names, rgbs = [], []
+    for n in batch:
+        try:
+            rgbs.append(read_image(images / n))
+            names.append(n)
+        except InputError as exc:
+            logger.warning("segment: skipping %s", exc)
+            skipped.append({"file_name": n, "why": str(exc).split(": ", 1)[-1]})
+    return names, rgbs
+
+
 def main(conf: dict | None, model: Path, images: Path, out: Path, image_names: list[str] | None = None) -> Path:
     """Segment every image of ``images`` (or ``image_names`` in it) into ``out``; returns ``out``."""
     conf = PredictConfig.resolve(conf)
@@ -278,11 +295,12 @@ def main(conf: dict | None, model: Path, images: Path, out: Path, image_names: l
     with atomic_dir(out, conf["overwrite"]) as tmp:
         (tmp / "probs").mkdir()
         (tmp / "preview").mkdir()
-        results, records, thumbs = [], [], []
+        results, records, thumbs, skipped = [], [], [], []
         bs = max(1, int(conf["batch_size"]))
         for start in tqdm(range(0, len(names), bs), desc="segment", unit="batch"):
-            batch = names[start:start + bs]
-            rgbs = [read_image(images / n) for n in batch]
+            batch, rgbs = _readable(images, names[start:start + bs], skipped)
+            if not batch:
+                continue
             for k, (name, rgb, det) in enumerate(zip(batch, rgbs, infer(net, rgbs, device, arch, *zoom))):
                 image_id = start + k + 1
                 h, w = det["size"]
@@ -303,6 +321,8 @@ def main(conf: dict | None, model: Path, images: Path, out: Path, image_names: l
                     thumbs.append((name, thumbnail(pv, SHEET_THUMB)))
                 records.append({"id": image_id, "file_name": name, "width": w, "height": h})
         elapsed = time.perf_counter() - t0
+        if len(skipped) == len(names):
+            raise InputError(f"{images}: none of the {len(names)} images can be decoded")
         if thumbs:
             cv2.imwrite(str(tmp / "contact_sheet.png"), contact_sheet(thumbs)[..., ::-1])
         write_json(tmp / "instances.json", results)
@@ -315,7 +335,7 @@ def main(conf: dict | None, model: Path, images: Path, out: Path, image_names: l
             "head_zoom": zoom[1] is not None, "device": str(device),
             "images": [{**r, "probs": f"probs/{Path(r['file_name']).stem}.npz",
                         "preview": f"preview/{Path(r['file_name']).stem}.png"} for r in records],
-            "instances": len(results), "seconds": round(elapsed, 2)})
+            "skipped": skipped, "instances": len(results), "seconds": round(elapsed, 2)})
     logger.info("segment: %d images, %d instances in %.1f s (%.2f images/s)", len(names), len(results),
                 elapsed, len(names) / max(elapsed, 1e-9))
     return out
