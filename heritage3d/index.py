@@ -236,6 +236,20 @@ def build_model(conf: dict, fused: dict, schema: LabelSchema, out: Path, inputs:
     return Path(out)
 
 
+MODEL_KEYS = ("inputs", "parameters", "views", "voxel_size", "software")  # what readers of a manifest rely on
+
+
+def _check_format(model: Path, manifest) -> None:
+    """One line naming the version, unless ``model`` has the files and manifest keys of
+    today's model (a model from an older heritage3d is refused, not half read)."""
+    missing = [k for k in MODEL_KEYS if not isinstance(manifest, dict) or k not in manifest]
+    missing += [f for f in ("points.ply", "labels.json", "parts.csv") if not (model / f).exists()]
+    if missing:
+        made = ((manifest or {}).get("software") or {}).get("heritage3d") if isinstance(manifest, dict) else None
+        raise InputError(f"{model}: made by {'heritage3d ' + made if made else 'an older heritage3d'} (no "
+                         f"{', '.join(missing)}); rerun fuse with --overwrite")
+
+
 def read_model(model: Path) -> dict:
     """The model's points (dict of PLY fields), labels ({id: {name, color}}), parts
     (DataFrame) and manifest."""
@@ -244,6 +258,7 @@ def read_model(model: Path) -> dict:
     model = Path(model)
     if not (model / "manifest.json").exists():
         raise InputError(f"{model}: no indexed model (run fuse first)")
+    _check_format(model, read_json(model / "manifest.json"))
     return {"points": read_ply(model / "points.ply"),
             "labels": {int(k): v for k, v in read_json(model / "labels.json").items()},
             "parts": pd.read_csv(model / "parts.csv"), "manifest": read_json(model / "manifest.json")}

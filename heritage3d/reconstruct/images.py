@@ -29,6 +29,7 @@ EXIF_IFD, EXIF_FOCAL, EXIF_FOCAL35 = 0x8769, 0x920A, 0xA405
 EXIF_PIXEL_X, EXIF_PIXEL_Y = 0xA002, 0xA003
 FULL_FRAME_DIAGONAL_MM = math.hypot(36.0, 24.0)  # CIPA DC-004: 35 mm equivalents are by diagonal
 ROTATED = {5, 6, 7, 8}  # orientations that swap width and height
+MIN_SIDE = 32  # px: a smaller photo holds no SIFT feature to register it by
 
 
 @dataclass(frozen=True)

@@ -83,14 +83,15 @@ def list_images(images: Path, mask_dir: Path | None = None) -> tuple[list[str], 
             raise
         except Exception:  # noqa: BLE001 - any decoder failure means "unreadable"
             ok = False
-        if not ok:
+        if not ok or min(info.size) < photos.MIN_SIDE:  # no features in a thumbnail: it cannot register
             bad.append(p.name)
             continue
         name = p.relative_to(images).as_posix()
         names.append(name)
         infos[name] = info
     if bad:
-        logger.warning("skipping %d unreadable image(s) in %s: %s", len(bad), images, ", ".join(bad))
+        logger.warning("skipping %d unreadable image(s) or smaller than %d px in %s: %s", len(bad), photos.MIN_SIDE,
+                       images, ", ".join(bad))
     if len(names) < 3:
         raise InputError(f"{images}: {len(names)} readable image(s), need at least 3")
     names = photos.drop_copies(images, names, 3)

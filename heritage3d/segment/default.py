@@ -78,6 +78,18 @@ def fine_tune_conf(conf: dict, cache: Path | None = None) -> dict:
     return {**{k: v for k, v in recipe.items() if k in arch_keys}, **conf, "weights": str(segmenter(cache))}
 
 
+def _unreadable(model: Path) -> str | None:
+    """Why ``model`` is not a loadable checkpoint, or None when it is."""
+    from ..errors import InputError
+    from .model import load_checkpoint
+
+    try:
+        load_checkpoint(model)
+    except InputError as exc:
+        return str(exc).split(": ", 1)[-1]
+    return None
+
+
 def segmenter(cache: Path | None = None) -> Path:
     """Path of the default segmenter's ``model.pth``, trained (and cached) on first use."""
     from ..synth import STATUE_VERSION
@@ -93,8 +105,14 @@ def segmenter(cache: Path | None = None) -> Path:
                schema, *made_by)
     run = cache / f"segmenter-{key}"
     if (run / "model.pth").exists():
-        logger.info("default segmenter: %s", run / "model.pth")
-        return run / "model.pth"
+        broken = _unreadable(run / "model.pth")
+        if not broken:
+            logger.info("default segmenter: %s", run / "model.pth")
+            return run / "model.pth"
+        # a cache is ours to rebuild: a truncated copy (a full disk, a killed copy) is trained again
+        logger.warning("default segmenter: the cached %s is unreadable (%s); training it again", run / "model.pth",
+                       broken)
+        shutil.rmtree(run)
     logger.warning("default segmenter: training it once (about 10 min on 2 CPU cores) into %s", run)
     photos = synth_once(photos_conf, cache / f"photos-{_key(asdict(photos_conf), schema, *made_by)}")
     tmp = cache / f".segmenter-{key}.tmp"
