@@ -25,6 +25,7 @@ from pathlib import Path
 
 from . import logger
 from .errors import InputError
+from .io import pid_alive
 
 LOCK_NAME = ".heritage3d.lock"
 _held: dict[tuple[str, int], int] = {}  # (workspace, thread) -> nesting depth
@@ -33,16 +34,6 @@ _held_guard = threading.Lock()
 
 class WorkspaceBusy(InputError):
     """Another command is writing into the workspace."""
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's process
-        return True
-    return True
 
 
 def holder(root: Path) -> dict | None:
@@ -98,7 +89,7 @@ def _claim(root: Path, fd: int, command: str) -> None:
     if old and old.get("host") not in (None, host):
         raise WorkspaceBusy(f"{root}: lock file {root / LOCK_NAME} was written by {_describe(old)}, another "
                             "host; remove it if that command is no longer running")
-    if old and old.get("pid") not in (None, os.getpid()) and not _alive(int(old["pid"])):
+    if old and old.get("pid") not in (None, os.getpid()) and not pid_alive(int(old["pid"])):
         logger.warning("%s: taking over the lock of %s, which is gone", root, _describe(old))
     data = json.dumps({"pid": os.getpid(), "host": host, "command": command, "started": time.time()})
     try:

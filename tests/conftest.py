@@ -86,3 +86,46 @@ def same_model():
         assert pa.drop(columns=mesh).equals(pb.drop(columns=mesh))
         np.testing.assert_allclose(pa[mesh].to_numpy(float), pb[mesh].to_numpy(float), rtol=0.01)
     return check
+
+
+@pytest.fixture(scope="session")
+def killer():
+    """kill(argv, delay_s, sig, when) -> returncode: run ``python -m heritage3d ARGV`` in a
+    subprocess and send it ``sig`` after ``delay_s`` or once ``when()`` holds;
+    run(argv) -> the CompletedProcess of an uninterrupted call; leftovers(root) -> the
+    temporary files of killed writers under root."""
+    import signal
+    import subprocess
+    import time
+
+    import heritage3d
+
+    env = {**os.environ, "PYTHONPATH": str(Path(heritage3d.__file__).resolve().parents[1]), "OMP_NUM_THREADS": "1"}
+
+    class Killer:
+        @staticmethod
+        def run(argv, timeout=900):
+            return subprocess.run([sys.executable, "-m", "heritage3d", *map(str, argv)], env=env,
+                                  capture_output=True, text=True, timeout=timeout)
+
+        @staticmethod
+        def kill(argv, delay_s: float = 0.0, sig=signal.SIGKILL, when=None, timeout: float = 600) -> int:
+            """Send ``sig`` ``delay_s`` after the start, or after ``when()`` first holds (polled
+            every 10 ms); returns the process's exit code (negative: the signal)."""
+            p = subprocess.Popen([sys.executable, "-m", "heritage3d", *map(str, argv)], env=env,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            t0 = time.monotonic()
+            while p.poll() is None and time.monotonic() - t0 < timeout:
+                if (when() if when is not None else time.monotonic() - t0 >= delay_s):
+                    p.send_signal(sig)
+                    break
+                time.sleep(0.01)
+            p.communicate(timeout=timeout)
+            return p.returncode
+
+        @staticmethod
+        def leftovers(root: Path) -> list[Path]:
+            """Temporary files and folders of killed writers under ``root``."""
+            return sorted(p for p in Path(root).rglob("*") if ".tmp" in p.name)
+
+    return Killer

@@ -207,12 +207,22 @@ def main(conf: dict | None, workspace: Path, segments: Path | None = None,
         if changed:
             raise refuse("fuse", ws.model, changed)
         logger.info("fuse: %s was made with these options and inputs, reused (overwrite to redo)", ws.model)
+        _propagate(conf, ws, resume=True)
         return ws.model
     logger.info("fuse %s: %s", ws.root, conf)
     fused = fuse_cloud(conf, ws.root, source, schema)
     out = build_model(conf, fused, schema, ws.model, inputs, overwrite=True)
-    if conf["views"]:
-        from ..anatomy.propagate import main as propagate
-
-        propagate({"labels": conf["labels"]}, ws.root)
+    _propagate(conf, ws)
     return out
+
+
+def _propagate(conf: dict, ws: Workspace, resume: bool = False) -> None:
+    """The model's labels rendered into the views (``views``); with ``resume``, only when a
+    killed run left them unwritten (``WS/model/annotations.json`` is written last)."""
+    if not conf["views"] or (resume and (ws.model / "annotations.json").exists()):
+        return
+    from ..anatomy.propagate import main as propagate
+
+    if resume:
+        logger.info("fuse: %s has no propagated labels yet (interrupted?); writing them", ws.model)
+    propagate({"labels": conf["labels"]}, ws.root)

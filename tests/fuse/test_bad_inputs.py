@@ -137,3 +137,38 @@ def test_bad_input_gives_one_line_and_no_model(case, gt_ws, small_scene, tmp_pat
     args = setup(_T(ws, tmp_path, small_scene))
     one_line_error(["fuse", "-w", ws, "--no-meshes", "--no-views", *args], message,
                    absent=[ws / "model", ws / ".heritage3d.lock"])
+
+
+def _gt_probs(scene, seg, names):
+    """SEG/probs/<stem>.npz from the GT label maps (one-hot)."""
+    import cv2
+
+    from heritage3d.synth import gt_labels_path
+
+    (seg / "probs").mkdir(parents=True, exist_ok=True)
+    ids = np.array([255, 0, 1, 2, 3, 4, 5], np.int32)
+    for name in names:
+        lab = cv2.imread(str(gt_labels_path(scene / "gt", name)), cv2.IMREAD_UNCHANGED)
+        np.savez_compressed(seg / "probs" / f"{name.rsplit('.', 1)[0]}.npz",
+                            probs=(lab[None] == ids[:, None, None]).astype(np.uint8) * 255, label_ids=ids)
+    return seg
+
+
+def test_a_single_view_with_parts_gives_a_reported_one_sided_model(gt_ws, small_scene, tmp_path, caplog):
+    """The documented fallback: masks for one view only fuse what that view sees; the
+    warning and the manifest name the 11 views without masks, every part has 1 view."""
+    import logging
+
+    from heritage3d import fuse
+    from heritage3d.index import read_model
+
+    ws = tmp_path / "ws"
+    shutil.copytree(gt_ws / "dense", ws / "dense")
+    names, _ = _views(ws)
+    with caplog.at_level(logging.WARNING, logger="heritage3d"):
+        fuse.main({"meshes": False, "views": False}, ws, segments=_gt_probs(small_scene, tmp_path / "seg", names[:1]))
+    assert "no masks for 11 of 12 views" in caplog.text
+    model = read_model(ws / "model")
+    assert model["manifest"]["views_without_masks"] == names[1:]
+    parts = model["parts"]
+    assert set(parts["name"]) >= {"face", "body"} and (parts["views"] == 1).all()
