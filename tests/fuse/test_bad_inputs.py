@@ -11,15 +11,22 @@ from heritage3d.colmap_io import read_views
 from heritage3d.io import read_json, write_json
 
 
-def _bg_probs(seg, names, shape):
-    """SEG/probs/<stem>.npz with background probability 1 everywhere."""
+IDS = np.array([255, 0, 1, 2, 3, 4, 5], np.int32)  # background, body, the default schema's parts
+
+
+def _one_hot(seg, names, label_map):
+    """SEG/probs/<stem>.npz of each view in ``names``: probability 1 for the label
+    ``label_map(name)`` gives each pixel ((H, W) label values)."""
     (seg / "probs").mkdir(parents=True, exist_ok=True)
-    ids = np.array([255, 0, 1, 2, 3, 4, 5], np.int32)
-    probs = np.zeros((len(ids), *shape), np.uint8)
-    probs[0] = 255
     for name in names:
-        np.savez_compressed(seg / "probs" / f"{name.rsplit('.', 1)[0]}.npz", probs=probs, label_ids=ids)
+        probs = (label_map(name)[None] == IDS[:, None, None]).astype(np.uint8) * 255
+        np.savez_compressed(seg / "probs" / f"{name.rsplit('.', 1)[0]}.npz", probs=probs, label_ids=IDS)
     return seg
+
+
+def _bg_probs(seg, names, shape):
+    """Background probability 1 everywhere."""
+    return _one_hot(seg, names, lambda name: np.full(shape, 255, np.uint8))
 
 
 def _views(ws):
@@ -140,18 +147,12 @@ def test_bad_input_gives_one_line_and_no_model(case, gt_ws, small_scene, tmp_pat
 
 
 def _gt_probs(scene, seg, names):
-    """SEG/probs/<stem>.npz from the GT label maps (one-hot)."""
+    """The GT label maps, one-hot."""
     import cv2
 
     from heritage3d.synth import gt_labels_path
 
-    (seg / "probs").mkdir(parents=True, exist_ok=True)
-    ids = np.array([255, 0, 1, 2, 3, 4, 5], np.int32)
-    for name in names:
-        lab = cv2.imread(str(gt_labels_path(scene / "gt", name)), cv2.IMREAD_UNCHANGED)
-        np.savez_compressed(seg / "probs" / f"{name.rsplit('.', 1)[0]}.npz",
-                            probs=(lab[None] == ids[:, None, None]).astype(np.uint8) * 255, label_ids=ids)
-    return seg
+    return _one_hot(seg, names, lambda name: cv2.imread(str(gt_labels_path(scene / "gt", name)), cv2.IMREAD_UNCHANGED))
 
 
 def test_a_single_view_with_parts_gives_a_reported_one_sided_model(gt_ws, small_scene, tmp_path, caplog):
