@@ -236,7 +236,7 @@ def build_model(conf: dict, fused: dict, schema: LabelSchema, out: Path, inputs:
     return Path(out)
 
 
-MODEL_KEYS = ("inputs", "parameters", "views", "voxel_size", "software")  # what readers of a manifest rely on
+MODEL_KEYS = ("voxel_size", "points")  # what every reader of a manifest relies on
 
 
 def _check_format(model: Path, manifest) -> None:

@@ -26,8 +26,9 @@ def model_ws(small_scene, tmp_path_factory):
 
 def _older(ws):
     man = read_json(ws / "model" / "manifest.json")
-    write_json(ws / "model" / "manifest.json", {k: v for k, v in man.items() if k not in ("inputs", "software")}
+    write_json(ws / "model" / "manifest.json", {k: v for k, v in man.items() if k not in ("voxel_size", "software")}
                | {"software": {"heritage3d": "0.0.9"}})
+    (ws / "model" / "parts.csv").unlink()
 
 
 def _no_model(ws):
@@ -51,7 +52,7 @@ CASES = {
     "view_without_a_model": (_no_model, ["view"], "viewer", "no indexed model in the workspace (run fuse first)"),
     "export_of_a_model_from_an_older_version": (
         _older, ["export", "--format", "ply"], "exports",
-        "made by heritage3d 0.0.9 (no inputs); rerun fuse with --overwrite"),
+        "made by heritage3d 0.0.9 (no voxel_size, parts.csv); rerun fuse with --overwrite"),
     "export_of_a_model_without_its_points": (
         lambda ws: (ws / "model" / "points.ply").unlink(), ["export", "--format", "ply"], "exports",
         "(no points.ply); rerun fuse with --overwrite"),

@@ -84,14 +84,15 @@ def _same_reconstruction(a, b):
 
 
 def _close_models(a, b, rel=0.2):
-    """Two runs from separately computed SfM: the same parts and views, point counts within ``rel``
-    (two uninterrupted runs differ by up to about 10 % on the smallest part)."""
+    """Two runs from separately computed SfM: the same views registered, the same labels,
+    each label's point count within ``rel`` (two uninterrupted runs differed by up to
+    about 10 % on the smallest part, and may split a part into another instance)."""
     from heritage3d.index import read_model
 
-    pa, pb = read_model(a / "model")["parts"], read_model(b / "model")["parts"]
-    assert list(pa["name"]) == list(pb["name"])
-    for x, y in zip(pa["points"], pb["points"]):
-        assert abs(x - y) <= rel * max(x, y), (list(pa["points"]), list(pb["points"]))
+    pa, pb = (read_model(w / "model")["parts"].groupby("label_id")["points"].sum() for w in (a, b))
+    assert list(pa.index) == list(pb.index)
+    for x, y in zip(pa, pb):
+        assert abs(x - y) <= rel * max(x, y), (pa.to_dict(), pb.to_dict())
     assert read_json(a / "report" / "sfm.json")["registered"] == read_json(b / "report" / "sfm.json")["registered"]
 
 

@@ -156,29 +156,26 @@ def prepare(images: Path, names: list[str], infos: dict[str, PhotoInfo], out: Pa
     return out, new_names, new_infos
 
 
-def drop_copies(images: Path, names: list[str], need: int) -> list[str]:
-    """``names`` without the byte-identical copies of an earlier photo (warned about): a
-    copy adds no baseline, only a second camera at the same pose. InputError when fewer
-    than ``need`` different photos are left."""
+def check_copies(images: Path, names: list[str], need: int) -> None:
+    """Warn about photos that are byte-identical copies of an earlier one (a copy adds no
+    baseline); InputError when fewer than ``need`` different photos are left."""
     import hashlib
 
     first: dict[str, str] = {}
-    kept, copies = [], []
+    copies = []
     for n in names:
         key = hashlib.sha256((Path(images) / n).read_bytes()).hexdigest()
         if key in first:
             copies.append(f"{n} = {first[key]}")
-            continue
-        first[key] = n
-        kept.append(n)
-    if len(kept) < need:
-        raise InputError(f"{images}: only {len(kept)} different photo(s) among {len(names)} (the others are "
+        else:
+            first[key] = n
+    if len(first) < need:
+        raise InputError(f"{images}: only {len(first)} different photo(s) among {len(names)} (the others are "
                          f"identical copies, e.g. {copies[0]}); identical photos have no baseline, "
                          f"need at least {need} taken from different places")
     if copies:
-        logger.warning("skipping %d identical copies of other photos (no baseline): %s", len(copies),
+        logger.warning("%d photo(s) are identical copies of others and add no baseline: %s", len(copies),
                        ", ".join(copies[:5]) + (", ..." if len(copies) > 5 else ""))
-    return kept
 
 
 def camera_groups(infos: dict[str, PhotoInfo], per_image: bool = False) -> list[tuple[list[str], float | None]]:

@@ -94,8 +94,7 @@ def list_images(images: Path, mask_dir: Path | None = None) -> tuple[list[str], 
                        images, ", ".join(bad))
     if len(names) < 3:
         raise InputError(f"{images}: {len(names)} readable image(s), need at least 3")
-    names = photos.drop_copies(images, names, 3)
-    infos = {n: infos[n] for n in names}
+    photos.check_copies(images, names, 2)
     if mask_dir is not None:
         mask_dir = Path(mask_dir)
         if not mask_dir.is_dir():

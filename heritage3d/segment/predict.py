@@ -322,7 +322,8 @@ def main(conf: dict | None, model: Path, images: Path, out: Path, image_names: l
                 records.append({"id": image_id, "file_name": name, "width": w, "height": h})
         elapsed = time.perf_counter() - t0
         if len(skipped) == len(names):
-            raise InputError(f"{images}: none of the {len(names)} images can be decoded")
+            raise InputError(f"{images}: none of the {len(names)} images can be decoded (e.g. "
+                             f"{skipped[0]['file_name']}: {skipped[0]['why']})")
         if thumbs:
             cv2.imwrite(str(tmp / "contact_sheet.png"), contact_sheet(thumbs)[..., ::-1])
         write_json(tmp / "instances.json", results)

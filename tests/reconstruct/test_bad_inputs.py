@@ -41,7 +41,7 @@ CASES = {
     "five_copies_of_one_photo": (lambda t: _folder(t, 1, copies=4),
                                  "only 1 different photo(s) among 5 (the others are identical copies, e.g. "
                                  "p0_copy0.jpg = p0.jpg); identical photos have no baseline"),
-    "two_photos_and_copies": (lambda t: _folder(t, 2, copies=3), "only 2 different photo(s) among 5"),
+    "three_copies_and_junk": (lambda t: _folder(t, 1, copies=2, junk=2), "only 1 different photo(s) among 3"),
     "two_readable_photos_and_junk": (lambda t: _folder(t, 2, junk=3), "2 readable image(s), need at least 3"),
     "only_1x1_photos": (lambda t: _folder(t, 0, tiny=4), "0 readable image(s), need at least 3"),
     "no_image_files": (lambda t: _folder(t, 0) and (t / "photos" / "notes.txt").write_text("x") and t / "photos",
@@ -56,15 +56,16 @@ def test_bad_photo_set_gives_one_line_and_no_workspace(case, tmp_path, one_line_
     one_line_error(["reconstruct", setup(tmp_path), "-w", tmp_path / "ws"], message, absent=[tmp_path / "ws"])
 
 
-def test_unreadable_tiny_and_identical_photos_are_skipped_with_a_warning(tmp_path, caplog):
+def test_unreadable_and_tiny_photos_are_skipped_copies_warned_about(tmp_path, caplog):
     d = _folder(tmp_path, 4, copies=2, junk=1, tiny=1)
     with caplog.at_level(logging.WARNING, logger="heritage3d"):
         names, infos = list_images(d)
-    assert names == ["p0.jpg", "p1.jpg", "p2.jpg", "p3.jpg"] and sorted(infos) == names
+    assert names == ["p0.jpg", "p0_copy0.jpg", "p0_copy1.jpg", "p1.jpg", "p2.jpg", "p3.jpg"]
+    assert sorted(infos) == names
     assert "skipping 2 unreadable image(s) or smaller than 32 px" in caplog.text
     assert "junk0.jpg, tiny0.png" in caplog.text
-    assert "skipping 2 identical copies of other photos (no baseline): p0_copy0.jpg = p0.jpg, p0_copy1.jpg = p0.jpg" \
-        in caplog.text
+    assert "2 photo(s) are identical copies of others and add no baseline: p0_copy0.jpg = p0.jpg, " \
+           "p0_copy1.jpg = p0.jpg" in caplog.text
 
 
 def test_mixed_orientations_and_sizes_get_upright_sizes_and_own_cameras(tmp_path):

@@ -19,7 +19,7 @@ from heritage3d.reconstruct.sfm import _import, list_images
 def _photo(path, size, orientation=1, make="Acme", model="P1", focal35=26, exif_size=None):
     """A noise photo with a white 40x30 block at its stored top-left corner and EXIF tags."""
     w, h = size
-    rng = np.random.default_rng(len(str(path)))
+    rng = np.random.default_rng(list(str(path).encode()))  # photos of other names differ
     a = rng.integers(0, 120, (h, w, 3), np.uint8)
     a[:30, :40] = 255
     im = Image.fromarray(a)

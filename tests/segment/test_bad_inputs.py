@@ -42,7 +42,7 @@ def _truncated(t):
 
 CASES = {
     "every_photo_undecodable": (lambda t: [_photos(t, 2, keep=0), "--model", t.model],
-                                "none of the 2 images can be decoded"),
+                                "none of the 2 images can be decoded (e.g. junk_0.jpg: cannot decode image)"),
     "empty_folder": (lambda t: [(t.tmp / "photos").mkdir() or t.tmp / "photos", "--model", t.model], "no images"),
     "missing_folder": (lambda t: [t.tmp / "nowhere", "--model", t.model], "images folder not found"),
     "missing_checkpoint": (lambda t: [_photos(t), "--model", t.tmp / "none.pth"], "model file not found"),
