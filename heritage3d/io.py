@@ -51,14 +51,16 @@ def pid_alive(pid: int) -> bool:
     return True
 
 
-def clear_stale(out: Path) -> None:
-    """Remove the temporary siblings (``.<name>.tmp-<pid>``) that killed writers of ``out``
-    left behind: their pid is gone, so they can never be completed."""
+def clear_stale(out: Path, prefix: str | None = None, suffix: str = "") -> None:
+    """Remove the temporary siblings of ``out`` (``<prefix><pid><suffix>``, by default
+    ``.<name>.tmp-<pid>``) that killed writers left behind: their pid is gone, so they
+    can never be completed."""
     out = Path(out)
+    prefix = f".{out.name}.tmp-" if prefix is None else prefix
     if not out.parent.is_dir():
         return
-    for p in out.parent.glob(f".{glob.escape(out.name)}.tmp-*"):
-        pid = p.name.rsplit("-", 1)[-1]
+    for p in out.parent.glob(f"{glob.escape(prefix)}*{glob.escape(suffix)}"):
+        pid = p.name[len(prefix):len(p.name) - len(suffix)]
         if pid.isdigit() and int(pid) != os.getpid() and not pid_alive(int(pid)):
             shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
 
@@ -92,6 +94,7 @@ def atomic_file(path: Path):
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+    clear_stale(path, f".{path.stem}.tmp-", path.suffix)
     try:
         yield tmp
     except BaseException:

@@ -12,6 +12,7 @@ import signal
 
 import pytest
 
+from heritage3d.colmap_io import read_views
 from heritage3d.io import read_json, write_json
 
 pytestmark = pytest.mark.slow
@@ -93,7 +94,7 @@ def _close_models(a, b, rel=0.2):
     assert list(pa.index) == list(pb.index)
     for x, y in zip(pa, pb):
         assert abs(x - y) <= rel * max(x, y), (pa.to_dict(), pb.to_dict())
-    assert read_json(a / "report" / "sfm.json")["registered"] == read_json(b / "report" / "sfm.json")["registered"]
+    assert sorted(read_views(a / "dense" / "sparse")) == sorted(read_views(b / "dense" / "sparse"))  # registered
 
 
 @pytest.mark.parametrize("stage, sig", [("sfm", signal.SIGKILL), ("dense", signal.SIGKILL),
