@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import contextlib
+import glob
 import json
 import os
 import shutil
@@ -39,6 +40,31 @@ def _tmp_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
 
 
+def pid_alive(pid: int) -> bool:
+    """Whether a process of this id runs on this host (someone else's counts)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def clear_stale(out: Path, prefix: str | None = None, suffix: str = "") -> None:
+    """Remove the temporary siblings of ``out`` (``<prefix><pid><suffix>``, by default
+    ``.<name>.tmp-<pid>``) that killed writers left behind: their pid is gone, so they
+    can never be completed."""
+    out = Path(out)
+    prefix = f".{out.name}.tmp-" if prefix is None else prefix
+    if not out.parent.is_dir():
+        return
+    for p in out.parent.glob(f"{glob.escape(prefix)}*{glob.escape(suffix)}"):
+        pid = p.name[len(prefix):len(p.name) - len(suffix)]
+        if pid.isdigit() and int(pid) != os.getpid() and not pid_alive(int(pid)):
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+
+
 @contextlib.contextmanager
 def atomic_dir(out: Path, overwrite: bool = False):
     """Yield a temporary sibling folder; on success it replaces ``out``. A non-empty
@@ -47,6 +73,7 @@ def atomic_dir(out: Path, overwrite: bool = False):
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
         raise InputError(f"{out}: exists and is not empty (use --overwrite)")
     tmp = _tmp_name(out)
+    clear_stale(out)
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     try:
@@ -67,6 +94,7 @@ def atomic_file(path: Path):
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+    clear_stale(path, f".{path.stem}.tmp-", path.suffix)
     try:
         yield tmp
     except BaseException:

@@ -29,6 +29,7 @@ EXIF_IFD, EXIF_FOCAL, EXIF_FOCAL35 = 0x8769, 0x920A, 0xA405
 EXIF_PIXEL_X, EXIF_PIXEL_Y = 0xA002, 0xA003
 FULL_FRAME_DIAGONAL_MM = math.hypot(36.0, 24.0)  # CIPA DC-004: 35 mm equivalents are by diagonal
 ROTATED = {5, 6, 7, 8}  # orientations that swap width and height
+MIN_SIDE = 32  # px: a smaller photo holds no SIFT feature to register it by
 
 
 @dataclass(frozen=True)
@@ -153,6 +154,28 @@ def prepare(images: Path, names: list[str], infos: dict[str, PhotoInfo], out: Pa
     shutil.rmtree(out, ignore_errors=True)
     tmp.rename(out)
     return out, new_names, new_infos
+
+
+def check_copies(images: Path, names: list[str], need: int) -> None:
+    """Warn about photos that are byte-identical copies of an earlier one (a copy adds no
+    baseline); InputError when fewer than ``need`` different photos are left."""
+    import hashlib
+
+    first: dict[str, str] = {}
+    copies = []
+    for n in names:
+        key = hashlib.sha256((Path(images) / n).read_bytes()).hexdigest()
+        if key in first:
+            copies.append(f"{n} = {first[key]}")
+        else:
+            first[key] = n
+    if len(first) < need:
+        raise InputError(f"{images}: only {len(first)} different photo(s) among {len(names)} (the others are "
+                         f"identical copies, e.g. {copies[0]}); identical photos have no baseline, "
+                         f"need at least {need} taken from different places")
+    if copies:
+        logger.warning("%d photo(s) are identical copies of others and add no baseline: %s", len(copies),
+                       ", ".join(copies[:5]) + (", ..." if len(copies) > 5 else ""))
 
 
 def camera_groups(infos: dict[str, PhotoInfo], per_image: bool = False) -> list[tuple[list[str], float | None]]:

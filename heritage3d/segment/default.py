@@ -78,6 +78,18 @@ def fine_tune_conf(conf: dict, cache: Path | None = None) -> dict:
     return {**{k: v for k, v in recipe.items() if k in arch_keys}, **conf, "weights": str(segmenter(cache))}
 
 
+def _unreadable(model: Path) -> str | None:
+    """Why ``model`` is not a loadable checkpoint, or None when it is."""
+    from ..errors import InputError
+    from .model import load_checkpoint
+
+    try:
+        load_checkpoint(model)
+    except InputError as exc:
+        return str(exc).split(": ", 1)[-1]
+    return None
+
+
 def _run_dir(cache: Path) -> tuple[Path, dict, object, dict, tuple]:
     """The default segmenter's cache folder, with its recipe, photo set, schema and maker."""
     from ..synth import STATUE_VERSION
@@ -95,7 +107,7 @@ def _run_dir(cache: Path) -> tuple[Path, dict, object, dict, tuple]:
 def cached_segmenter(cache: Path | None = None) -> Path | None:
     """The default segmenter's ``model.pth`` when it is trained already, else None."""
     run = _run_dir(Path(cache) if cache else default_cache())[0]
-    return run / "model.pth" if (run / "model.pth").exists() else None
+    return run / "model.pth" if (run / "model.pth").exists() and not _unreadable(run / "model.pth") else None
 
 
 def segmenter(cache: Path | None = None) -> Path:
@@ -105,8 +117,14 @@ def segmenter(cache: Path | None = None) -> Path:
     cache = Path(cache) if cache else default_cache()
     run, recipe, photos_conf, schema, made_by = _run_dir(cache)
     if (run / "model.pth").exists():
-        logger.info("default segmenter: %s", run / "model.pth")
-        return run / "model.pth"
+        broken = _unreadable(run / "model.pth")
+        if not broken:
+            logger.info("default segmenter: %s", run / "model.pth")
+            return run / "model.pth"
+        # a cache is ours to rebuild: a truncated copy (a full disk, a killed copy) is trained again
+        logger.warning("default segmenter: the cached %s is unreadable (%s); training it again", run / "model.pth",
+                       broken)
+        shutil.rmtree(run)
     logger.warning("default segmenter: training it once (about 10 min on 2 CPU cores) into %s", run)
     photos = synth_once(photos_conf, cache / f"photos-{_key(asdict(photos_conf), schema, *made_by)}")
     tmp = cache / f".{run.name}.tmp"
