@@ -1,6 +1,7 @@
-"""Statue outlines of the Sakharov photos, semi-automatic (see README.md): OpenCV GrabCut
-seeded by a hand-set rectangle, a darkness prior and hand strokes; the outline found is
-written as the ``statue`` polygon of each photo into polygons.json (other labels kept).
+"""Statue and plinth outlines of the Sakharov photos, semi-automatic (see README.md): OpenCV
+GrabCut seeded by a hand-set rectangle, a prior (statue: dark pixels; plinth: the middle of
+the rectangle) and hand strokes; the outlines found are written as the ``statue`` and
+``plinth`` polygons of each photo into polygons.json (the hand-drawn labels are kept).
 
     .venv/bin/python benchmarks/data/saharov_parts/make_statue.py [SRC_DIR] [STEM ...]
 
@@ -41,6 +42,28 @@ CONFIG = {
     "IMG_3047": dict(rect=(270, 5, 510, 700)),
     "IMG_3050": dict(rect=(240, 5, 490, 700)),
 }
+# plinth: the granite boulder (not the flat paving slab under it); the statue found first
+# is sure background for it
+PLINTH = {
+    "IMG_3023": dict(rect=(120, 680, 610, 1010),  # bronze plaque on the boulder: plinth
+                     fg=[dict(pts=[[520, 890], [550, 890], [550, 975], [520, 975], [520, 890]], w=4)]),
+    "IMG_3026": dict(rect=(40, 690, 680, 1010)),
+    "IMG_3029": dict(rect=(40, 680, 715, 1010)),
+    "IMG_3032": dict(rect=(80, 690, 660, 1010)),
+    "IMG_3035": dict(rect=(80, 690, 620, 1010)),
+    "IMG_3038": dict(rect=(128, 690, 620, 1010)),
+    "IMG_3041": dict(rect=(50, 690, 690, 1010)),
+    "IMG_3044": dict(rect=(40, 690, 665, 1010),  # strokes: the paving slab under the boulder
+                     bg=[dict(pts=[[50, 970], [640, 972]], w=3), dict(pts=[[662, 895], [662, 965]], w=3),
+                         dict(pts=[[625, 705], [665, 705], [665, 760]], w=3)]),
+    "IMG_3047": dict(rect=(45, 690, 660, 993),
+                     bg=[dict(pts=[[55, 910], [55, 990]], w=3), dict(pts=[[640, 905], [640, 975]]),
+                         dict(pts=[[610, 978], [690, 978]], w=3), dict(pts=[[45, 730], [150, 730]]),
+                         dict(pts=[[45, 755], [85, 755]], w=3), dict(pts=[[320, 981], [480, 977], [565, 969]], w=3)]),
+    "IMG_3050": dict(rect=(40, 690, 690, 1010),
+                     fg=[dict(pts=[[275, 920], [385, 920], [385, 990], [275, 990], [275, 920]])]),
+}
+CORE = 0.3  # plinth: the middle CORE fraction of the rectangle (each way) starts as sure boulder
 DARK = 100  # HSV value below which a pixel in the rectangle starts as probable statue (dark bronze)
 ITER = 8
 EPS = 0.6  # px: polygon simplification tolerance (cv2.approxPolyDP)
@@ -56,15 +79,15 @@ def strokes(mask, items, value):
         cv2.polylines(mask, [np.asarray(st["pts"], np.int32)], False, value, st.get("w", 5))
 
 
-def statue_mask(img: np.ndarray, cfg: dict) -> np.ndarray:
-    """(H, W) uint8 0/1: GrabCut result, largest 8-connected component, holes filled."""
+def grabcut(img: np.ndarray, cfg: dict, prior: np.ndarray, sure_bg: np.ndarray | None = None) -> np.ndarray:
+    """(H, W) uint8 0/1: GrabCut inside ``cfg["rect"]`` from ``prior`` (uint8 GrabCut classes
+    for the rectangle's pixels), strokes on top; largest 8-connected component, holes filled."""
     h, w = img.shape[:2]
     x0, y0, x1, y1 = cfg["rect"]
     m = np.full((h, w), cv2.GC_BGD, np.uint8)
-    m[y0:y1, x0:x1] = cv2.GC_PR_BGD
-    inside = np.zeros((h, w), bool)
-    inside[y0:y1, x0:x1] = True
-    m[inside & (cv2.cvtColor(img, cv2.COLOR_BGR2HSV)[..., 2] < DARK)] = cv2.GC_PR_FGD
+    m[y0:y1, x0:x1] = prior[y0:y1, x0:x1]
+    if sure_bg is not None:
+        m[sure_bg.astype(bool)] = cv2.GC_BGD
     strokes(m, cfg.get("bg", []), cv2.GC_BGD)
     strokes(m, cfg.get("fg", []), cv2.GC_FGD)
     bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
@@ -77,6 +100,21 @@ def statue_mask(img: np.ndarray, cfg: dict) -> np.ndarray:
     out = np.zeros_like(r)
     cv2.drawContours(out, cs, -1, 1, -1)
     return out
+
+
+def statue_mask(img: np.ndarray, cfg: dict) -> np.ndarray:
+    """The bronze figure: dark pixels of the rectangle start as probable statue."""
+    prior = np.where(cv2.cvtColor(img, cv2.COLOR_BGR2HSV)[..., 2] < DARK, cv2.GC_PR_FGD, cv2.GC_PR_BGD)
+    return grabcut(img, cfg, prior.astype(np.uint8))
+
+
+def plinth_mask(img: np.ndarray, cfg: dict, statue: np.ndarray) -> np.ndarray:
+    """The granite boulder: the rectangle's middle is sure plinth, the rest probable plinth."""
+    x0, y0, x1, y1 = cfg["rect"]
+    prior = np.full(img.shape[:2], cv2.GC_PR_FGD, np.uint8)
+    cx, cy, hx, hy = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) * CORE / 2, (y1 - y0) * CORE / 2
+    prior[int(cy - hy):int(cy + hy), int(cx - hx):int(cx + hx)] = cv2.GC_FGD
+    return grabcut(img, cfg, prior, sure_bg=statue)
 
 
 def outline(mask: np.ndarray) -> list[list[float]]:
@@ -94,11 +132,13 @@ def main(argv):
     data = json.loads(path.read_text()) if path.exists() else {}
     for stem in argv or sorted(CONFIG):
         img = load(src, stem)
-        poly = outline(statue_mask(img, CONFIG[stem]))
+        statue = statue_mask(img, CONFIG[stem])
+        found = {"statue": outline(statue), "plinth": outline(plinth_mask(img, PLINTH[stem], statue))}
         e = data.setdefault(f"{stem}.JPG", {"width": img.shape[1], "height": img.shape[0],
                                             "orientation": "exif-upright", "polygons": []})
-        e["polygons"] = [{"label": "statue", "points": poly}] + [p for p in e["polygons"] if p["label"] != "statue"]
-        print(stem, len(poly), "vertices", flush=True)
+        e["polygons"] = ([{"label": k, "points": v} for k, v in found.items()]
+                         + [p for p in e["polygons"] if p["label"] not in found])
+        print(stem, {k: len(v) for k, v in found.items()}, "vertices", flush=True)
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(dict(sorted(data.items())), indent=1))
     tmp.replace(path)
