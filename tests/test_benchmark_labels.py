@@ -45,14 +45,18 @@ def test_rasterize_rules_parts_over_body_clipped_ignore_apart():
         {"label": "plinth", "points": [[0, 6], [20, 6], [20, 10], [0, 10]]},
         {"label": "statue", "points": [[5, 0], [15, 0], [15, 8], [5, 8]]},
         {"label": "face", "points": [[0, 0], [10, 0], [10, 3], [0, 3]]},  # overshoots the statue
-        {"label": "ignore", "points": [[12, 2], [14, 2], [14, 4], [12, 4]]}]}
+        {"label": "ignore", "points": [[12, 2], [14, 2], [14, 4], [12, 4]]},
+        {"label": "left_hand", "points": [[6, 5], [8, 5], [8, 7], [6, 7]]},  # hangs in front of the leg
+        {"label": "left_leg", "points": [[5, 4], [9, 4], [9, 8], [5, 8]]}]}
     lab, ign = parts_labels.rasterize(entry, schema)
     assert lab.dtype == np.uint8 and lab.shape == (10, 20)
     assert (lab[0:3, 5:10] == ids["face"]).all()       # part inside the statue
     assert (lab[0:3, 0:5] == BACKGROUND).all()         # clipped outside it
-    assert (lab[4:8, 5:15] == BODY).all()               # statue without a part: body
+    assert (lab[5:7, 6:8] == ids["left_hand"]).all()   # hand over leg, whatever the drawing order
+    assert (lab[4:8, 5:9] != BODY).all() and (lab[4, 5:9] == ids["left_leg"]).all()
+    assert (lab[4:8, 9:15] == BODY).all()               # statue without a part: body
     assert (lab[8:10, :] == ids["plinth"]).all() and (lab[6:8, 0:5] == ids["plinth"]).all()
-    assert (lab[6:8, 5:15] == BODY).all()               # statue over plinth
+    assert (lab[6:8, 9:15] == BODY).all()               # statue over plinth
     assert ign.sum() == 4 and ign[2:4, 12:14].all()  # inside the statue: kept
     with pytest.raises(ValueError, match="unknown label"):
         parts_labels.rasterize({**entry, "polygons": [{"label": "hat", "points": [[0, 0], [1, 0], [1, 1]]}]}, schema)

@@ -10,8 +10,8 @@ at (j + 0.5, i + 0.5). A pixel belongs to a polygon when its centre lies inside 
 
 Label maps (H, W) uint8 hold schema ids (heritage3d/labels.yaml): 255 background, 0 body
 (statue pixels of no part), part ids. Rules: ``plinth`` first, then ``statue`` (body)
-over it, then the parts in schema order, each clipped to the statue (a part polygon may
-overshoot the outline); ``ignore`` polygons, clipped to the statue too, go to a separate
+over it, then the parts, each clipped to the statue (a part polygon may overshoot the
+outline): other parts in schema order, then the legs, the hands and the face (``FRONT``); ``ignore`` polygons, clipped to the statue too, go to a separate
 mask and win over every label when scoring. Folders without ``statue`` polygons take the statue from binary
 masks (``statue_masks``: ``<stem>.png``, 255 = statue).
 """
@@ -25,6 +25,9 @@ import numpy as np
 from PIL import Image, ImageOps
 
 from heritage3d.labels import BACKGROUND, BODY, load_schema
+
+# parts drawn last win where polygons overlap: a hand hangs in front of a leg
+FRONT = ("left_leg", "right_leg", "left_hand", "right_hand", "face")
 
 def polygon_mask(points, height: int, width: int) -> np.ndarray:
     """(H, W) bool: pixels whose centre (j + 0.5, i + 0.5) lies inside the polygon ``points``
@@ -71,7 +74,7 @@ def rasterize(entry: dict, schema, statue_mask: np.ndarray | None = None) -> tup
     if "plinth" in ids:
         labels[by.get("plinth", empty)] = ids["plinth"]
     labels[statue] = BODY
-    for lab in schema.parts:
+    for lab in sorted(schema.parts, key=lambda lab: FRONT.index(lab.name) if lab.name in FRONT else -1):
         if lab.in_statue:
             labels[by.get(lab.name, empty) & statue] = lab.id
     # ignore marks part-against-part indecision: statue pixels only
