@@ -46,7 +46,7 @@ def main():
     print(md_table(["photo", "MP", "s", "found", "face"], rows))
     print(summary)
     if args.markdown:
-        write_section(f"prior_{args.images.name}", [summary], title=f"Pose prior speed: {args.images.name}",
+        write_section("prior", [summary], title=f"Pose prior speed: {args.images.name}",
                       path=args.markdown, notes=args.markdown_note)
 
 

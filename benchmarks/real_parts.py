@@ -133,7 +133,7 @@ def main():
     if args.per_photo:
         print(per_table)
     if args.markdown:
-        write_section(f"real_parts_{args.labels.name}", [
+        write_section("real_parts", [
             f"Parts against the hand-drawn labels of `benchmarks/data/{args.labels.name}` ({len(labels)} photos; "
             "IoU over all photos, ignore regions excluded; a part absent from a photo and its prediction counts "
             "nothing):", table, "Per photo:", per_table],
