@@ -1,8 +1,8 @@
 """A found figure -> per-pixel class probabilities over the label schema.
 
 Statue: BlazePose's person mask. Inside it every pixel takes the part of its nearest
-skeleton bone (head, torso and arms are body; hand and leg bones their part, with the
-figure's anatomical side), hands only within a hand's reach of the wrist, or the hand
+skeleton bone (head, torso, arms and feet are body; hand and leg bones, hips to ankles,
+their part, with the figure's anatomical side), hands only within a hand's reach of the wrist, or the hand
 model's outline where it confirms the hand; the face only where BlazeFace sees one, as
 the ellipse of its box (or, with no BlazeFace face, where the pose's nose is well in front of
 its shoulders, a disc over the face points). A part's probability is its confidence, the
@@ -23,9 +23,9 @@ BONES = [(0, 7, "head"), (0, 8, "head"), (7, 8, "head"), (11, 12, "body"), (11, 
          (23, 24, "body"), (11, 13, "body"), (13, 15, "body"), (12, 14, "body"), (14, 16, "body"),
          (15, 17, "left_hand"), (15, 19, "left_hand"), (15, 21, "left_hand"), (17, 19, "left_hand"),
          (16, 18, "right_hand"), (16, 20, "right_hand"), (16, 22, "right_hand"), (18, 20, "right_hand"),
-         (23, 25, "left_leg"), (25, 27, "left_leg"), (27, 29, "left_leg"), (29, 31, "left_leg"), (27, 31, "left_leg"),
-         (24, 26, "right_leg"), (26, 28, "right_leg"), (28, 30, "right_leg"), (30, 32, "right_leg"),
-         (28, 32, "right_leg")]
+         (23, 25, "left_leg"), (25, 27, "left_leg"), (24, 26, "right_leg"), (26, 28, "right_leg"),
+         # feet are body: a leg ends at the ankle, and what a statue stands on is nearer the feet
+         (27, 29, "body"), (29, 31, "body"), (27, 31, "body"), (28, 30, "body"), (30, 32, "body"), (28, 32, "body")]
 
 CONFIDENCE = {"face": 0.9, "face_pose": 0.6, "hand_model": 0.85, "hand_pose": 0.6, "leg": 0.8}
 

@@ -127,3 +127,25 @@ def test_missing_model_names_the_package(monkeypatch, tmp_path):
     monkeypatch.setattr("heritage3d.prior.models._mediapipe_root", lambda: None)
     with pytest.raises(InputError, match=r"install-models.*mediapipe==0\.10\.21"):
         model_path("pose_detection.tflite")
+
+
+def test_a_pose_with_short_or_unseen_legs_is_no_figure():
+    from heritage3d.prior.blaze import Pose
+    from heritage3d.prior.figure import has_legs
+
+    lm = np.zeros((39, 2))
+    lm[[11, 12]] = [[40, 20], [60, 20]]  # shoulders
+    lm[[23, 24]] = [[42, 60], [58, 60]]  # hips: torso 40 px
+    lm[[25, 26]] = [[42, 90], [58, 90]]
+    lm[[27, 28]] = [[42, 120], [58, 120]]  # ankles: legs 60 px
+    mask = np.zeros((200, 100), np.float32)
+    mask[10:130, 30:70] = 1
+    pose = Pose(lm, np.zeros(39), np.full(39, 0.8), np.ones(39), 1.0, mask, Roi(50, 70, 150))
+    assert has_legs(pose)
+    assert not has_legs(Pose(lm, pose.depth, np.full(39, 0.05), pose.presence, 1.0, mask, pose.roi))  # unseen
+    short = lm.copy()
+    short[[25, 26, 27, 28], 1] = [70, 70, 80, 80]  # legs 20 px: a head read as a body
+    assert not has_legs(Pose(short, pose.depth, pose.visibility, pose.presence, 1.0, mask, pose.roi))
+    off = mask.copy()
+    off[85:] = 0  # knees and ankles off the statue
+    assert not has_legs(Pose(lm, pose.depth, pose.visibility, pose.presence, 1.0, off, pose.roi))
