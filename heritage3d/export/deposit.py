@@ -40,7 +40,9 @@ def photo_record(path: Path) -> dict:
         sub = exif.get_ifd(0x8769) if exif else {}
         get = lambda k: sub.get(EXIF_TAGS[k], exif.get(EXIF_TAGS[k])) if exif else None  # noqa: E731
         focal = get("FocalLength")
-        return {"name": path.name, "width": im.width, "height": im.height,
+        turned = exif.get(274) in (5, 6, 7, 8) if exif else False  # EXIF orientation: shown a quarter turn
+        return {"name": path.name, "width": im.height if turned else im.width,
+                "height": im.width if turned else im.height,
                 "datetime_original": str(get("DateTimeOriginal") or get("DateTime") or "") or None,
                 "camera_make": (str(get("Make")).strip("\x00 ") or None) if get("Make") else None,
                 "camera_model": (str(get("Model")).strip("\x00 ") or None) if get("Model") else None,
