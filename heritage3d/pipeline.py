@@ -208,7 +208,8 @@ def run(images: Path, workspace: Path, model: Path | None = None, annotations: P
                   overwrite=overwrite, prior=prior)
         _done(ws, "fuse", plan)
     if "export" in stages:  # export keeps what it made with these options and adds missing formats
-        export.main({**conf["export"], "formats": conf["formats"]}, ws.root, overwrite=overwrite)
+        export.main({**conf["export"], "formats": conf["formats"], "images": conf["export"]["images"] or str(images)},
+                    ws.root, overwrite=overwrite)  # the run's photos: IIIF canvases and the deposit's EXIF
     return read_model(ws.model)["parts"] if (ws.model / "manifest.json").exists() else None
 
 
