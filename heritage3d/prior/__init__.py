@@ -57,14 +57,12 @@ def label_photo(rgb: np.ndarray, conf: PriorConfig, schema: LabelSchema,
     from .figure import find_face, find_figure
     from .parts import face_probs, part_probs
 
-    fig = find_figure(rgb, hints, conf.levels, conf.threads, conf.min_score)
+    fig = find_figure(rgb, hints, conf.levels, conf.threads, conf.min_score, conf.hands)
     if fig is not None:
-        if not conf.hands:
-            fig.hands = {}
-        rec = {"found": "figure", "score": round(fig.pose.score, 3), "rotation_deg": round(float(np.degrees(fig.rotation)), 1),
+        rec = {"found": "figure", "score": round(fig.pose.score, 3),
+               "rotation_deg": round(float(np.degrees(fig.rotation)), 1),
                "face": None if fig.face is None else round(fig.face.score, 3), "facing": fig.facing,
-               "hands": sorted(fig.hands),
-               "hinted": bool(hints)}
+               "hands": sorted(fig.hands), "hinted": bool(hints)}
         probs = part_probs(fig, rgb.shape[:2], schema)
         fig.pose.mask = None
         return probs, np.ones(rgb.shape[:2], np.float32), rec, fig.pose

@@ -81,7 +81,8 @@ def find_pose(rgb: np.ndarray, hints: list[Roi] | None = None, levels: int = 2, 
     inside them (:func:`_hinted_pose`); else the photo as stored, window level by level
     (coarse to fine), then turned by 90, 180 and 270 degrees; the first step that detects
     a person stops it. Of its detections the largest figure standing up in its crop is
-    taken (a statue dominates its photo; passers-by are smaller). None unless BlazePose's presence score is >= ``min_score``."""
+    taken (a statue dominates its photo; passers-by are smaller). None unless BlazePose's
+    presence score is at least ``min_score``."""
     if hints:
         return _hinted_pose(rgb, hints, min_score, threads)
     h, w = rgb.shape[:2]
@@ -131,11 +132,11 @@ def faces_camera(pose: Pose, margin: float = 0.25) -> bool:
     return bool(z[NOSE] < z[[L_SHOULDER, R_SHOULDER]].mean() - margin * width)
 
 
-def find_face(rgb: np.ndarray, pose: Pose | None, threads: int = 2, roi: Roi | None = None) -> Detection | None:
+def find_face(rgb: np.ndarray, pose: Pose | None, threads: int = 2) -> Detection | None:
     """The BlazeFace detection of the figure's face, or None where none is seen (the back
     of a head, a face turned away). With a pose the search is its head crop, the face
-    taken only near the pose's head; without one, ``roi`` (default: the whole photo at
-    each of :data:`ROTATIONS`, for busts and heads)."""
+    taken only near the pose's head; without one, the whole photo at each of
+    :data:`ROTATIONS` (busts and heads)."""
     det = face_detector(threads)
     if pose is not None:  # BlazeFace full range wants the face at most half its crop: two looser crops
         hr = head_roi(pose)
@@ -143,7 +144,7 @@ def find_face(rgb: np.ndarray, pose: Pose | None, threads: int = 2, roi: Roi | N
                 if np.linalg.norm(d.center - [hr.cx, hr.cy]) < 0.5 * hr.size]
         return max(near, key=lambda d: d.score) if near else None
     h, w = rgb.shape[:2]
-    for r in ([roi] if roi else [Roi(w / 2, h / 2, max(h, w), a) for a in ROTATIONS]):
+    for r in (Roi(w / 2, h / 2, max(h, w), a) for a in ROTATIONS):
         found = det(rgb, r)
         if found:
             return max(found, key=lambda d: d.size * d.score)
@@ -187,12 +188,13 @@ def has_legs(pose: Pose, min_visibility: float = 0.15, min_leg: float = 0.9) -> 
 
 
 def find_figure(rgb: np.ndarray, hints: list[Roi] | None = None, levels: int = 2, threads: int = 2,
-                min_score: float = 0.5) -> Figure | None:
-    """:func:`find_pose` with its face and hands, or None where there is no figure or only
-    a bust or head (:func:`has_legs`: for those a face alone is the prior's answer)."""
+                min_score: float = 0.5, hands: bool = True) -> Figure | None:
+    """:func:`find_pose` with its face and (``hands``) the hand model's hands, or None where
+    there is no figure or only a bust or head (:func:`has_legs`: for those a face alone is
+    the prior's answer)."""
     pose = find_pose(rgb, hints, levels, min_score, threads)
     if pose is None or not has_legs(pose):
         return None
     face = find_face(rgb, pose, threads)
-    return Figure(pose, face, find_hands(rgb, pose, threads), rotation=pose.roi.rotation,
+    return Figure(pose, face, find_hands(rgb, pose, threads) if hands else {}, rotation=pose.roi.rotation,
                   facing=face is None and faces_camera(pose, 0.5))
