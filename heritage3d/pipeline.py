@@ -29,6 +29,7 @@ from .workspace import Workspace
 
 DEFAULT_FORMATS = ("ply", "las", "stl", "glb")
 STAGES = ("reconstruct", "segment", "fuse", "export")
+PRIOR_ALONE_SHARE = 0.5  # the prior labels alone only where it found the figure in this share of the photos
 RECORD = "run.json"  # in WS/report
 
 
@@ -191,9 +192,10 @@ def run(images: Path, workspace: Path, model: Path | None = None, annotations: P
     prior = None
     if use_prior:
         prior = run_prior(ws, conf["prior"], overwrite) if "segment" in stages else ws.prior
-        if model is None and segments is None and found_figures(prior) == 0:
+        if model is None and segments is None and not prior_is_enough(prior):
             from .segment.default import segmenter
-            logger.warning("run: the pose prior found no human figure; training the default segmenter")
+            logger.warning("run: the pose prior found a figure in too few photos (%d of %d) to label the statue "
+                           "alone; training the default segmenter", *found_figures(prior))
             model = segmenter()
             plan["segment"]["inputs"] = {"model": file_record(model)}
     if model is not None and segments is None:
@@ -225,10 +227,19 @@ def run_prior(ws: Workspace, conf: dict, overwrite: bool) -> Path:
     return prior(conf, ws.images, ws.prior, views=read_views(ws.sparse), overwrite=True)
 
 
-def found_figures(prior: Path) -> int:
-    """How many photos the prior of ``prior`` (its segments.json) found a figure or face in."""
+def found_figures(prior: Path) -> tuple[int, int]:
+    """In how many photos of how many the prior of ``prior`` (its segments.json) found a figure or face."""
     path = Path(prior) / "segments.json"
-    return int(read_json(path).get("found", 0)) if path.exists() else 0
+    if not path.exists():
+        return 0, 0
+    seg = read_json(path)
+    return int(seg.get("found", 0)), len(seg.get("images", []))
+
+
+def prior_is_enough(prior: Path) -> bool:
+    """Whether the prior found the figure in at least :data:`PRIOR_ALONE_SHARE` of the photos."""
+    found, photos = found_figures(prior)
+    return photos > 0 and found >= PRIOR_ALONE_SHARE * photos
 
 
 def summary(parts) -> str:

@@ -108,3 +108,18 @@ def test_mask_background_segments_the_photos_before_sfm(small_scene, tmp_path, f
     lab = cv2.imread(str(small_scene / "gt" / "labels" / "view_000.png"), cv2.IMREAD_UNCHANGED)
     assert (m[lab != 255] == 255).all() and (m == 0).mean() > 0.5
     assert set(np.unique(m)) <= {0, 255}
+
+
+def test_the_prior_labels_alone_only_where_it_found_the_figure_in_half_the_photos(tmp_path):
+    from heritage3d import pipeline
+    from heritage3d.io import write_json
+
+    def prior(found: int, photos: int):
+        out = tmp_path / f"p{found}_{photos}"
+        images = [{"file_name": f"{i}.jpg", "found": "figure" if i < found else None} for i in range(photos)]
+        write_json(out / "segments.json", {"found": found, "images": images})
+        return out
+
+    assert pipeline.prior_is_enough(prior(16, 32)) and pipeline.prior_is_enough(prior(32, 32))
+    assert not pipeline.prior_is_enough(prior(3, 11))  # the plush kermit: the segmenter is trained
+    assert not pipeline.prior_is_enough(prior(0, 9)) and not pipeline.prior_is_enough(tmp_path / "none")
