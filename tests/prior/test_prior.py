@@ -3,6 +3,7 @@ photos, front and back) and on photos without a figure."""
 from __future__ import annotations
 
 import json
+import shutil
 
 import cv2
 import numpy as np
@@ -149,3 +150,23 @@ def test_a_pose_with_short_or_unseen_legs_is_no_figure():
     off = mask.copy()
     off[85:] = 0  # knees and ankles off the statue
     assert not has_legs(Pose(lm, pose.depth, pose.visibility, pose.presence, 1.0, off, pose.roi))
+
+
+def test_annotate_writes_coco_polygons_that_match_the_labels(tmp_path):
+    from pycocotools.coco import COCO
+
+    from heritage3d.coco import decode_mask
+    from heritage3d.prior.annotate import main as annotate
+
+    imgs = tmp_path / "images"
+    imgs.mkdir()
+    shutil.copy(DATA / "img_3031_crop.jpg", imgs / "front.jpg")
+    out = tmp_path / "start.json"
+    assert annotate(None, imgs, out) >= 3
+    coco = COCO(str(out))  # loads as COCO 1.0
+    labels, _ = _labels(_photo("img_3031_crop.jpg"))
+    for ann in coco.loadAnns(coco.getAnnIds()):
+        assert ann["iscrowd"] == 0 and isinstance(ann["segmentation"], list)
+        m = decode_mask(ann["segmentation"], 700, 368)
+        want = (labels != 255) if ann["category_id"] == SCHEMA.statue.id else labels == ann["category_id"]
+        assert (m & want).sum() / (m | want).sum() > 0.8, ann["category_id"]
