@@ -5,10 +5,10 @@ resumes or is skipped when its output is there), then writes under ``--out``:
 
   quickstart_viewer.png    the viewer in headless Chromium: the statue in part colours
                            and the photos' cameras
-  quickstart_report.png    the top of the report page (WS/report/index.html)
-  quickstart_textured.png  the textured model (WS/exports/textured.glb, ray cast with its
+  quickstart_report.png    the report page (WS/report/index.html), at half size
+  quickstart_textured.jpg  the textured model (WS/exports/textured.glb, ray cast with its
                            atlas) beside the photo, in the cameras of three photos
-  quickstart_labels.png    the model's part labels over two photos (WS/model/views)
+  quickstart_labels.jpg    the model's part labels over two photos (WS/model/views)
 
 and prints the part table, the texture report and the Khronos glTF validator's counts.
 
@@ -80,7 +80,13 @@ def browser_shots(ws: Path, out: Path) -> None:
             driver.save_screenshot(str(out / "quickstart_viewer.png"))
             errors = console_errors(driver)
             driver.get((ws / "report" / "index.html").as_uri())
-            driver.save_screenshot(str(out / "quickstart_report.png"))
+            # the whole page (at most 4000 px tall), then halved for the docs
+            height = min(int(driver.execute_script("return document.body.scrollHeight")) + 40, 4000)
+            driver.set_window_size(1280, height)
+            png = out / "quickstart_report.png"
+            driver.save_screenshot(str(png))
+            img = cv2.imread(str(png), cv2.IMREAD_COLOR)
+            cv2.imwrite(str(png), cv2.resize(img, (img.shape[1] // 2, img.shape[0] // 2), interpolation=cv2.INTER_AREA))
         finally:
             driver.quit()
     if errors:
@@ -147,7 +153,8 @@ def textured_sheet(ws: Path, out: Path, count: int = 3, height: int = 420) -> li
         tiles.append(np.concatenate([fit_height(photo[rows, cols], height), fit_height(render[rows, cols], height)],
                                     1))
     sheet = np.concatenate([np.pad(t, ((0, 0), (0, 8), (0, 0)), constant_values=255) for t in tiles], 1)
-    cv2.imwrite(str(out / "quickstart_textured.png"), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    cv2.imwrite(str(out / "quickstart_textured.jpg"), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR),
+                [cv2.IMWRITE_JPEG_QUALITY, 88])
     return picked
 
 
@@ -156,7 +163,7 @@ def labels_sheet(ws: Path, images: Path, out: Path, height: int = 520) -> list[s
     schema colours over two photos, the rest of the photo dimmed, cropped to the statue."""
     from heritage3d.index import read_model
 
-    colours = {k: v["color"] for k, v in read_model(ws.model)["labels"].items()}
+    colours = {k: v["color"] for k, v in read_model(ws / "model")["labels"].items()}
     maps = sorted((ws / "model" / "views").glob("*.png"))
     maps = [p for p in maps if not p.stem.endswith("_preview")]
     picked = [maps[0], maps[len(maps) // 2]] if len(maps) > 1 else maps
@@ -175,7 +182,8 @@ def labels_sheet(ws: Path, images: Path, out: Path, height: int = 520) -> list[s
         rows, cols = crop_box(fg)
         tile = fit_height(np.clip(blend, 0, 255).astype(np.uint8)[rows, cols], height)
         tiles.append(np.pad(tile, ((0, 0), (0, 8), (0, 0)), constant_values=255))
-    cv2.imwrite(str(out / "quickstart_labels.png"), cv2.cvtColor(np.concatenate(tiles, 1), cv2.COLOR_RGB2BGR))
+    cv2.imwrite(str(out / "quickstart_labels.jpg"), cv2.cvtColor(np.concatenate(tiles, 1), cv2.COLOR_RGB2BGR),
+                [cv2.IMWRITE_JPEG_QUALITY, 88])
     return [p.stem for p in picked]
 
 
@@ -203,7 +211,7 @@ def main() -> None:
     val = validate(glb)
     print(f"texture: {tex['faces']} faces, {tex['patches']} patches, {tex['masked_views']} of {tex['views']} "
           f"photos with statue masks, GLB {glb.stat().st_size / 1e6:.2f} MB; validator {val}")
-    print("pictures:", ", ".join(sorted(p.name for p in args.out.glob("quickstart_*.png"))))
+    print("pictures:", ", ".join(sorted(p.name for p in args.out.glob("quickstart_*"))))
     if args.markdown:
         write_section("quickstart", [
             f"Photo set `{args.images.name}` ({tex['views']} registered photos), default options. "
