@@ -11,7 +11,7 @@ rendered back into every photo (anatomy.propagate.render_parts with the MVS dept
 written as a segments folder of background / body probabilities, which
 ``heritage3d fuse -w WS --segments OUT`` and ``heritage3d texture --masks OUT`` read.
 
-    python benchmarks/geometry_masks.py SURROUND_WS WS OUT
+    python benchmarks/data/geometry_masks.py SURROUND_WS WS OUT
 """
 import sys
 from pathlib import Path
