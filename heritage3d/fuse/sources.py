@@ -239,7 +239,7 @@ def mask_source(segments: Path | None, annotations: Path | None, schema: LabelSc
     if segments is not None and annotations is not None:
         raise InputError("give exactly one of --segments or --annotations")
     if segments is None and annotations is None and prior is None:
-        raise InputError("give --segments, --annotations or a prior")
+        raise InputError("give exactly one of --segments or --annotations (or a pose prior)")
     other = (SegmentSource(segments, schema) if segments is not None
              else AnnotationSource(annotations, schema) if annotations is not None else None)
     if prior is None:

@@ -111,8 +111,10 @@ def test_one_view_alone_reproduces_its_own_labels(data, part_share):
     view, depth, probs = data
     rows, cols = np.nonzero(depth > 0)
     xyz = pixels_to_points(rows, cols, depth[rows, cols], view.K, view.R, view.t)
-    acc, view_class = vote(xyz, np.zeros_like(xyz), [_View(view, depth)], _Fixed(probs), 5, VOTE_CONF, 1e-3)
+    acc, view_class, view_pick = vote(xyz, np.zeros_like(xyz), [_View(view, depth)], _Fixed(probs), 5,
+                                      {**VOTE_CONF, "part_share": part_share}, 1e-3)
     own = probs[:, rows, cols].T
     np.testing.assert_array_equal(view_class[:, 0], own.argmax(1))
+    np.testing.assert_array_equal(view_pick[:, 0], decide(own, part_share))
     np.testing.assert_array_equal(decide(acc, part_share), decide(own, part_share))
     np.testing.assert_allclose(acc, 0.5 * own, rtol=1e-6)  # points without a normal weigh 0.5
