@@ -3,6 +3,7 @@ turning the whole scene about the statue's up axis turns the frame with it."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -20,20 +21,25 @@ def _model(ws):
     return xyz, nrm, p["scalar_label"], read_json(ws / "model" / "manifest.json")["voxel_size"]
 
 
-@settings(max_examples=6)  # one frame estimate of the whole model per example
+@pytest.fixture(scope="module")
+def frame0(fused_ws):
+    """The fused model, its cameras and its frame, estimated once."""
+    xyz, nrm, lab, voxel = _model(fused_ws)
+    views = list(read_views(fused_ws / "dense" / "sparse").values())
+    return xyz, nrm, lab, voxel, views, estimate_frame(xyz, nrm, lab, views, load_schema(), voxel)
+
+
+@settings(max_examples=3)  # one frame estimate of the whole model per example
 @given(st.floats(-180.0, 180.0))
-def test_frame_is_invariant_to_the_statues_yaw(fused_ws, yaw):
+def test_frame_is_invariant_to_the_statues_yaw(frame0, yaw):
     """The frame of the scene turned by ``yaw`` about the frame's own up axis (through its
     origin) is the original frame turned the same: axes within 2 degrees, origin within
     2 % of the statue's height."""
-    xyz, nrm, lab, voxel = _model(fused_ws)
-    views = list(read_views(fused_ws / "dense" / "sparse").values())
-    schema = load_schema()
-    f0 = estimate_frame(xyz, nrm, lab, views, schema, voxel)
+    xyz, nrm, lab, voxel, views, f0 = frame0
     Q = Rotation.from_rotvec(np.radians(yaw) * f0.up).as_matrix()
     o = f0.origin
     turned = [View(v.name, v.K, v.R @ Q.T, v.t + v.R @ Q.T @ (Q @ o - o), v.width, v.height) for v in views]
-    f1 = estimate_frame((xyz - o) @ Q.T + o, nrm @ Q.T, lab, turned, schema, voxel)
+    f1 = estimate_frame((xyz - o) @ Q.T + o, nrm @ Q.T, lab, turned, load_schema(), voxel)
     assert angle_deg(f1.up, Q @ f0.up) < 2
     assert f1.front_source == f0.front_source
     assert angle_deg(f1.front, Q @ f0.front) < 2

@@ -105,14 +105,15 @@ def tiny_default(tmp_path, monkeypatch, tiny_conf):
     return recipe, tmp_path / "xdg" / "heritage3d"
 
 
-def test_default_segmenter_is_trained_once_and_cached(tiny_default, tiny_conf, monkeypatch):
+def test_default_segmenter_is_trained_once_and_cached(tiny_default, tiny_conf, tiny_run, monkeypatch):
+    import shutil
     recipe, cache = tiny_default
     calls = []
 
     def fake_train(conf, images, annotations, out, val_annotations=None):  # the caching is under test
         calls.append(conf)
         out.mkdir(parents=True)
-        (out / "model.pth").write_bytes(b"weights")
+        shutil.copy(tiny_run[1], out / "model.pth")  # a readable checkpoint: a corrupt cache is retrained
         return out / "model.pth"
     monkeypatch.setattr(train, "main", fake_train)
     first = default.segmenter(cache)
