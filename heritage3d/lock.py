@@ -162,3 +162,16 @@ def locked(command: str):
                 return fn(*args, **kwargs)
         return wrapper
     return decorate
+
+
+def die_with_parent() -> None:
+    """Worker-process initializer: the worker is killed when the process that started it
+    dies (Linux ``PR_SET_PDEATHSIG``; elsewhere nothing). A SIGKILLed command must not
+    leave workers writing into a workspace whose lock is already gone."""
+    import ctypes
+    import signal
+    import sys
+
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGKILL))  # 1: PR_SET_PDEATHSIG

@@ -126,3 +126,43 @@ def test_two_concurrent_fuse_calls_one_proceeds_one_is_refused(tmp_path, small_s
     assert _fuse(alone, small_scene).wait(timeout=300) == 0
     same_model(ws, alone)
     assert not (ws / LOCK_NAME).exists()
+
+
+_POOL = """
+import multiprocessing as mp, os, sys, time
+from concurrent.futures import ProcessPoolExecutor
+from heritage3d.lock import die_with_parent
+def work(_):
+    time.sleep(60)
+if __name__ == "__main__":
+    init = die_with_parent if sys.argv[1] == "1" else None
+    with ProcessPoolExecutor(2, mp_context=mp.get_context("spawn"), initializer=init) as pool:
+        [pool.submit(work, i) for i in range(2)]
+        time.sleep(3)
+        print(" ".join(str(p.pid) for p in pool._processes.values()), flush=True)
+        time.sleep(60)
+"""
+
+
+def _alive_workers(script, flag):
+    p = subprocess.Popen([sys.executable, str(script), flag], env=ENV, stdout=subprocess.PIPE, text=True)
+    pids = [int(x) for x in p.stdout.readline().split()]
+    p.kill()
+    p.wait()
+    time.sleep(1.0)
+    alive = [q for q in pids if Path(f"/proc/{q}").exists() and "State:\tZ" not in Path(f"/proc/{q}/status").read_text()]
+    for q in alive:
+        os.kill(q, 9)
+    return pids, alive
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_pool_workers_die_with_a_sigkilled_command(tmp_path):
+    """A SIGKILLed command's worker processes (dense stereo's pool) die with it instead of
+    writing on into a workspace whose lock is gone; without the initializer they live on."""
+    script = tmp_path / "pool.py"
+    script.write_text(_POOL)
+    pids, alive = _alive_workers(script, "0")
+    assert len(pids) == 2 and alive == pids  # the hazard is real
+    pids, alive = _alive_workers(script, "1")
+    assert len(pids) == 2 and alive == []

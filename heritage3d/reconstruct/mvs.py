@@ -328,7 +328,8 @@ def run_dense(conf: dict, dense: Path, plan: dict[str, dict], device: str) -> in
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         runs = [list(r) for r in np.array_split(np.array(todo, dtype=object), workers) if len(r)]
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        from ..lock import die_with_parent
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=die_with_parent) as pool:
             for done in as_completed([pool.submit(_worker, conf, dense, plan, r, device) for r in runs]):
                 bar.update(done.result())
     return len(todo)
