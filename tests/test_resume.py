@@ -105,7 +105,8 @@ def test_run_killed_in_a_stage_resumes_to_the_uninterrupted_result(stage, sig, s
     ws = tmp_path / "ws"
     if stage != "sfm":
         shutil.copytree(reference, ws)
-        _undo(ws, stage)
+        # export: the model is fused again too, as a model records the workspace's own paths
+        _undo(ws, "fuse" if stage == "export" else stage)
     code = killer.kill(_args(scene, ws), sig=sig, when=lambda: WHEN[stage](ws), timeout=1800)
     assert code in (-sig, 1), f"not killed in {stage} (exit {code})"
     assert not (ws / "model").exists() or stage == "export"  # nothing half-made under a final name
