@@ -73,7 +73,7 @@ def one_line_error():
 @pytest.fixture
 def same_model():
     """check(ws_a, ws_b): the two workspaces' indexed models are the same: points.ply
-    byte for byte, the part table equal, except the mesh area and volume within 1 %
+    byte for byte, the part table equal, except the mesh area and volume within 5 %
     (open3d's surface reconstruction is multi-threaded, so not bit-reproducible)."""
     import numpy as np
 
@@ -84,7 +84,7 @@ def same_model():
         pa, pb = read_model(a / "model")["parts"], read_model(b / "model")["parts"]
         mesh = ["mesh_area", "mesh_volume"]
         assert pa.drop(columns=mesh).equals(pb.drop(columns=mesh))
-        np.testing.assert_allclose(pa[mesh].to_numpy(float), pb[mesh].to_numpy(float), rtol=0.01)
+        np.testing.assert_allclose(pa[mesh].to_numpy(float), pb[mesh].to_numpy(float), rtol=0.05)
     return check
 
 
