@@ -199,6 +199,7 @@ def main(conf: dict | None, workspace: Path, formats=None, parts: list[str] | No
     fields = {k: v[sel] for k, v in model["points"].items()}
     out = ws.exports
     written = []
+    _write_record(ws, conf, inputs, [], [])  # first: files a killed export leaves are then ours to redo
     if "ply" in formats:
         f = dict(fields)
         for c in "xyz":
