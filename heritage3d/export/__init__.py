@@ -315,6 +315,7 @@ def main(conf: dict | None, workspace: Path, formats=None, parts: list[str] | No
     files = {f: list(p) for f, p in (old.get("files") or {}).items()}
     writers, written = _writer(ws, model, conf, sel, files), {}
     writers["check"](todo)
+    _write_record(ws, conf, inputs, {})  # before the first file: the files a killed export leaves are ours to redo
     for fmt in sorted(todo, key=FORMATS.index):
         written[fmt] = writers[fmt]()
         files[fmt] = [str(p.relative_to(ws.root)) for p in written[fmt]]
