@@ -104,6 +104,9 @@ def bundler_rotations(bundle: Path, names: list[str]) -> dict[str, np.ndarray]:
     return out
 
 
+# label -> reference rotations of the stored (not upright) images, for pycolmap's defaults
+STORED_FRAME_GT: dict[str, dict[str, np.ndarray]] = {}
+
 WIDE_AZIMUTHS = (0, 40, 85, 130, 170, 210, 250)  # deg: 40-45 deg apart, 250 deg in all
 
 
@@ -354,8 +357,10 @@ def datasets(args, work: Path):
             # Metashape's cameras are of the stored 1092x728 images; ours of the upright
             # photos (EXIF orientation 8): a quarter turn about the optical axis apart
             quarter = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-            gt = {n: quarter @ R for n, R in bundler_rotations(folder / "cameras.out", order).items()}
-            yield "sakharov 32 photos (728x1092, Metashape cameras as a check)", folder, gt, None
+            raw = bundler_rotations(folder / "cameras.out", order)
+            label = "sakharov 32 photos (728x1092, Metashape cameras as a check)"
+            STORED_FRAME_GT[label] = raw  # pycolmap's defaults ignore the EXIF orientation
+            yield label, folder, {n: quarter @ R for n, R in raw.items()}, None
         elif name == "wide":
             if not (SHARED / "mesh_stanford_lucy_decimated").exists():
                 print(f"{name}: skipped (no Lucy scan in {SHARED})")
@@ -392,7 +397,7 @@ def sfm_vs_defaults(label: str, images: Path, gt: dict, work: Path, key: str) ->
     c = time.process_time()
     rec_d, t_d = pycolmap_default(images, work / f"default_{key}")
     c_d = time.process_time() - c
-    f_d = sfm_figures(rec_d, gt)
+    f_d = sfm_figures(rec_d, STORED_FRAME_GT.get(label, gt))
     pairs = record["attempts"][0].get("pairs", {}) if isinstance(record, dict) else {}
     n = len(gt) or "?"
     print(f"SfM ours:     registered {f_o['registered']}/{n}, median rel. rotation error {f_o['rot_err_deg']:.4f} deg, "
@@ -489,7 +494,7 @@ def main() -> None:
                     print(f"          depth vs GT: median |dz|/z {100 * a['median_rel']:.3f} %, statue pixels within 1 %: "
                           f"{100 * a['within_1pct']:.1f} %, statue pixels with a depth {100 * a['statue_coverage']:.1f} %")
             rec_d, t_d = pycolmap_default(images, work / f"default_{key}")
-            f = sfm_figures(rec_d, gt)
+            f = sfm_figures(rec_d, STORED_FRAME_GT.get(label, gt))
             print(f"defaults: registered {f['registered']}/{len(gt)}, median rel. rotation error "
                   f"{f['rot_err_deg']:.4f} deg, reproj {f['reproj_px']:.3f} px, {f['points']} points; SfM {t_d:.1f} s")
             if ro:
