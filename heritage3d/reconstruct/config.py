@@ -22,6 +22,9 @@ class ReconstructConfig(Config, name="reconstruct"):
     num_retrieval: int = setting(8, "Exhaustive (SIFT) and learned matching: pairs per image by global-descriptor "
                                           "retrieval...")
     exhaustive_max_pairs: int = setting(120, "... once there are more pairs than this (16 views = 120: all).")
+    sift_exhaustive_max_pairs: int = setting(
+        300, "SIFT: all pairs up to this many (25 photos), retrieval beyond (on the 24-view synthetic statue "
+             "retrieval paired look-alike opposite sides into a model with views 180 deg off).", cli=False)
     max_image_size: int = setting(1600, "SIFT extraction: longest image side in px.")
     max_num_features: int = setting(8192, "SIFT features per image (pycolmap default; 4096 gave worse poses).")
     max_photo_size: int = setting(4000, "Photos with a longer side get a downscaled copy (bounds memory for "

@@ -4,7 +4,7 @@
    decoded / smaller copies, and are imported into the COLMAP database with one camera
    per (EXIF make, model, 35 mm focal, size) and the EXIF focal length as the prior.
 2. Features (``features``): ``sift`` (pycolmap's SIFT, exhaustive matching -- every pair,
-   or above ``exhaustive_max_pairs`` each photo's ``num_retrieval`` most similar ones,
+   or above ``sift_exhaustive_max_pairs`` each photo's ``num_retrieval`` most similar ones,
    :func:`.pairs.select` -- or sequential), a learned method (:mod:`.features`, :mod:`.matching`, pairs from
    :mod:`.pairs`), ``union`` (the verified matches of SIFT and the learned method
    re-verified together) or ``auto``: SIFT first, and only when fewer than
@@ -157,7 +157,7 @@ def _chunks(items: list, size: int) -> list[list]:
 def _sift(conf: dict, db: Path, folder: Path, names: list[str]) -> dict:
     """SIFT features of ``names`` and their matches into ``db``, verified. Exhaustive
     matching pairs every photo with every other while there are at most
-    ``exhaustive_max_pairs`` pairs, else each photo with its ``num_retrieval`` most similar
+    ``sift_exhaustive_max_pairs`` pairs, else each photo with its ``num_retrieval`` most similar
     ones (:func:`.pairs.select`): matching is quadratic in the photos and was most of the
     SfM time of a 32-photo set. Extraction and matching run in chunks that a progress bar
     counts. Returns timings and the pairs record."""
@@ -194,7 +194,7 @@ def _sift(conf: dict, db: Path, folder: Path, names: list[str]) -> dict:
     else:
         from . import pairs
         pair_list, pair_rec = pairs.select(folder, names, int(conf["num_retrieval"]), 0,
-                                           int(conf["exhaustive_max_pairs"]))
+                                           int(conf["sift_exhaustive_max_pairs"]))
         _match_pairs(db, pair_list, mo, db.with_suffix(".pairs.txt"))
     match_s = time.perf_counter() - t
     from . import matching
