@@ -43,8 +43,8 @@ def test_dense_resumes_per_view(ws_copy, sfm_scene, monkeypatch):
     raw = sorted((ws_copy / "dense" / "stereo" / "depth_maps").glob("*.photometric.bin"))
     raw[0].unlink()
     computed = []
-    real = mvs.estimate_depth
-    monkeypatch.setattr(mvs, "estimate_depth", lambda ref, *a, **k: computed.append(ref) or real(ref, *a, **k))
+    real = mvs.estimate_view  # once per view (a view's statue windows are swept one by one)
+    monkeypatch.setattr(mvs, "estimate_view", lambda ref, *a, **k: computed.append(ref) or real(ref, *a, **k))
     monkeypatch.setattr(sfm, "run_sfm", _boom)
     main({}, sfm_scene / "images", ws_copy)
     assert len(computed) == 1 and raw[0].exists()
