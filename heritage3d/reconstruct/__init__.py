@@ -168,7 +168,7 @@ def main(conf: dict | None, images: Path, workspace: Path, overwrite: bool = Fal
     state = {} if overwrite or not _state_path(ws).exists() else read_json(_state_path(ws))
     listing = None
     if "sfm" not in state:  # check the input before anything in the workspace changes
-        from .sfm import list_images
+        from .images import list_images
         listing = list_images(images, conf["mask_dir"])
     if overwrite:
         for stage in STAGES:

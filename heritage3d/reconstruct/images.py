@@ -17,6 +17,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 from PIL import Image, ImageOps
 
@@ -192,3 +193,54 @@ def camera_groups(infos: dict[str, PhotoInfo], per_image: bool = False) -> list[
 def as_array(im: Image.Image, gray: bool = False) -> np.ndarray:
     """(H, W, 3) uint8 RGB or (H, W) uint8 gray pixels of a PIL image."""
     return np.asarray(im.convert("L" if gray else "RGB"))
+
+
+COLMAP_IMAGE_EXTS = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".ppm", ".pgm"}
+
+
+def list_images(images: Path, mask_dir: Path | None = None) -> tuple[list[str], dict[str, PhotoInfo]]:
+    """Readable image files under ``images`` (relative names, sorted) and their EXIF
+    (:class:`.images.PhotoInfo`, upright sizes). Unreadable files are skipped with one
+    warning naming them; fewer than 3 usable images, a HEIC file without pillow-heif or a
+    photo whose EXIF orientation disagrees with its size is an InputError."""
+    images = Path(images)
+    if not images.is_dir():
+        raise InputError(f"{images}: not a folder of images")
+    exts = COLMAP_IMAGE_EXTS | HEIC_EXTS
+    files = sorted(p for p in images.rglob("*") if p.is_file() and p.suffix.lower() in exts
+                   and not any(part.startswith(".") for part in p.relative_to(images).parts))
+    if not files:
+        raise InputError(f"{images}: no image files ({', '.join(sorted(exts))})")
+    names, infos, bad = [], {}, []
+    for p in files:
+        heic = p.suffix.lower() in HEIC_EXTS
+        if heic:
+            _heic_support()  # one-line error naming the package when missing
+        try:
+            info = photo_info(p)
+            ok = heic or cv2.imread(str(p), cv2.IMREAD_REDUCED_GRAYSCALE_8) is not None
+        except InputError:
+            raise
+        except Exception:  # noqa: BLE001 - any decoder failure means "unreadable"
+            ok = False
+        if not ok or min(info.size) < MIN_SIDE:  # no features in a thumbnail: it cannot register
+            bad.append(p.name)
+            continue
+        name = p.relative_to(images).as_posix()
+        names.append(name)
+        infos[name] = info
+    if bad:
+        logger.warning("skipping %d unreadable image(s) or smaller than %d px in %s: %s", len(bad), MIN_SIDE,
+                       images, ", ".join(bad))
+    if len(names) < 3:
+        raise InputError(f"{images}: {len(names)} readable image(s), need at least 3")
+    check_copies(images, names, 2)
+    if mask_dir is not None:
+        mask_dir = Path(mask_dir)
+        if not mask_dir.is_dir():
+            raise InputError(f"{mask_dir}: mask folder does not exist")
+        missing = [n for n in names if not (mask_dir / f"{n}.png").exists()]
+        if missing:
+            logger.warning("no keypoint mask for %d image(s) (e.g. %s): all their keypoints are kept",
+                           len(missing), missing[0])
+    return names, infos

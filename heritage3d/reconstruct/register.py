@@ -12,7 +12,7 @@ import pycolmap
 
 from .. import logger
 from ..geometry import relative_rotation_errors
-from .refine import ba_options
+from .refine import ba_options, refine
 from .verified import MIN_CHECK_INLIERS, VerifiedPairs, model_pairs, rotation_deg
 
 # check_new_views: a relaxed pose is kept when its own rotation agrees with the relative
@@ -137,3 +137,34 @@ def why_out(db: Path, registered: set[str], out: list[str], rejected: dict) -> d
                    f"{linked[0]}, {linked[1]} inliers)")
         res[n] = {"why": why, "best_pairs": best}
     return res
+
+
+def adjust_last_views(rec: pycolmap.Reconstruction, conf: dict, db: Path, added: list[str]
+                      ) -> tuple[pycolmap.Reconstruction, dict[str, str]]:
+    """A global bundle adjustment of all views and points once the last views are in, then
+    trim-and-adjust (:func:`.refine.refine`): each of them was placed against the model as
+    it was then, the focal length included. Each added view is then checked again
+    against its verified pairs (:func:`.register.check_new_views`); one that no longer
+    agrees is removed and the rest adjusted once more. Returns the model and
+    {name: why} of the views removed."""
+    # one plain adjustment first: trimming at once would drop the observations of a view
+    # that is still a few degrees off before it is adjusted
+    pycolmap.bundle_adjustment(rec, ba_options(free_pp=False))
+    rec, _ = refine(rec, conf)
+    dbm = VerifiedPairs(db)
+    ids = {img.name: iid for iid, img in rec.images.items() if img.has_pose}
+    added = [n for n in added if n in ids]
+    others = [ids[n] for n in ids if n not in added]
+    errs = [p.error for p in rec.points3D.values()]
+    ref_error = float(np.mean(errs)) if errs else 0.5
+    verdict = check_new_views(rec, added, {n: model_pairs(rec, dbm, ids[n]) for n in added}, ref_error,
+                              "pose after the global adjustment")
+    dropped = {n: why for n, why in verdict.items() if why}
+    for n in dropped:
+        logger.warning("%s: %s", n, dropped[n])
+        rec.deregister_frame(rec.images[ids[n]].frame_id)
+    if dropped and others:
+        pycolmap.bundle_adjustment(rec, ba_options(free_pp=False))
+    logger.info("last views: global adjustment of %d views, %d of the %d added kept", rec.num_reg_images(),
+                len(added) - len(dropped), len(added))
+    return rec, dropped

@@ -32,7 +32,6 @@ import time
 from collections import Counter
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pycolmap
 from tqdm import tqdm
@@ -40,14 +39,14 @@ from tqdm import tqdm
 from .. import logger
 from ..errors import InputError
 from . import images as photos
+from .images import list_images  # noqa: F401 (listing the photos is part of the SfM API)
 from .refine import ba_options, refine
 from .chain import chain_views
-from .register import last_views, why_out
+from .register import adjust_last_views, last_views, why_out
 from .verified import choose
 
 # what COLMAP's image reader opens (heritage3d.io.IMAGE_EXTS is what OpenCV opens: it has
 # .webp, which COLMAP does not read, and lacks .ppm/.pgm); HEIC/HEIF are decoded to copies
-COLMAP_IMAGE_EXTS = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".ppm", ".pgm"}
 FEATURES = ("sift", "aliked", "disk", "xfeat", "auto", "union")
 
 # Mapper thresholds for registering the last views (pycolmap defaults: init 100 inliers,
@@ -60,54 +59,6 @@ RELAXED_MAPPER = {
     "abs_pose_min_inlier_ratio": 0.15,
     "min_num_matches": 10,
 }
-
-
-def list_images(images: Path, mask_dir: Path | None = None) -> tuple[list[str], dict[str, photos.PhotoInfo]]:
-    """Readable image files under ``images`` (relative names, sorted) and their EXIF
-    (:class:`.images.PhotoInfo`, upright sizes). Unreadable files are skipped with one
-    warning naming them; fewer than 3 usable images, a HEIC file without pillow-heif or a
-    photo whose EXIF orientation disagrees with its size is an InputError."""
-    images = Path(images)
-    if not images.is_dir():
-        raise InputError(f"{images}: not a folder of images")
-    exts = COLMAP_IMAGE_EXTS | photos.HEIC_EXTS
-    files = sorted(p for p in images.rglob("*") if p.is_file() and p.suffix.lower() in exts
-                   and not any(part.startswith(".") for part in p.relative_to(images).parts))
-    if not files:
-        raise InputError(f"{images}: no image files ({', '.join(sorted(exts))})")
-    names, infos, bad = [], {}, []
-    for p in files:
-        heic = p.suffix.lower() in photos.HEIC_EXTS
-        if heic:
-            photos._heic_support()  # one-line error naming the package when missing
-        try:
-            info = photos.photo_info(p)
-            ok = heic or cv2.imread(str(p), cv2.IMREAD_REDUCED_GRAYSCALE_8) is not None
-        except InputError:
-            raise
-        except Exception:  # noqa: BLE001 - any decoder failure means "unreadable"
-            ok = False
-        if not ok or min(info.size) < photos.MIN_SIDE:  # no features in a thumbnail: it cannot register
-            bad.append(p.name)
-            continue
-        name = p.relative_to(images).as_posix()
-        names.append(name)
-        infos[name] = info
-    if bad:
-        logger.warning("skipping %d unreadable image(s) or smaller than %d px in %s: %s", len(bad), photos.MIN_SIDE,
-                       images, ", ".join(bad))
-    if len(names) < 3:
-        raise InputError(f"{images}: {len(names)} readable image(s), need at least 3")
-    photos.check_copies(images, names, 2)
-    if mask_dir is not None:
-        mask_dir = Path(mask_dir)
-        if not mask_dir.is_dir():
-            raise InputError(f"{mask_dir}: mask folder does not exist")
-        missing = [n for n in names if not (mask_dir / f"{n}.png").exists()]
-        if missing:
-            logger.warning("no keypoint mask for %d image(s) (e.g. %s): all their keypoints are kept",
-                           len(missing), missing[0])
-    return names, infos
 
 
 def _camera_mode(conf: dict, sizes: dict[str, tuple[int, int]]) -> str:
@@ -308,40 +259,6 @@ def _last_views(conf: dict, rec: pycolmap.Reconstruction, db: Path, folder: Path
         last["after_global_ba"] = {"checked": added, "dropped": dropped}
         last["rejected"] = {**last.get("rejected", {}), **dropped}
     return rec, last
-
-
-def adjust_last_views(rec: pycolmap.Reconstruction, conf: dict, db: Path, added: list[str]
-                      ) -> tuple[pycolmap.Reconstruction, dict[str, str]]:
-    """A global bundle adjustment of all views and points once the last views are in, then
-    trim-and-adjust (:func:`.refine.refine`): each of them was placed against the model as
-    it was then, the focal length included. Each added view is then checked again
-    against its verified pairs (:func:`.register.check_new_views`); one that no longer
-    agrees is removed and the rest adjusted once more. Returns the model and
-    {name: why} of the views removed."""
-    from .register import check_new_views
-    from .verified import VerifiedPairs, model_pairs
-
-    # one plain adjustment first: trimming at once would drop the observations of a view
-    # that is still a few degrees off before it is adjusted
-    pycolmap.bundle_adjustment(rec, ba_options(free_pp=False))
-    rec, _ = refine(rec, conf)
-    dbm = VerifiedPairs(db)
-    ids = {img.name: iid for iid, img in rec.images.items() if img.has_pose}
-    added = [n for n in added if n in ids]
-    others = [ids[n] for n in ids if n not in added]
-    errs = [p.error for p in rec.points3D.values()]
-    ref_error = float(np.mean(errs)) if errs else 0.5
-    verdict = check_new_views(rec, added, {n: model_pairs(rec, dbm, ids[n]) for n in added}, ref_error,
-                              "pose after the global adjustment")
-    dropped = {n: why for n, why in verdict.items() if why}
-    for n in dropped:
-        logger.warning("%s: %s", n, dropped[n])
-        rec.deregister_frame(rec.images[ids[n]].frame_id)
-    if dropped and others:
-        pycolmap.bundle_adjustment(rec, ba_options(free_pp=False))
-    logger.info("last views: global adjustment of %d views, %d of the %d added kept", rec.num_reg_images(),
-                len(added) - len(dropped), len(added))
-    return rec, dropped
 
 
 def _map(conf: dict, db: Path, folder: Path, out: Path) -> pycolmap.Reconstruction | None:

@@ -1,4 +1,4 @@
-"""The global bundle adjustment after the last views (:func:`sfm.adjust_last_views`) on a
+"""The global bundle adjustment after the last views (:func:`register.adjust_last_views`) on a
 synthetic wide-baseline scene: 7 views 35-45 deg apart round a sphere of points, the
 focal length unknown (the model starts at COLMAP's prior, 1.2 x the image width), the two
 last views placed a few degrees off, as a pose along one pair is."""
@@ -9,7 +9,7 @@ import pycolmap
 
 from heritage3d.geometry import relative_rotation_errors
 from heritage3d.reconstruct import default_conf
-from heritage3d.reconstruct.sfm import adjust_last_views
+from heritage3d.reconstruct.register import adjust_last_views
 
 W, H, F = 640, 480, 800.0
 AZIMUTHS = (0, 40, 85, 130, 170, 210, 250)  # deg, the wide-baseline benchmark's
