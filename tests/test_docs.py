@@ -242,7 +242,7 @@ def check_benchmarks_md(text: str) -> list[str]:
                                 "'Not yet run with' note")
         elif len(stamps) > 1:
             problems.append(f"section {name}: {len(stamps)} stamps")
-        elif stamps[0][7] != name:
+        elif stamps[0][7] != name and not name.startswith(stamps[0][7] + "_"):  # a script may own NAME_PART sections
             problems.append(f"section {name}: stamped by benchmarks/{stamps[0][7]}.py")
     return problems
 
