@@ -63,9 +63,9 @@ def label_photo(rgb: np.ndarray, conf: PriorConfig, schema: LabelSchema,
                "rotation_deg": round(float(np.degrees(fig.rotation)), 1),
                "face": None if fig.face is None else round(fig.face.score, 3), "facing": fig.facing,
                "hands": sorted(fig.hands), "hinted": bool(hints)}
-        probs, weight = part_probs(fig, rgb.shape[:2], schema)
+        probs = part_probs(fig, rgb.shape[:2], schema)
         fig.pose.mask = None
-        return probs, weight, rec, fig.pose
+        return probs, np.ones(rgb.shape[:2], np.float32), rec, fig.pose
     face = find_face(rgb, None, conf.threads) if conf.faces_alone and faces else None
     if face is not None and face.score >= conf.min_face_score:
         p, w = face_probs(face, rgb.shape[:2], schema)

@@ -27,7 +27,6 @@ BONES = [(0, 7, "head"), (0, 8, "head"), (7, 8, "head"), (11, 12, "body"), (11, 
          # feet are body: a leg ends at the ankle, and what a statue stands on is nearer the feet
          (27, 29, "body"), (29, 31, "body"), (27, 31, "body"), (28, 30, "body"), (30, 32, "body"), (28, 32, "body")]
 
-HEAD_WEIGHT = 0.25
 CONFIDENCE = {"face": 0.9, "face_pose": 0.6, "hand_model": 0.85, "hand_pose": 0.6, "leg": 0.8}
 
 
@@ -79,10 +78,8 @@ def hand_region(hand: Hand, shape: tuple[int, int]) -> np.ndarray:
     return cv2.dilate(out, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))).astype(bool)
 
 
-def part_probs(fig: Figure, shape: tuple[int, int], schema: LabelSchema) -> tuple[np.ndarray, np.ndarray]:
-    """(K, H, W) float32 over ``[background, body, *schema.part_ids]`` for one figure, and
-    the prior's weight (H, W): 1, but :data:`HEAD_WEIGHT` on a head where no face was seen
-    (an unseen face is no evidence of a back of the head: the other masks decide there)."""
+def part_probs(fig: Figure, shape: tuple[int, int], schema: LabelSchema) -> np.ndarray:
+    """(K, H, W) float32 over ``[background, body, *schema.part_ids]`` for one figure."""
     h, w = shape
     names = [p.name for p in schema.parts]
     statue = np.clip(fig.pose.mask, 0, 1).astype(np.float32)
@@ -125,10 +122,7 @@ def part_probs(fig: Figure, shape: tuple[int, int], schema: LabelSchema) -> tupl
         both = out[2 + a] + out[2 + b]
         out[2 + a], out[2 + b] = both / 2, both / 2
     out[0] = 1 - out[1:].sum(0)
-    weight = np.ones(shape, np.float32)
-    head = (label == "head") & (part != "face")
-    weight[rows[head], cols[head]] = HEAD_WEIGHT
-    return out, weight
+    return out
 
 
 def _overlapping_pairs(lm: np.ndarray, names: list[str], side_view: float = 0.35) -> list[tuple[int, int]]:

@@ -105,11 +105,7 @@ def test_stage_writes_segment_format_and_skips_photos_without_figure(tmp_path):
     assert p.shape[1:] == (700, 368) and list(ids) == IDS.tolist()
     np.testing.assert_allclose(p.sum(0), 1, atol=0.02)
     with np.load(out / "probs" / "front.npz") as z:
-        weight = z["weight"]
-    assert weight.shape == (700, 368) and weight.max() == 255
-    labels = IDS.astype(np.uint8)[p.argmax(0)]
-    assert (weight[labels == SCHEMA["face"].id] == 255).all()  # the prior knows the face it saw
-    assert ((weight > 0) & (weight < 255)).sum() < 0.05 * weight.size  # less only on a head without face
+        assert z["weight"].shape == (700, 368) and z["weight"].min() == 255
 
 
 def test_roi_maps_crop_and_photo_points_both_ways():
