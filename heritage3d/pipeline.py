@@ -152,7 +152,8 @@ def run(images: Path, workspace: Path, model: Path | None = None, annotations: P
         model = check_model(model)
     elif annotations is None:  # the default segmenter once trained; until then the prior alone
         from .segment.default import cached_segmenter, segmenter
-        model = cached_segmenter() if use_prior else segmenter()
+        alone = use_prior and not conf["mask_background"]  # the keypoint masks need the segmenter's statue
+        model = cached_segmenter() if alone else segmenter()
         if model is None:
             logger.warning("run: the default segmenter is not trained yet; the pose prior alone labels the "
                            "photos (`heritage3d train-default` trains the segmenter once, about 6 min)")
