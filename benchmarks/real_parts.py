@@ -27,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).parent / "data"))
 from parts_labels import load_labels  # noqa: E402
 
 from heritage3d.labels import BACKGROUND, load_probs, load_schema  # noqa: E402
+from heritage3d.segment.predict import label_map  # noqa: E402
 
 SCHEMA = load_schema(None)
 PARTS = ["face", "left_hand", "right_hand", "left_leg", "right_leg"]
@@ -38,8 +39,7 @@ def from_probs(folder: Path, name: str) -> np.ndarray | None:
     path = Path(folder) / "probs" / f"{Path(name).stem}.npz"
     if not path.exists():
         return None
-    p, ids = load_probs(path)
-    return ids.astype(np.uint8)[p.argmax(0)]
+    return label_map(*load_probs(path))
 
 
 def from_views(ws: Path, name: str) -> np.ndarray | None:

@@ -29,14 +29,18 @@ def decode_mask(segmentation, height: int, width: int) -> np.ndarray:
     return mask_utils.decode(rle).astype(bool)
 
 
+def part_masks(labels: np.ndarray, schema: LabelSchema) -> list[tuple[int, np.ndarray]]:
+    """(category id, (H, W) bool) of every part of a label map (H, W), then the whole statue
+    (every pixel that is not background nor a part outside the statue, such as a plinth)."""
+    return [*((p.id, labels == p.id) for p in schema.parts), (schema.statue.id, schema.statue_mask(labels))]
+
+
 def image_annotations(labels: np.ndarray, image_id: int, schema: LabelSchema, first_id: int = 1) -> list[dict]:
     """One instance per part present in the label map (H, W) uint8, plus one `statue`
     instance for the whole object (every pixel that is not background nor a part outside
     the statue, such as a plinth)."""
     anns = []
-    masks = [(p.id, labels == p.id) for p in schema.parts]
-    masks.append((schema.statue.id, schema.statue_mask(labels)))
-    for cat, m in masks:
+    for cat, m in part_masks(labels, schema):
         if not m.any():
             continue
         rle = encode_mask(m)

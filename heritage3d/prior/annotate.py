@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..coco import coco_dataset
+from ..coco import coco_dataset, part_masks
 from ..io import read_json, write_json
 from ..labels import load_probs, load_schema
 
@@ -30,7 +30,7 @@ def polygons(mask: np.ndarray, min_area: float = 16.0) -> list[list[float]]:
 def annotations_of(labels: np.ndarray, image_id: int, schema, first_id: int) -> list[dict]:
     """Polygon annotations of one label map (H, W): one per part present, plus the statue."""
     anns = []
-    for cat, m in [*((p.id, labels == p.id) for p in schema.parts), (schema.statue.id, schema.statue_mask(labels))]:
+    for cat, m in part_masks(labels, schema):
         poly = polygons(m)
         if not poly:
             continue

@@ -1,6 +1,7 @@
 """Where the figure should be in each view, once SfM has run: the figure's centre
 triangulated from the views where the prior found it, its height from their scale, the
-world's up from the cameras, all projected back into every view as a crop (:class:`Roi`).
+world's up from the cameras (the statue frame's rule, :func:`..anatomy.frame.camera_up`),
+all projected back into every view as a crop (:class:`Roi`).
 
 Views whose own figure disagrees with that crop (a passer-by, a figure read upside
 down) and views where none was found are searched again inside it.
@@ -11,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..anatomy.frame import camera_up
 from ..colmap_io import View
 from ..geometry import project
 from .blaze import Pose, Roi, aligned_roi
@@ -23,13 +25,6 @@ class FigureFrame:
     center: np.ndarray
     up: np.ndarray
     height: float
-
-
-def camera_up(views: list[View]) -> np.ndarray:
-    """The world's up (3,): the mean of the cameras' up directions (-y of each camera);
-    photos are taken upright, or stored upright after their EXIF turn."""
-    up = -np.stack([v.R[1] for v in views]).mean(0)
-    return up / max(np.linalg.norm(up), 1e-12)
 
 
 def _ray(v: View, uv: np.ndarray) -> np.ndarray:
@@ -69,7 +64,7 @@ def figure_frame(views: dict[str, View], poses: dict[str, Pose], min_views: int 
         z = (v.R @ x + v.t)[2]
         px = 2 * np.linalg.norm(p.landmarks[34] - p.landmarks[33])  # full-body circle diameter
         heights.append(px / v.K[0, 0] * z)
-    return FigureFrame(x, camera_up([views[n] for n in names]), float(np.median(heights)))
+    return FigureFrame(x, camera_up([views[n] for n in names])[0], float(np.median(heights)))
 
 
 def hint(view: View, frame: FigureFrame, scale: float = 1.25) -> Roi | None:
