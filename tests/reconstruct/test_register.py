@@ -8,7 +8,7 @@ import pycolmap
 import pytest
 
 from heritage3d.colmap_io import read_views
-from heritage3d.geometry import relative_rotation_errors, rotation_angle_deg
+from heritage3d.geometry import rotation_angle_deg
 from heritage3d.reconstruct.chain import chain_poses, chain_views
 
 W, H, F = 640, 480, 500.0
@@ -79,17 +79,27 @@ def test_without_points_anywhere_near_no_pose_is_guessed():
     assert chain_poses(rec, dbm, 2) == []
 
 
+def _errors_against(rec, names, gt) -> np.ndarray:
+    """Degrees of relative rotation error, against ``gt``, of every pair between one view
+    of ``names`` and another registered view of ``rec``."""
+    est = {i.name: i.cam_from_world().rotation.matrix() for i in rec.images.values() if i.has_pose}
+    return np.asarray([rotation_angle_deg(est[a] @ est[b].T, gt[a] @ gt[b].T)
+                       for a in names for b in sorted(set(est) & set(gt)) if b != a])
+
+
 def test_views_taken_out_of_a_model_come_back_at_their_poses(small_ws, sfm_scene, tmp_path):
     """Three views deregistered from the session's 24-view model are put back along
-    their pairs, each checked, at the GT rotations (relative error as the model's own)."""
+    their pairs, each checked, at their poses: against GT, their pairs with the other
+    views err by under 0.5 deg median (0.1-0.14 in the full model, 0.22-0.25 after; a
+    wrong placement errs by degrees) and 3 deg at most."""
     rec = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    gt = {n: v.R for n, v in read_views(sfm_scene / "gt" / "sparse").items()}
     out = sorted(i.name for i in rec.images.values() if i.has_pose)[5:8]
+    before = _errors_against(rec, out, gt)
     for n in out:
         rec.deregister_frame(rec.find_image_with_name(n).frame_id)
     rec, record = chain_views(rec, small_ws / "database.db", sfm_scene / "images", tmp_path / "chain")
     assert sorted(record["kept"]) == out and not record["rejected"]
-    gt = {n: v.R for n, v in read_views(sfm_scene / "gt" / "sparse").items()}
-    est = {i.name: i.cam_from_world().rotation.matrix() for i in rec.images.values() if i.has_pose}
-    assert set(out) <= set(est)
-    err = relative_rotation_errors({n: est[n] for n in est}, gt)
-    assert np.median(err) < 0.3
+    after = _errors_against(rec, out, gt)
+    assert len(after) == len(before)
+    assert np.median(after) < 0.5 and after.max() < 3.0
