@@ -54,8 +54,8 @@ def scene(work: Path, seed: int, views: int, size: tuple[int, int]) -> Path:
 def fused(work: Path, sc: Path, name: str, coco: dict, conf: dict) -> dict:
     """Fuse `coco` on the GT workspace of scene `sc`; evaluate's report + the manifest."""
     from heritage3d import evaluate, fuse
-    from heritage3d.io import read_json, write_json
-    from heritage3d.workspace import workspace_from_gt
+    from heritage3d.core.io import read_json, write_json
+    from heritage3d.testing.workspace import workspace_from_gt
 
     gt_ws = work / f"{sc.name}_gtws"
     if not (gt_ws / "dense").exists():
@@ -75,7 +75,7 @@ def fused(work: Path, sc: Path, name: str, coco: dict, conf: dict) -> dict:
 
 def frame_errors(rep: dict, sc: Path) -> tuple[float, float]:
     from heritage3d.anatomy.frame import angle_deg
-    from heritage3d.io import read_json
+    from heritage3d.core.io import read_json
 
     yaw = np.radians(read_json(sc / "gt" / "scene.json")["scenes"][0]["statue"]["yaw_deg"])
     f = rep["manifest"]["frame"]
@@ -85,7 +85,7 @@ def frame_errors(rep: dict, sc: Path) -> tuple[float, float]:
 
 
 def outside_bbox(ws: Path, sc: Path) -> float:
-    from heritage3d.io import read_ply
+    from heritage3d.core.io import read_ply
 
     p, g = read_ply(ws / "model" / "points.ply"), read_ply(sc / "gt" / "points.ply")
     x = np.stack([p["x"], p["y"], p["z"]], 1)
@@ -117,8 +117,8 @@ def main(argv=None) -> dict:
     add_markdown_arg(ap)
     args = ap.parse_args(argv)
     from heritage3d.anatomy.masks import side_free, swap_sides
-    from heritage3d.io import read_json
-    from heritage3d.labels import load_schema
+    from heritage3d.core.io import read_json
+    from heritage3d.core.labels import load_schema
 
     schema = load_schema()
     size = tuple(int(v) for v in args.size.lower().split("x"))
@@ -221,7 +221,7 @@ def _summary(rows, tot) -> dict:
 
 def part_only_run(args, schema, out: dict, gt_only: bool = False) -> None:
     from heritage3d.anatomy.masks import part_only
-    from heritage3d.io import read_json
+    from heritage3d.core.io import read_json
 
     psize = tuple(int(v) for v in args.part_only_size.lower().split("x"))
     sc = scene(args.work, 0, args.part_only_views, psize)
@@ -248,7 +248,7 @@ def adapt_run(args, schema) -> dict:
     from heritage3d import evaluate, fuse
     from heritage3d.anatomy.adapt import main as adapt
     from heritage3d.segment.predict import main as predict
-    from heritage3d.workspace import workspace_from_gt
+    from heritage3d.testing.workspace import workspace_from_gt
 
     psize = tuple(int(v) for v in args.part_only_size.lower().split("x"))
     sc = scene(args.work, 0, args.part_only_views, psize)

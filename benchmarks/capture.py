@@ -35,9 +35,9 @@ import numpy as np
 
 from _markdown import add_markdown_arg, md_table, write_section
 from heritage3d.capture import FrameSource, MaskSource, choose, score_frames
-from heritage3d.colmap_io import read_views
-from heritage3d.geometry import relative_rotation_errors
-from heritage3d.io import read_json
+from heritage3d.core.colmap_io import read_views
+from heritage3d.core.geometry import relative_rotation_errors
+from heritage3d.core.io import read_json
 from heritage3d.synth import SynthConfig, main as synth
 
 
@@ -113,7 +113,7 @@ def masking(data: Path, names: list[str], work: Path, off: float, dilate: list[i
     from heritage3d import evaluate, fuse, reconstruct
     from heritage3d.capture.masks import statue_masks
     from heritage3d.evaluate import camera_errors
-    from heritage3d.io import read_ply, write_json
+    from heritage3d.core.io import read_ply, write_json
 
     images = copy_images(data / "images", names, work / "images")
     coco = read_json(data / "gt" / "annotations.json")

@@ -86,8 +86,8 @@ def run_stages(ws: Path, conf: dict) -> dict:
     import torch
 
     from heritage3d.reconstruct import _device, _plan, default_conf
-    from heritage3d.reconstruct.filter import run_filter
-    from heritage3d.reconstruct.mvs import run_dense
+    from heritage3d.reconstruct.dense.filter import run_filter
+    from heritage3d.reconstruct.dense.mvs import run_dense
 
     conf = {**default_conf, **conf}
     threads = int(conf["num_threads"]) or os.cpu_count() or 1
@@ -104,7 +104,7 @@ def run_stages(ws: Path, conf: dict) -> dict:
 def map_stats(ws: Path) -> dict:
     """Mean share of pixels with a raw / a filtered depth and the mean confirming-view
     count of the filtered pixels, over the views."""
-    from heritage3d.colmap_io import read_array
+    from heritage3d.core.colmap_io import read_array
 
     dm, cm = ws / "dense" / "stereo" / "depth_maps", ws / "dense" / "stereo" / "consistency_maps"
     raw, geo, cons = [], [], []
@@ -128,8 +128,8 @@ def fscore(ws: Path, scene: Path) -> float:
 
 def filtered_cloud(ws: Path, stride: int = 2) -> np.ndarray:
     """(N, 3) world points of every view's filtered depth map, every ``stride``-th pixel."""
-    from heritage3d.colmap_io import read_array, read_views
-    from heritage3d.geometry import depth_to_points
+    from heritage3d.core.colmap_io import read_array, read_views
+    from heritage3d.core.geometry import depth_to_points
 
     views = read_views(ws / "dense" / "sparse")
     out = []
@@ -143,11 +143,11 @@ def filtered_cloud(ws: Path, stride: int = 2) -> np.ndarray:
 
 
 def statue_region(ws: Path, conf: dict) -> dict | None:
-    """The statue region that the dense stage bounds its sweep with (heritage3d.reconstruct.region)."""
+    """The statue region that the dense stage bounds its sweep with (heritage3d.reconstruct.dense.region)."""
     import pycolmap
 
-    from heritage3d.colmap_io import read_views
-    from heritage3d.reconstruct.region import find_region
+    from heritage3d.core.colmap_io import read_views
+    from heritage3d.reconstruct.dense.region import find_region
 
     rec = pycolmap.Reconstruction(str(ws / "dense" / "sparse"))
     xyz = np.array([p.xyz for p in rec.points3D.values()]).reshape(-1, 3)

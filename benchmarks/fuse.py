@@ -1,6 +1,6 @@
 """Fusion benchmark: 3D part mIoU and F-score of `vote` and `naive` fusion on synthetic scenes.
 
-Fusion runs on a ground-truth workspace (``heritage3d.workspace.workspace_from_gt``:
+Fusion runs on a ground-truth workspace (``heritage3d.testing.workspace.workspace_from_gt``:
 exact cameras and GT depth), which isolates fusion from reconstruction; with
 ``--recon-ws`` it also runs on a real reconstruct workspace of the same scene.
 
@@ -40,8 +40,8 @@ def corrupt_annotations(coco: dict, seed: int = 0, swap: float = 0.2, morph_px: 
     """A corrupted copy of a COCO dataset: left/right categories swapped in `swap` of the
     images, each mask dilated or eroded (at random) by `morph_px`, `drop` of the masks
     removed. Reproducible for a seed."""
-    from heritage3d.coco import decode_mask, encode_mask
-    from heritage3d.labels import load_schema
+    from heritage3d.core.coco import decode_mask, encode_mask
+    from heritage3d.core.labels import load_schema
 
     rng = np.random.default_rng(seed)
     mirror = load_schema().mirror_map()
@@ -102,7 +102,7 @@ def peak_memory_mb() -> float:
 def _throughput_child(ws: str, annotations: str, q) -> None:
     from heritage3d import fuse
     from heritage3d.fuse.sources import AnnotationSource
-    from heritage3d.labels import load_schema
+    from heritage3d.core.labels import load_schema
 
     schema = load_schema()
     source = AnnotationSource(Path(annotations), schema)
@@ -127,7 +127,7 @@ def throughput(ws: Path, scene: Path) -> dict:
 
 def accuracy(args, work: Path, scene: Path, ws: Path) -> dict:
     """The mask-set x method tables and the acceptance lines; returns the figures."""
-    from heritage3d.io import read_json, write_json
+    from heritage3d.core.io import read_json, write_json
 
     coco = read_json(scene / "gt" / "annotations.json")
     corrupted = work / f"corrupted_seed{args.seed}.json"
@@ -141,7 +141,7 @@ def accuracy(args, work: Path, scene: Path, ws: Path) -> dict:
     for name, masks in mask_sets:
         for method in ("vote", "naive"):
             rows.append({"masks": name, **_fuse_eval(ws, scene, method, masks)})
-    from heritage3d.colmap_io import read_views
+    from heritage3d.core.colmap_io import read_views
 
     views = list(read_views(ws / "dense" / "sparse").values())
     print(table(rows, f"GT workspace (exact cameras + GT depth; isolates fusion), {scene}, "
@@ -197,7 +197,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     os.environ.setdefault("TQDM_DISABLE", "1")  # keep the printed figures readable
 
-    from heritage3d.workspace import workspace_from_gt
+    from heritage3d.testing.workspace import workspace_from_gt
 
     work = args.work
     work.mkdir(parents=True, exist_ok=True)

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from _markdown import add_markdown_arg, md_table, write_section
 
-from heritage3d.labels import load_schema
+from heritage3d.core.labels import load_schema
 from heritage3d.prior import PriorConfig, label_photo
 from heritage3d.segment.data import list_images, read_image
 

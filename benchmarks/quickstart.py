@@ -127,7 +127,7 @@ def fit_height(img: np.ndarray, height: int) -> np.ndarray:
 
 def textured_sheet(ws: Path, out: Path, count: int = 3, height: int = 420) -> list[str]:
     """Photo | textured render pairs in ``count`` photos' cameras (spread over the set)."""
-    from heritage3d.colmap_io import read_views
+    from heritage3d.core.colmap_io import read_views
     from heritage3d.texture.atlas import sample
     from heritage3d.texture.select import cast_view, raycaster, read_rgb
 

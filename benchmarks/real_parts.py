@@ -26,7 +26,7 @@ from _markdown import add_markdown_arg, md_table, write_section
 sys.path.insert(0, str(Path(__file__).parent / "data"))
 from parts_labels import load_labels  # noqa: E402
 
-from heritage3d.labels import BACKGROUND, load_probs, load_schema  # noqa: E402
+from heritage3d.core.labels import BACKGROUND, load_probs, load_schema  # noqa: E402
 from heritage3d.segment.predict import label_map  # noqa: E402
 
 SCHEMA = load_schema(None)

@@ -41,9 +41,9 @@ import cv2
 import numpy as np
 import pycolmap
 
-from heritage3d.colmap_io import read_array, read_views
-from heritage3d.geometry import camera_rays, relative_rotation_errors
-from heritage3d.io import read_json
+from heritage3d.core.colmap_io import read_array, read_views
+from heritage3d.core.geometry import camera_rays, relative_rotation_errors
+from heritage3d.core.io import read_json
 from heritage3d.synth import SynthConfig, gt_depth_path, gt_labels_path, main as synth
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -214,9 +214,9 @@ def sfm_method(images: Path, method: str, out: Path, models: dict) -> tuple[pyco
     """The SfM stage alone with ``--features method`` (our defaults otherwise): model, wall
     seconds, and the run's record or the error; ``models`` receives every attempt's model
     (auto: sift, the learned method and the union where they ran)."""
-    from heritage3d.errors import InputError
+    from heritage3d.core.errors import InputError
     from heritage3d.reconstruct import default_conf
-    from heritage3d.reconstruct.sfm import list_images, run_sfm
+    from heritage3d.reconstruct.sfm.mapper import list_images, run_sfm
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     names, infos = list_images(images)

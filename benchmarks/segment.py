@@ -50,7 +50,7 @@ def held_out_metrics(model: Path, data: Path) -> dict:
     """AP on the held-out renders as ``segment`` runs the model (its zoomed statue and head
     passes where it was trained for them), and under "single_pass" with one forward pass at
     the working size (the figures in docs/segment.md before 2026-12-19)."""
-    from heritage3d.io import read_json
+    from heritage3d.core.io import read_json
     from heritage3d.segment.data import CocoSegmentation
     from heritage3d.segment.evaluate import coco_metrics, detections
     from heritage3d.segment.model import load_model, resolve_device, zoom_labels
@@ -107,8 +107,8 @@ def inference_speed(model: Path, images: list[Path], threads) -> float:
 
 def real_photos(model: Path, folder: Path, out: Path, masks: Path | None) -> dict:
     """Segment a folder of real photos with a contact sheet; face instances per photo."""
-    from heritage3d.io import read_json
-    from heritage3d.labels import load_schema
+    from heritage3d.core.io import read_json
+    from heritage3d.core.labels import load_schema
     from heritage3d.segment import evaluate, predict
 
     seg = predict.main({"device": "cpu", "sheet": True, "overwrite": True}, model, folder, out)

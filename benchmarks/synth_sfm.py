@@ -17,8 +17,8 @@ import numpy as np
 import pycolmap
 
 from _markdown import add_markdown_arg, md_table, write_section
-from heritage3d.colmap_io import read_views
-from heritage3d.geometry import relative_rotation_errors
+from heritage3d.core.colmap_io import read_views
+from heritage3d.core.geometry import relative_rotation_errors
 from heritage3d.synth import SynthConfig, main as synth
 
 

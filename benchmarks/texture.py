@@ -42,7 +42,7 @@ METHODS = [("best view", "best", False, False), ("MRF", "mrf", False, False),
 def demo_workspace(work: Path, scene: Path | None) -> tuple[Path, Path]:
     from heritage3d.fuse import main as fuse
     from heritage3d.synth import SynthConfig, main as synth
-    from heritage3d.workspace import workspace_from_gt
+    from heritage3d.testing.workspace import workspace_from_gt
 
     scene = scene or work / "scene"
     if not (scene / "gt" / "annotations.json").exists():

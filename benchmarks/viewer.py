@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 from _markdown import add_markdown_arg, md_table, write_section
 
-from heritage3d.io import read_ply, write_ply
+from heritage3d.core.io import read_ply, write_ply
 from heritage3d.viewer import main as view
 from heritage3d.viewer.browser import console_errors, open_browser, wait_ready
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from . import logger
-from .errors import ChangedOptions
+from .core.errors import ChangedOptions
 from .segment import default
 from .synth import SynthConfig
 

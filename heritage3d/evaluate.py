@@ -24,13 +24,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import logger
-from .colmap_io import read_views
-from .config import Config, setting
-from .errors import InputError
-from .geometry import relative_rotation_errors, rotation_angle_deg
-from .io import read_ply, write_json
-from .labels import BACKGROUND, BODY, load_schema
-from .workspace import Workspace
+from .core.colmap_io import read_views
+from .core.config import Config, setting
+from .core.errors import InputError
+from .core.geometry import relative_rotation_errors, rotation_angle_deg
+from .core.io import read_ply, write_json
+from .core.labels import BACKGROUND, BODY, load_schema
+from .core.workspace import Workspace
 
 
 class EvaluateConfig(Config, name="evaluate"):
@@ -106,7 +106,7 @@ def masks_2d(manifest: dict, ws: Workspace, gt_dir: Path, schema) -> dict | None
     import cv2
 
     from .fuse.sources import AnnotationSource, SegmentSource, classes_of
-    from .views import fit_to_view, photo_cameras
+    from .core.views import fit_to_view, photo_cameras
     from .synth import gt_labels_path
 
     m = manifest.get("inputs", {}).get("masks", {})

@@ -33,12 +33,12 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from . import __version__, logger
-from .config import Config, digest, setting
-from .cloud import components, popcount
-from .errors import InputError
-from .io import atomic_dir, read_json, read_ply, write_json, write_ply
-from .labels import BODY, LabelSchema
-from .mesh import mesh_stats, part_mesh
+from .core.config import Config, digest, setting
+from .core.cloud import components, popcount
+from .core.errors import InputError
+from .core.io import atomic_dir, read_json, read_ply, write_json, write_ply
+from .core.labels import BODY, LabelSchema
+from .core.mesh import mesh_stats, part_mesh
 
 
 class IndexConfig(Config, name="index"):

@@ -15,17 +15,17 @@ from pathlib import Path
 
 
 from . import logger
-from .config import Config, setting
-from .errors import InputError
+from .core.config import Config, setting
+from .core.errors import InputError
 from .export import FORMATS, ExportConfig
 from .fuse.config import FuseConfig
-from .io import IMAGE_EXTS, read_json, write_json
-from .lock import locked
+from .core.io import IMAGE_EXTS, read_json, write_json
+from .core.lock import locked
 from .prior import PriorConfig
 from .reconstruct.config import ReconstructConfig
-from .reruns import differences, file_record, files_record, refuse
+from .core.reruns import differences, file_record, files_record, refuse
 from .segment.config import PredictConfig
-from .workspace import Workspace
+from .core.workspace import Workspace
 
 DEFAULT_FORMATS = ("ply", "las", "stl", "glb")
 STAGES = ("reconstruct", "segment", "fuse", "export")
@@ -219,7 +219,7 @@ def run(images: Path, workspace: Path, model: Path | None = None, annotations: P
 def run_prior(ws: Workspace, conf: dict, overwrite: bool) -> Path:
     """The pose prior of the workspace's views into ``WS/prior`` (searched again where SfM
     puts the figure), unless it is there already (run's record says with which options)."""
-    from .colmap_io import read_views
+    from .core.colmap_io import read_views
     from .prior import main as prior
 
     if not overwrite and (ws.prior / "segments.json").exists():

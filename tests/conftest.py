@@ -38,7 +38,7 @@ def shared_data() -> Path:
 @pytest.fixture
 def fake_reconstruct(monkeypatch, small_scene):
     """The reconstruct stage replaced by the GT workspace builder; records its calls."""
-    from heritage3d.workspace import workspace_from_gt
+    from heritage3d.testing.workspace import workspace_from_gt
 
     calls = []
 

@@ -4,7 +4,7 @@ from pathlib import Path
 import cv2
 from pycocotools.coco import COCO
 
-from heritage3d.labels import load_schema
+from heritage3d.core.labels import load_schema
 
 SAMPLE = Path(__file__).resolve().parents[1] / "annotations" / "sample"
 

@@ -10,14 +10,14 @@ import subprocess
 
 import pytest
 
-from heritage3d.io import read_json, write_json
+from heritage3d.core.io import read_json, write_json
 
 
 @pytest.fixture(scope="module")
 def model_ws(small_scene, tmp_path_factory):
     """The small scene's GT workspace fused from its GT masks (no meshes, no views)."""
     from heritage3d import fuse
-    from heritage3d.workspace import workspace_from_gt
+    from heritage3d.testing.workspace import workspace_from_gt
 
     ws = workspace_from_gt(small_scene, tmp_path_factory.mktemp("bad") / "ws")
     fuse.main({"meshes": False, "views": False}, ws, annotations=small_scene / "gt" / "annotations.json")
@@ -73,7 +73,7 @@ def test_bad_input_gives_one_line_and_no_output(case, model_ws, tmp_path, one_li
     ws = _copy(model_ws, tmp_path)
     if change:
         change(ws)
-    one_line_error([args[0], "-w", ws, *args[1:]], message, absent=[ws / output, ws / ".heritage3d.lock"])
+    one_line_error([args[0], "-w", ws, *args[1:]], message, absent=[ws / output, ws / ".heritage3d.core.lock"])
 
 
 def test_run_with_a_model_and_annotations(small_scene, tmp_path, one_line_error):
@@ -126,4 +126,4 @@ def test_read_only_workspace(command, model_ws, small_scene, tmp_path, one_line_
     args = ["--format", "ply"] if command == "export" else ["--annotations", small_scene / "gt" / "annotations.json"]
     with _read_only(ws):
         one_line_error([command, "-w", ws, *args], f"{ws}: workspace is not writable (Read-only file system)",
-                       absent=[ws / ("exports" if command == "export" else "model"), ws / ".heritage3d.lock"])
+                       absent=[ws / ("exports" if command == "export" else "model"), ws / ".heritage3d.core.lock"])

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image, ImageOps
 
-from heritage3d.labels import BACKGROUND, BODY, load_schema
+from heritage3d.core.labels import BACKGROUND, BODY, load_schema
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "benchmarks" / "data"

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from heritage3d.errors import InputError
+from heritage3d.core.errors import InputError
 from heritage3d.index import IndexConfig, assign_parts, instances, part_table
-from heritage3d.labels import BODY, load_schema
+from heritage3d.core.labels import BODY, load_schema
 
 SPACING = 0.01  # grid step of the test clouds (m); the voxel of assign_parts
 

@@ -55,7 +55,7 @@ def test_pip_install_then_demo(tmp_path):
                               timeout=timeout)
 
     # the default segmenter's recipe and the label schema come from the installed package
-    r = subprocess.run([py, "-c", "from heritage3d.segment.default import RECIPE; from heritage3d.labels import "
+    r = subprocess.run([py, "-c", "from heritage3d.segment.default import RECIPE; from heritage3d.core.labels import "
                         "DEFAULT_SCHEMA, load_schema; import yaml; yaml.safe_load(RECIPE.read_text()); "
                         "load_schema(); print(RECIPE); print(DEFAULT_SCHEMA)"],
                        cwd=tmp_path, env=env, capture_output=True, text=True)

@@ -112,7 +112,7 @@ def test_mask_background_segments_the_photos_before_sfm(small_scene, tmp_path, f
 
 def test_the_prior_labels_alone_only_where_it_found_the_figure_in_half_the_photos(tmp_path):
     from heritage3d import pipeline
-    from heritage3d.io import write_json
+    from heritage3d.core.io import write_json
 
     def prior(found: int, photos: int):
         out = tmp_path / f"p{found}_{photos}"

@@ -110,3 +110,41 @@ def test_no_module_over_400_lines():
     long = {str(p.relative_to(PKG.parent)): n for p in PKG.rglob("*.py")
             if (n := len(p.read_text().splitlines())) > MAX_LINES}
     assert not long, f"modules over {MAX_LINES} lines: {long}"
+
+
+LAYERS = {"__main__": 4, "cli": 3, "pipeline": 2, "demo": 2, "batch": 2, "testing": 2}  # every other package is a stage (1) or core (0)
+
+
+def unit(module: str) -> str:
+    """The top-level unit of a module: ``heritage3d.fuse.vote`` -> ``fuse``."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else ""
+
+
+def layer(u: str) -> int:
+    return 0 if u == "core" else LAYERS.get(u, 1)
+
+
+def package_graph(graph: dict[str, set[str]]) -> dict[str, set[str]]:
+    """Edges between top-level units (core, the stages, pipeline, cli) of the module graph."""
+    out: dict[str, set[str]] = {}
+    for a, targets in graph.items():
+        out.setdefault(unit(a), set()).update(unit(b) for b in targets if unit(b) != unit(a))
+    return out
+
+
+def test_package_graph_sees_cycles_between_packages():
+    graph = {"heritage3d.a.x": {"heritage3d.b.y"}, "heritage3d.b.y": set(), "heritage3d.b.z": {"heritage3d.a"}}
+    assert find_cycle(package_graph(graph)) == ["a", "b", "a"]
+
+
+def test_packages_are_acyclic():
+    cycle = find_cycle(package_graph(import_graph()))
+    assert cycle is None, "package cycle: " + " -> ".join(cycle)
+
+
+def test_no_package_imports_one_above_it():
+    """cli -> pipeline (run, demo, batch) -> stages -> core: imports run one way."""
+    up = sorted(f"{a} -> {b}" for a, targets in import_graph().items() for b in targets
+                if layer(unit(b)) > layer(unit(a)))
+    assert not up, "imports from a layer above: " + "; ".join(up)

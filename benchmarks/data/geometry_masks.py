@@ -21,10 +21,10 @@ from scipy.spatial import cKDTree
 
 from heritage3d.anatomy.propagate import PropagateConfig, render_parts, to_photo
 from heritage3d.anatomy.statue import find_statue
-from heritage3d.colmap_io import read_array, read_views
+from heritage3d.core.colmap_io import read_array, read_views
 from heritage3d.index import read_model
-from heritage3d.views import photo_cameras
-from heritage3d.workspace import Workspace
+from heritage3d.core.views import photo_cameras
+from heritage3d.core.workspace import Workspace
 
 surround, ws, out = Workspace(sys.argv[1]), Workspace(sys.argv[2]), Path(sys.argv[3])
 m = read_model(surround.model)

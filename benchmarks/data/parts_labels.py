@@ -8,7 +8,7 @@ polygons of a folder's ``polygons.json`` into label maps, draw previews, and loa
 pixel coordinates with pixel (row i, column j) covering [j, j+1) x [i, i+1), its centre
 at (j + 0.5, i + 0.5). A pixel belongs to a polygon when its centre lies inside it.
 
-Label maps (H, W) uint8 hold schema ids (heritage3d/labels.yaml): 255 background, 0 body
+Label maps (H, W) uint8 hold schema ids (heritage3d/core/labels.yaml): 255 background, 0 body
 (statue pixels of no part), part ids. Rules: ``plinth`` first, then ``statue`` (body)
 over it, then the parts, each clipped to the statue (a part polygon may overshoot the
 outline): other parts in schema order, then the legs, the hands and the face (``FRONT``); ``ignore`` polygons, clipped to the statue too, go to a separate
@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 from PIL import Image, ImageOps
 
-from heritage3d.labels import BACKGROUND, BODY, load_schema
+from heritage3d.core.labels import BACKGROUND, BODY, load_schema
 
 # parts drawn last win where polygons overlap: a hand hangs in front of a leg
 FRONT = ("left_leg", "right_leg", "left_hand", "right_hand", "face")

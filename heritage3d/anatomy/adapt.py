@@ -20,11 +20,11 @@ from pathlib import Path
 
 
 from .. import logger
-from ..config import Config, setting
-from ..errors import InputError
-from ..io import read_json, write_json
+from ..core.config import Config, setting
+from ..core.errors import InputError
+from ..core.io import read_json, write_json
 from ..segment.config import TrainConfig
-from ..workspace import Workspace
+from ..core.workspace import Workspace
 
 
 class AdaptConfig(Config, name="adapt"):

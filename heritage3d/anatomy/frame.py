@@ -38,9 +38,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import logger
-from ..config import Config, setting
-from ..errors import InputError
-from ..labels import BODY, LabelSchema
+from ..core.config import Config, setting
+from ..core.errors import InputError
+from ..core.labels import BODY, LabelSchema
 
 
 class FrameConfig(Config, name="frame"):
@@ -97,7 +97,7 @@ def read_frame(path: Path, xyz: np.ndarray, centres: dict[str, np.ndarray]) -> F
     refused when its base point lies outside the points' bounding box or the cameras it
     recorded (``info.camera_centres``) are not these, i.e. a frame of another
     reconstruction, whose coordinates differ."""
-    from ..io import read_json
+    from ..core.io import read_json
 
     try:
         d = read_json(path)

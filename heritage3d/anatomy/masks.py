@@ -11,7 +11,7 @@ import copy
 
 import numpy as np
 
-from ..labels import LabelSchema
+from ..core.labels import LabelSchema
 from .frame import mirror_pairs
 
 

@@ -32,13 +32,13 @@ from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from .. import logger
-from ..colmap_io import View, read_array, read_views
-from ..config import Config, setting
-from ..errors import InputError
-from ..geometry import camera_rays
-from ..io import atomic_dir, write_json
-from ..labels import BACKGROUND, BODY, LabelSchema, load_schema
-from ..workspace import Workspace
+from ..core.colmap_io import View, read_array, read_views
+from ..core.config import Config, setting
+from ..core.errors import InputError
+from ..core.geometry import camera_rays
+from ..core.io import atomic_dir, write_json
+from ..core.labels import BACKGROUND, BODY, LabelSchema, load_schema
+from ..core.workspace import Workspace
 
 
 class PropagateConfig(Config, name="propagate"):
@@ -131,8 +131,8 @@ def preview(labels: np.ndarray, image: np.ndarray | None, schema: LabelSchema, a
 def main(conf: dict | None, workspace: Path) -> Path:
     """Render ``WS/model``'s labels into every registered photo: ``WS/model/views/`` and
     ``WS/model/annotations.json`` (see the module doc); returns the annotations path."""
-    from ..coco import coco_dataset, encode_mask
-    from ..views import photo_cameras
+    from ..core.coco import coco_dataset, encode_mask
+    from ..core.views import photo_cameras
     from ..index import read_model
     from pycocotools import mask as mask_utils
 

@@ -33,8 +33,8 @@ from __future__ import annotations
 import numpy as np
 
 from .. import logger
-from ..config import Config, setting
-from ..labels import LabelSchema
+from ..core.config import Config, setting
+from ..core.labels import LabelSchema
 from .frame import Frame, mirror_pairs
 
 CROWD_SHARE = 0.25
@@ -51,7 +51,7 @@ default_conf = SidesConfig.defaults()  # derived, for reading only
 
 
 def _components(xyz: np.ndarray, radius: float) -> np.ndarray:
-    from ..cloud import components  # one connectivity rule for instances and sides
+    from ..core.cloud import components  # one connectivity rule for instances and sides
     return components(xyz, radius)
 
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import logger
-from ..config import Config, setting
+from ..core.config import Config, setting
 from .frame import camera_up, upward_plane
 
 

@@ -30,9 +30,9 @@ from pathlib import Path
 
 
 from .. import __version__, logger
-from ..config import Config, setting
-from ..errors import InputError
-from ..io import atomic_file, read_json, write_json
+from ..core.config import Config, setting
+from ..core.errors import InputError
+from ..core.io import atomic_file, read_json, write_json
 from ..pipeline import DEFAULT_FORMATS
 from .catalogue import catalogue_dir, catalogued
 from .manifest import Statue, check_inputs, read_collection

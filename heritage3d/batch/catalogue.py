@@ -18,10 +18,10 @@ import time
 from pathlib import Path
 
 from .. import __version__
-from ..errors import InputError
-from ..io import atomic_file, read_json
-from ..labels import load_schema
-from ..workspace import Workspace
+from ..core.errors import InputError
+from ..core.io import atomic_file, read_json
+from ..core.labels import load_schema
+from ..core.workspace import Workspace
 
 TABLES = ("statues", "parts", "views")
 

@@ -15,8 +15,8 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import InputError
-from ..io import image_names
+from ..core.errors import InputError
+from ..core.io import image_names
 
 REQUIRED = ("statue_id", "images")
 OPTIONAL = ("video", "annotations", "model")

@@ -15,7 +15,7 @@ import traceback
 from pathlib import Path
 
 from .. import logger
-from ..errors import InputError
+from ..core.errors import InputError
 from .catalogue import write_statue
 
 # capture (videos only) and catalogue wrap the pipeline's stages

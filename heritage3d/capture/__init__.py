@@ -25,9 +25,9 @@ import numpy as np
 from tqdm import tqdm
 
 from .. import logger
-from ..config import Config, setting
-from ..errors import InputError
-from ..io import atomic_dir, write_json
+from ..core.config import Config, setting
+from ..core.errors import InputError
+from ..core.io import atomic_dir, write_json
 from .masks import MaskSource, statue_masks
 from .select import (FrameScore, score_frame, select_best_of_n, select_diverse,
                      select_nth, usable)

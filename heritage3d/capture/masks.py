@@ -4,7 +4,7 @@ COLMAP keypoint masks made from it (Matuzevičius & Serackis 2022's "feature poi
 Accepted sources (``kind="auto"`` tells them apart):
 
 - ``seg``: a segment-stage folder with ``probs/<stem>.npz`` (read by
-  :func:`heritage3d.labels.load_probs`: the channel whose ``label_ids`` entry is 255
+  :func:`heritage3d.core.labels.load_probs`: the channel whose ``label_ids`` entry is 255
   is the background); statue = background probability < 0.5.
 - ``labels``: label maps ``<stem>.png`` or ``<image name>.png`` as ``heritage3d synth``
   writes them (part id, 0 body, 255 not statue); statue = value != 255.
@@ -23,9 +23,9 @@ import numpy as np
 from tqdm import tqdm
 
 from .. import logger
-from ..errors import InputError
-from ..io import IMAGE_EXTS, atomic_dir, image_names
-from ..labels import BACKGROUND, load_probs
+from ..core.errors import InputError
+from ..core.io import IMAGE_EXTS, atomic_dir, image_names
+from ..core.labels import BACKGROUND, load_probs
 
 KINDS = ("auto", "seg", "labels", "binary")
 

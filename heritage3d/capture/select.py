@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..errors import InputError
+from ..core.errors import InputError
 from .masks import border_contact, mask_box
 from .sharpness import roi_patch, sharpness
 

@@ -11,8 +11,8 @@ import cv2
 import numpy as np
 
 from .. import logger
-from ..errors import InputError
-from ..io import image_names
+from ..core.errors import InputError
+from ..core.io import image_names
 
 
 def frame_name(index: int) -> str:

@@ -10,7 +10,7 @@ import sys
 import click
 
 from .. import __version__, configure_logging
-from ..errors import InputError
+from ..core.errors import InputError
 
 
 _USER_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM}

@@ -6,7 +6,7 @@ from pathlib import Path
 import click
 
 from ..batch import BatchConfig
-from ..config import read_config_file
+from ..core.config import read_config_file
 from .options import configured
 
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import re
 
-from ..errors import InputError
+from ..core.errors import InputError
 
 COMMANDS: list = []  # this module adds no command
 

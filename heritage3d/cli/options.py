@@ -1,4 +1,4 @@
-"""Click options generated from the stage configs (``heritage3d.config``), ``--config``
+"""Click options generated from the stage configs (``heritage3d.core.config``), ``--config``
 files, and the shared ``-w/--workspace`` option.
 
 ``@configured(FuseConfig)`` gives a command one option per config field (``--part-share``
@@ -18,9 +18,9 @@ from typing import Literal
 
 import click
 
-from ..config import Config, default_of, doc_of, read_config_file
-from ..errors import InputError
-from ..lock import workspace_lock
+from ..core.config import Config, default_of, doc_of, read_config_file
+from ..core.errors import InputError
+from ..core.lock import workspace_lock
 
 COMMANDS: list = []  # this module adds no command
 
@@ -185,7 +185,7 @@ def workspace_option(help: str = "Workspace folder.", exists: bool = True, alias
     """``-w/--workspace`` (the one spelling), plus hidden old spellings: ``aliases`` such
     as ``-o`` and, with ``positional``, a bare WORKSPACE argument. The command gets
     ``workspace`` (a Path) and, with ``lock``, runs holding its writer lock
-    (:mod:`heritage3d.lock`: a second command on it is refused)."""
+    (:mod:`heritage3d.core.lock`: a second command on it is refused)."""
     ptype = click.Path(exists=exists, file_okay=False, path_type=Path)
 
     def decorate(fn):

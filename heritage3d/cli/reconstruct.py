@@ -35,8 +35,8 @@ def reconstruct(images, workspace, max_size, principal_point, camera_per_image, 
     """Structure from motion (pycolmap), undistortion and per-view dense depth maps of the
     photos in IMAGES, written into a COLMAP-compatible workspace; completed stages are
     skipped on a rerun. Prints the SfM/depth diagnostics at the end."""
-    from ..errors import InputError
-    from ..io import read_json
+    from ..core.errors import InputError
+    from ..core.io import read_json
     from ..reconstruct import main
     from ..reconstruct.report import table
 
@@ -51,7 +51,7 @@ def reconstruct(images, workspace, max_size, principal_point, camera_per_image, 
         conf["single_camera"] = False
     if mask_background:
         from ..capture.masks import statue_masks
-        from ..workspace import Workspace
+        from ..core.workspace import Workspace
 
         if conf["mask_dir"]:
             raise InputError("give --mask-dir or --mask-background, not both")

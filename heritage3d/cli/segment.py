@@ -6,8 +6,8 @@ from pathlib import Path
 
 import click
 
-from ..config import setting
-from ..errors import InputError
+from ..core.config import setting
+from ..core.errors import InputError
 from ..segment.config import EvaluateSegConfig, PredictConfig, TrainConfig
 from .options import configured
 
@@ -82,7 +82,7 @@ def train_default():
 def evaluate_seg(model, images, annotations, masks, json_out, conf):
     """Print the COCO mAP table (AP, AP50, AP75, small/medium/large; per-class AP) against
     --annotations, or the statue IoU per photo against --masks."""
-    from ..io import write_json
+    from ..core.io import write_json
     from ..segment import evaluate
     from ..segment.model import load_checkpoint
 

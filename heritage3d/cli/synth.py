@@ -52,7 +52,7 @@ from .common import parse_size
 @click.option("--bust-fraction", type=float, default=0.0, show_default=True,
               help="Photos mode: share of views framed on the head and shoulders, from any side.")
 @click.option("--labels", type=click.Path(exists=True, dir_okay=False), default=None,
-              help="Label schema file (default: the bundled heritage3d/labels.yaml).")
+              help="Label schema file (default: the bundled heritage3d/core/labels.yaml).")
 @click.option("--overwrite", is_flag=True, help="Replace a non-empty OUT.")
 @click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
               help="YAML file of SynthConfig fields (heritage3d.synth); options on the command line override it.")
@@ -91,8 +91,8 @@ def synth(ctx, out, mode, views, statues, size, seed, handheld, blur_fraction, m
 
 def _from_file(path: Path):
     """SynthConfig from a --config file; its errors name the file."""
-    from ..config import read_config_file
-    from ..errors import InputError
+    from ..core.config import read_config_file
+    from ..core.errors import InputError
     from ..synth import config_from_dict
 
     try:
@@ -110,7 +110,7 @@ def _from_file(path: Path):
 @click.option("--size", type=click.IntRange(64, 2048), default=360, show_default=True,
               help="Side of each of the four panels (front, left side, back, right side), pixels.")
 @click.option("--labels", type=click.Path(exists=True, dir_okay=False), default=None,
-              help="Label schema file (default: the bundled heritage3d/labels.yaml).")
+              help="Label schema file (default: the bundled heritage3d/core/labels.yaml).")
 def synth_preview(region_file, mesh, out, size, labels):
     """Render REGION_FILE's mesh from the front, the statue's left side, the back and its
     right side, coloured by the label schema's palette (anatomical sides are the statue's own)."""

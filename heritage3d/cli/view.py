@@ -5,7 +5,7 @@ from pathlib import Path
 
 import click
 
-from ..lock import workspace_lock
+from ..core.lock import workspace_lock
 from ..viewer import ViewerConfig
 from .options import configured, workspace_option
 
@@ -23,7 +23,7 @@ from .options import configured, workspace_option
 def view(workspace, out, overwrite, serve, port, host, conf):
     """Write a self-contained viewer of WORKSPACE's model (WS/viewer/index.html: opens from
     file://, no network) and the report page WS/report/index.html."""
-    from ..errors import InputError
+    from ..core.errors import InputError
     from ..viewer import main
     from ..viewer.serve import make_server, url
 

@@ -32,13 +32,13 @@ from typing import Literal
 import numpy as np
 
 from .. import logger
-from ..config import Config, setting
-from ..errors import InputError
+from ..core.config import Config, setting
+from ..core.errors import InputError
 from ..index import read_model
-from ..io import atomic_file, read_json, write_json, write_ply
-from ..mesh import part_mesh
-from ..reruns import differences, file_record, record, refuse
-from ..workspace import Workspace
+from ..core.io import atomic_file, read_json, write_json, write_ply
+from ..core.mesh import part_mesh
+from ..core.reruns import differences, file_record, record, refuse
+from ..core.workspace import Workspace
 
 FORMATS = ("ply", "las", "laz", "e57", "stl", "3mf", "glb", "iiif", "deposit")  # written in this order
 UNITS = {"m": 1.0, "cm": 100.0, "mm": 1000.0}

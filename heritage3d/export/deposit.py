@@ -22,8 +22,8 @@ import zipfile
 from pathlib import Path
 
 from .. import __version__, logger
-from ..io import atomic_dir, atomic_file, image_names, read_json, write_json
-from ..workspace import Workspace
+from ..core.io import atomic_dir, atomic_file, image_names, read_json, write_json
+from ..core.workspace import Workspace
 
 MODEL_FILES = ("parts.csv", "labels.json", "manifest.json", "frame.json")
 REPORT_FILES = ("sfm.json", "stages.json", "evaluate.json", "texture.json")
@@ -51,7 +51,7 @@ def photo_record(path: Path) -> dict:
 
 def _capture(ws: Workspace, photos: Path | None, sfm: dict) -> dict:
     """The capture section: photos (EXIF), cameras and dates."""
-    from ..colmap_io import read_views
+    from ..core.colmap_io import read_views
 
     names = sorted(read_views(ws.sparse)) if (ws.sparse / "images.bin").exists() or \
         (ws.sparse / "images.txt").exists() else []

@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..io import atomic_file, read_json
-from ..labels import BODY
+from ..core.io import atomic_file, read_json
+from ..core.labels import BODY
 
 GPS_EPOCH = dt.datetime(1980, 1, 6, tzinfo=dt.timezone.utc)
 GPS_LEAP_S = 18  # GPS time runs ahead of UTC by the leap seconds since 1980 (18 since 2017)
@@ -160,7 +160,7 @@ def write_e57(path: Path, ws, model: dict, sel: np.ndarray, factor: float) -> Pa
     instance, the registered views as Images2D, the statue frame as coordinate metadata."""
     from pye57 import libe57
 
-    from ..colmap_io import read_views
+    from ..core.colmap_io import read_views
 
     pts, table = model["points"], model["parts"]
     xyz = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64) * factor

@@ -31,9 +31,9 @@ import numpy as np
 from tqdm import tqdm
 
 from .. import __version__, logger
-from ..errors import InputError
-from ..io import atomic_dir, read_json
-from ..workspace import Workspace
+from ..core.errors import InputError
+from ..core.io import atomic_dir, read_json
+from ..core.workspace import Workspace
 
 UPSAMPLE = 4  # outlines are traced on a 4x grid: vertices within 1/8 px of the pixel edges
 TOLERANCE_PX = 0.25  # polygon simplification (Douglas-Peucker), in photo pixels
@@ -104,8 +104,8 @@ def photo_folders(ws: Workspace, images: Path | None) -> list[tuple[Path, set[st
     """Where the photos may be, in order, each with the names it may serve (None: all):
     ``images``, the upright copies in WS/images, then WS/dense/images for the views that
     are the photos themselves (pinhole, same size: propagation drew their label maps there)."""
-    from ..colmap_io import read_views
-    from ..views import photo_cameras
+    from ..core.colmap_io import read_views
+    from ..core.views import photo_cameras
 
     out = [(Path(p), None) for p in (images, ws.root / "images") if p is not None]
     if ws.images.is_dir():

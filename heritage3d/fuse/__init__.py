@@ -38,15 +38,15 @@ from pathlib import Path
 import numpy as np
 
 from .. import logger
-from ..cloud import popcount
-from ..colmap_io import read_views
-from ..errors import InputError
+from ..core.cloud import popcount
+from ..core.colmap_io import read_views
+from ..core.errors import InputError
 from ..index import build_model
-from ..io import read_json
-from ..labels import LabelSchema, load_schema
-from ..reruns import differences, file_record, files_record, refuse
-from ..views import photo_cameras
-from ..workspace import Workspace
+from ..core.io import read_json
+from ..core.labels import LabelSchema, load_schema
+from ..core.reruns import differences, file_record, files_record, refuse
+from ..core.views import photo_cameras
+from ..core.workspace import Workspace
 from .config import FuseConfig
 from .geometry import ViewData, auto_voxel
 from .sources import MaskSource, PriorSource, classes_of, mask_source

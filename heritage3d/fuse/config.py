@@ -3,8 +3,8 @@ from __future__ import annotations
 
 from typing import Literal
 
-from ..config import setting
-from ..errors import InputError
+from ..core.config import setting
+from ..core.errors import InputError
 from ..index import IndexConfig
 
 

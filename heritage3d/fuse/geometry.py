@@ -4,10 +4,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..colmap_io import View, read_array
-from ..errors import InputError
-from ..geometry import normals_from_depth, pixels_to_points
-from ..workspace import Workspace
+from ..core.colmap_io import View, read_array
+from ..core.errors import InputError
+from ..core.geometry import normals_from_depth, pixels_to_points
+from ..core.workspace import Workspace
 
 
 class ViewData:
@@ -30,7 +30,7 @@ class ViewData:
 
     def normals_world(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """World-frame unit normals (M, 3) at pixels (rows (M,), cols (M,)): the normal
-        map's, else estimated from the depth map (:func:`heritage3d.geometry.normals_from_depth`)."""
+        map's, else estimated from the depth map (:func:`heritage3d.core.geometry.normals_from_depth`)."""
         path = self.ws.normal_map(self.view.name)
         if path.exists():
             n = read_array(path)[rows, cols].astype(np.float64)

@@ -10,12 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..coco import decode_mask
-from ..colmap_io import View
-from ..errors import InputError
-from ..io import read_json
-from ..labels import BACKGROUND, BODY, LabelSchema, load_probs
-from ..views import fit_to_view
+from ..core.coco import decode_mask
+from ..core.colmap_io import View
+from ..core.errors import InputError
+from ..core.io import read_json
+from ..core.labels import BACKGROUND, BODY, LabelSchema, load_probs
+from ..core.views import fit_to_view
 
 
 def classes_of(schema: LabelSchema) -> np.ndarray:

@@ -6,8 +6,8 @@ import numpy as np
 from tqdm import tqdm
 
 from ..anatomy.frame import mirror_pairs
-from ..geometry import project
-from ..labels import LabelSchema
+from ..core.geometry import project
+from ..core.labels import LabelSchema
 from .geometry import ViewData
 from .sources import MaskSource, classes_of
 

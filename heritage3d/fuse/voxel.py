@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from tqdm import tqdm
 
-from ..errors import InputError
+from ..core.errors import InputError
 from .geometry import ViewData, points_of
 from .sources import MaskSource
 

@@ -22,10 +22,10 @@ import numpy as np
 from tqdm import tqdm
 
 from .. import __version__, logger
-from ..config import Config, setting
-from ..errors import InputError
-from ..io import atomic_dir, write_json
-from ..labels import LabelSchema, load_schema
+from ..core.config import Config, setting
+from ..core.errors import InputError
+from ..core.io import atomic_dir, write_json
+from ..core.labels import LabelSchema, load_schema
 from .blaze import Roi
 
 
@@ -119,7 +119,7 @@ def _second_pass(tmp, images, names, records, poses, views, conf, schema, ids) -
 def main(conf: PriorConfig | dict | None, images: Path, out: Path, image_names: list[str] | None = None,
          views: dict | None = None, overwrite: bool = False) -> Path:
     """Run the prior on every photo of ``images`` (or ``image_names`` in it) into ``out``.
-    With ``views`` (the SfM cameras by image name, :func:`heritage3d.colmap_io.read_views`
+    With ``views`` (the SfM cameras by image name, :func:`heritage3d.core.colmap_io.read_views`
     of the undistorted model) the views where the figure is missing or disagrees are
     searched again where SfM puts it (:mod:`.hints`). Returns ``out``."""
     from ..segment.data import list_images, read_image

@@ -8,9 +8,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..coco import coco_dataset, part_masks
-from ..io import read_json, write_json
-from ..labels import load_probs, load_schema
+from ..core.coco import coco_dataset, part_masks
+from ..core.io import read_json, write_json
+from ..core.labels import load_probs, load_schema
 
 
 def polygons(mask: np.ndarray, min_area: float = 16.0) -> list[list[float]]:

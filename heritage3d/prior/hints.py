@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..anatomy.frame import camera_up
-from ..colmap_io import View
-from ..geometry import project
+from ..core.colmap_io import View
+from ..core.geometry import project
 from .blaze import Pose, Roi, aligned_roi
 
 

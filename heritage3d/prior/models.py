@@ -20,8 +20,8 @@ import zipfile
 from pathlib import Path
 
 from .. import logger
-from ..errors import InputError
-from ..reruns import file_sha256
+from ..core.errors import InputError
+from ..core.reruns import file_sha256
 
 WHEEL = "mediapipe==0.10.21"
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..labels import BACKGROUND, BODY, LabelSchema
+from ..core.labels import BACKGROUND, BODY, LabelSchema
 from .blaze import Detection, Hand
 from .figure import Figure
 

@@ -36,8 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import logger
-from ..errors import InputError
-from ..io import read_json, write_json
+from ..core.errors import InputError
+from ..core.io import read_json, write_json
 from .config import ReconstructConfig
 
 STAGES = ("sfm", "undistort", "dense", "filter", "report")
@@ -105,10 +105,10 @@ def _plan(conf: dict, ws: Path) -> dict[str, dict]:
     windows and range are bounded by the statue's region (:mod:`.region`)."""
     import pycolmap
 
-    from ..colmap_io import read_views
-    from .mvs import select_neighbors
-    from .region import find_region, view_bounds
-    from .sfm import sparse_depth_ranges
+    from ..core.colmap_io import read_views
+    from .dense.mvs import select_neighbors
+    from .dense.region import find_region, view_bounds
+    from .sfm.mapper import sparse_depth_ranges
     rec = pycolmap.Reconstruction(str(ws / "dense" / "sparse"))
     n_filter = max(int(conf["filter_neighbors"]), int(conf["num_neighbors"]))
     nbs = select_neighbors(rec, n_filter)
@@ -203,7 +203,7 @@ def _run(conf: dict, images: Path, ws: Path, state: dict, todo: list[str], listi
         logger.info("stage %s done in %.1f s", stage, state[stage]["seconds"])
 
     if "sfm" in todo:
-        from .sfm import run_sfm
+        from .sfm.mapper import run_sfm
         t0 = time.perf_counter()
         names, sizes = listing
         ws.mkdir(parents=True, exist_ok=True)
@@ -220,7 +220,7 @@ def _run(conf: dict, images: Path, ws: Path, state: dict, todo: list[str], listi
         done("sfm", t0, record=record)
 
     if "undistort" in todo:
-        from .undistort import undistort
+        from .dense.undistort import undistort
         t0 = time.perf_counter()
         tmp = ws / ".dense.tmp"
         shutil.rmtree(tmp, ignore_errors=True)
@@ -238,14 +238,14 @@ def _run(conf: dict, images: Path, ws: Path, state: dict, todo: list[str], listi
         if conf["stereo"] == "colmap":
             _colmap_stereo(conf, ws / "dense")
         else:
-            from .mvs import run_dense
+            from .dense.mvs import run_dense
             device = _device(conf)
             logger.info("dense: plane sweep on %s, %d views", device, len(plan))
             run_dense(conf, ws / "dense", plan, device)
         done("dense", t0)
 
     if "filter" in todo:
-        from .filter import run_filter
+        from .dense.filter import run_filter
         t0 = time.perf_counter()
         plan = plan or _plan(conf, ws)
         coverage = run_filter(conf, ws / "dense", plan)

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 from typing import Literal
 
-from ..config import Config, setting
-from ..errors import InputError
+from ..core.config import Config, setting
+from ..core.errors import InputError
 
 
 class ReconstructConfig(Config, name="reconstruct"):

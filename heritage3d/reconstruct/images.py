@@ -22,7 +22,7 @@ import numpy as np
 from PIL import Image, ImageOps
 
 from .. import logger
-from ..errors import InputError
+from ..core.errors import InputError
 
 HEIC_EXTS = {".heic", ".heif"}
 EXIF_ORIENTATION, EXIF_MAKE, EXIF_MODEL = 0x0112, 0x010F, 0x0110

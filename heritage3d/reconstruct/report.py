@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from ..io import atomic_file, write_json
+from ..core.io import atomic_file, write_json
 
 
 def view_stats(rec: pycolmap.Reconstruction) -> dict[str, dict]:

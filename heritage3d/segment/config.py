@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Literal
 
-from ..config import Config, setting
-from ..errors import InputError
+from ..core.config import Config, setting
+from ..core.errors import InputError
 from .backbones import BACKBONES
 
 

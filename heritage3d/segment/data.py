@@ -19,10 +19,10 @@ from PIL import Image, UnidentifiedImageError
 from torch.utils.data import Dataset, Sampler
 
 from .. import logger
-from ..coco import decode_mask
-from ..errors import InputError
-from ..io import IMAGE_EXTS, image_names, read_json
-from ..labels import LabelSchema
+from ..core.coco import decode_mask
+from ..core.errors import InputError
+from ..core.io import IMAGE_EXTS, image_names, read_json
+from ..core.labels import LabelSchema
 from .model import class_names
 from .transforms import boxes_from_masks
 

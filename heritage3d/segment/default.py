@@ -19,7 +19,7 @@ from pathlib import Path
 import yaml
 
 from .. import __version__, logger
-from ..labels import load_schema
+from ..core.labels import load_schema
 
 RECIPE = Path(__file__).with_name("recipes") / "cpu_demo.yaml"
 
@@ -80,7 +80,7 @@ def fine_tune_conf(conf: dict, cache: Path | None = None) -> dict:
 
 def _unreadable(model: Path) -> str | None:
     """Why ``model`` is not a loadable checkpoint, or None when it is."""
-    from ..errors import InputError
+    from ..core.errors import InputError
     from .model import load_checkpoint
 
     try:

@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from ..errors import InputError
+from ..core.errors import InputError
 from .backbones import EFFICIENTNETS as VARIANTS
 
 BN_EPS = 1e-3

@@ -11,9 +11,9 @@ import torch
 from tqdm import tqdm
 
 from .. import logger
-from ..coco import encode_mask
-from ..errors import InputError
-from ..labels import BACKGROUND, BODY, LabelSchema, load_schema
+from ..core.coco import encode_mask
+from ..core.errors import InputError
+from ..core.labels import BACKGROUND, BODY, LabelSchema, load_schema
 from .config import EvaluateSegConfig
 from .data import CocoSegmentation, coco_api, read_coco, read_image
 from .model import class_names, load_model, resolve_device, zoom_labels
@@ -137,7 +137,7 @@ def statue_iou(conf: dict | None, model: Path, images: Path, masks: Path) -> dic
     """Statue IoU of ``model`` against binary statue masks (``masks/<image stem>.<ext>``,
     non-zero = statue; the plinth is not statue): a check of real photos that needs no
     part labels. -> {"images": n, "statue_IoU": mean over images, "per_image": {name: IoU}}."""
-    from ..io import image_names
+    from ..core.io import image_names
 
     conf = EvaluateSegConfig.resolve(conf)
     images, masks = Path(images), Path(masks)

@@ -13,8 +13,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from ..errors import InputError
-from ..labels import LabelSchema, schema_from_dict
+from ..core.errors import InputError
+from ..core.labels import LabelSchema, schema_from_dict
 from .backbones import BACKBONES, EFFICIENTNETS
 from .efficientnet import IMAGE_MEAN, IMAGE_STD
 

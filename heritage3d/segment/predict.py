@@ -23,10 +23,10 @@ import torch
 from tqdm import tqdm
 
 from .. import __version__, logger
-from ..coco import encode_mask
-from ..errors import InputError
-from ..io import atomic_dir, write_json
-from ..labels import BACKGROUND, BODY, LabelSchema, load_schema
+from ..core.coco import encode_mask
+from ..core.errors import InputError
+from ..core.io import atomic_dir, write_json
+from ..core.labels import BACKGROUND, BODY, LabelSchema, load_schema
 from .config import PredictConfig
 from .data import list_images, read_image
 from .model import class_ids, load_model, resolve_device, zoom_labels

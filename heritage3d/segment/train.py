@@ -22,9 +22,9 @@ import torch
 from tqdm import tqdm
 
 from .. import logger
-from ..errors import InputError
-from ..io import atomic_file
-from ..labels import load_schema
+from ..core.errors import InputError
+from ..core.io import atomic_file
+from ..core.labels import load_schema
 from .config import TrainConfig
 from .data import AspectRatioBatchSampler, CocoSegmentation, collate, read_coco, split_ids
 from .evaluate import evaluate_model

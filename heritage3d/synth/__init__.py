@@ -37,12 +37,12 @@ import numpy as np
 from tqdm import tqdm
 
 from .. import logger
-from ..coco import coco_dataset
-from ..colmap_io import View, write_model
-from ..errors import InputError
-from ..geometry import intrinsics, look_at
-from ..io import atomic_dir, write_json, write_ply
-from ..labels import LabelSchema, load_schema
+from ..core.coco import coco_dataset
+from ..core.colmap_io import View, write_model
+from ..core.errors import InputError
+from ..core.geometry import intrinsics, look_at
+from ..core.io import atomic_dir, write_json, write_ply
+from ..core.labels import LabelSchema, load_schema
 from . import randomise as dr
 from .meshes import ScannedMesh, load_meshes
 from .randomise import active
@@ -71,7 +71,7 @@ class SynthConfig:
     surface_points: int = 200_000
     """Statue surface samples tested for visibility to build gt/points.ply."""
     labels: str | None = None
-    """Label schema file (default: the bundled heritage3d/labels.yaml)."""
+    """Label schema file (default: the bundled heritage3d/core/labels.yaml)."""
     blur_fraction: float = 0.2
     """Video mode: share of frames with motion blur."""
     moving_object: bool = False

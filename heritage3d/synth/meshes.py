@@ -27,9 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import logger
-from ..errors import InputError
-from ..io import read_yaml
-from ..labels import BODY, LabelSchema
+from ..core.errors import InputError
+from ..core.io import read_yaml
+from ..core.labels import BODY, LabelSchema
 from .statue import Mesh, box
 
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off")

@@ -12,8 +12,8 @@ import cv2
 import numpy as np
 import open3d as o3d
 
-from ..errors import InputError
-from ..labels import BACKGROUND, LabelSchema, load_schema
+from ..core.errors import InputError
+from ..core.labels import BACKGROUND, LabelSchema, load_schema
 from .meshes import ScannedMesh, load_region_file
 
 # (title, direction from the statue to the camera in the statue frame: faces +y, right +x)

@@ -28,9 +28,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..colmap_io import View
-from ..errors import InputError
-from ..geometry import intrinsics, look_at
+from ..core.colmap_io import View
+from ..core.errors import InputError
+from ..core.geometry import intrinsics, look_at
 from .render import Light, LightRig, Occluders, motion_blur
 from .statue import Mesh, box, capsule, ellipsoid
 from .texture import DR_MATERIALS, FACADE_X, FACADE_Y, GROUND, WALL

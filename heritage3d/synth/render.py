@@ -15,9 +15,9 @@ import cv2
 import numpy as np
 import open3d as o3d
 
-from ..colmap_io import View
-from ..geometry import camera_rays
-from ..labels import BACKGROUND
+from ..core.colmap_io import View
+from ..core.geometry import camera_rays
+from ..core.labels import BACKGROUND
 from .statue import Mesh
 from .texture import WALL, SolidNoise, room_albedo, specular, statue_albedo
 

@@ -10,9 +10,9 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from ..coco import image_annotations
-from ..colmap_io import View
-from ..labels import LabelSchema
+from ..core.coco import image_annotations
+from ..core.colmap_io import View
+from ..core.labels import LabelSchema
 from . import randomise as dr
 from .meshes import ScannedMesh, build_scanned
 from .render import Scene, random_lighting

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import open3d as o3d
 
-from ..labels import BODY, LabelSchema
+from ..core.labels import BODY, LabelSchema
 
 MATERIALS = ("stone", "marble", "bronze", "terracotta")
 # bumped when the procedural statue changes, so cached renders and the default segmenter

@@ -26,12 +26,12 @@ from scipy.ndimage import gaussian_filter1d
 from tqdm import tqdm
 
 from .. import logger
-from ..colmap_io import View
-from ..errors import InputError
-from ..geometry import camera_rays, intrinsics, look_at, project
-from ..io import write_json, write_ply
-from ..labels import BACKGROUND, LabelSchema
-from ..colmap_io import write_model
+from ..core.colmap_io import View
+from ..core.errors import InputError
+from ..core.geometry import camera_rays, intrinsics, look_at, project
+from ..core.io import write_json, write_ply
+from ..core.labels import BACKGROUND, LabelSchema
+from ..core.colmap_io import write_model
 from .render import motion_blur
 from .scene import make_scene, visible_surface, write_view
 from .statue import box

@@ -26,9 +26,9 @@ from typing import Literal
 import numpy as np
 
 from .. import logger
-from ..config import Config, setting
-from ..errors import InputError
-from ..workspace import Workspace
+from ..core.config import Config, setting
+from ..core.errors import InputError
+from ..core.workspace import Workspace
 
 BUDGETS = {"ar": (100_000, 2048), "archive": (None, 4096)}
 MIN_FACES = 1000
@@ -111,7 +111,7 @@ def photos_of(ws: Workspace, images: Path | None) -> tuple[list, str]:
     import cv2
     import pycolmap
 
-    from ..colmap_io import View, camera_matrix, read_views
+    from ..core.colmap_io import View, camera_matrix, read_views
     from .select import Photo
 
     if not (ws.sparse / "images.bin").exists() and not (ws.sparse / "images.txt").exists():
@@ -266,7 +266,7 @@ def run(conf: dict | None, workspace: Path) -> tuple[Path, Context, np.ndarray]:
     """:func:`main`, also returning the view-selection context and the surface's
     vertex colours from the fused cloud (for benchmarks that re-texture the surface)."""
     from ..index import read_model
-    from ..io import atomic_file, write_json
+    from ..core.io import atomic_file, write_json
     from .atlas import patches, seam_cost
     from .write import png_bytes, split_parts, write_glb, write_obj
 

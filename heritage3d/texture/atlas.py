@@ -13,7 +13,7 @@ import numpy as np
 from scipy import sparse
 
 from .. import logger
-from ..geometry import project
+from ..core.geometry import project
 from .level import level, view_gains
 from .select import Photo, read_rgb
 

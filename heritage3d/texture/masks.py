@@ -11,16 +11,16 @@ import cv2
 import numpy as np
 
 from .. import logger
-from ..labels import BACKGROUND, load_probs
-from ..views import fit_to_view
-from ..workspace import Workspace
+from ..core.labels import BACKGROUND, load_probs
+from ..core.views import fit_to_view
+from ..core.workspace import Workspace
 
 
 def masks_folder(ws: Workspace, masks: str) -> Path | None:
     """The folder to read statue masks from (``masks``: ``auto`` = WS/segments when it
     has probabilities, else the model's label maps WS/model/views; ``off``; or a
     segments folder), or None."""
-    from ..errors import InputError
+    from ..core.errors import InputError
 
     if masks == "off":
         return None
@@ -62,7 +62,7 @@ def statue_mask(folder: Path, photo, camera=None) -> np.ndarray | None:
 def attach_masks(ws: Workspace, photos: list, masks: str) -> int:
     """Set ``photo.mask`` (H, W) bool of each photo from the folder chosen by ``masks``
     (see :func:`masks_folder`); returns how many photos got one."""
-    from ..views import photo_cameras
+    from ..core.views import photo_cameras
 
     folder = masks_folder(ws, masks)
     if folder is None:

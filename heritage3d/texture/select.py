@@ -11,8 +11,8 @@ import numpy as np
 from tqdm import tqdm
 
 from ..capture.sharpness import log_kernel
-from ..colmap_io import View
-from ..geometry import camera_rays
+from ..core.colmap_io import View
+from ..core.geometry import camera_rays
 
 INVISIBLE = 1e3  # data cost of a view that does not see the face (finite: graph cuts need it)
 
@@ -77,8 +77,8 @@ def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[P
     back faces), ``area`` (projected area in photo pixels x share), ``cos`` (cosine of the viewing angle,
     >= 0), ``sharp`` (squared LoG response, the capture stage's sharpness kernel, of the
     photo around the face's centroid, 5x5 px mean)."""
-    from ..colmap_io import read_array
-    from ..geometry import project
+    from ..core.colmap_io import read_array
+    from ..core.geometry import project
 
     scene = raycaster(V, F)
     M, L = len(F), len(photos)

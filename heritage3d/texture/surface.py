@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import logger
-from ..mesh import screened_poisson
+from ..core.mesh import screened_poisson
 
 
 def poisson_surface(xyz: np.ndarray, normals: np.ndarray, spacing: float, depth: int | None = None,

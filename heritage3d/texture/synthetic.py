@@ -9,10 +9,10 @@ from typing import Callable
 import cv2
 import numpy as np
 
-from ..colmap_io import View, pinhole_view, write_array, write_model
-from ..geometry import look_at
-from ..io import write_json, write_ply
-from ..workspace import Workspace
+from ..core.colmap_io import View, pinhole_view, write_array, write_model
+from ..core.geometry import look_at
+from ..core.io import write_json, write_ply
+from ..core.workspace import Workspace
 from .select import cast_view, raycaster
 
 
@@ -42,7 +42,7 @@ def render(V: np.ndarray, F: np.ndarray, colour: Callable[[np.ndarray], np.ndarr
     s = supersample
     fid, z, bc = cast_view(scene, view, s)
     hit = fid >= 0
-    from ..geometry import camera_rays
+    from ..core.geometry import camera_rays
     K = np.diag([s, s, 1.0]) @ view.K
     rays = camera_rays(K, view.width * s, view.height * s) @ view.R
     P = view.center + rays[hit] * z[hit, None]

@@ -22,10 +22,10 @@ import numpy as np
 from tqdm import tqdm
 
 from .. import logger
-from ..config import Config, setting
-from ..errors import InputError
-from ..io import atomic_dir
-from ..workspace import Workspace
+from ..core.config import Config, setting
+from ..core.errors import InputError
+from ..core.io import atomic_dir
+from ..core.workspace import Workspace
 
 ASSETS = Path(__file__).resolve().parent / "assets"
 MARKER = "data.js"  # a folder holding index.html + this is a viewer we may replace
@@ -79,7 +79,7 @@ def _photo(src: Path, dst: Path, size: int) -> bool:
 
 def build(conf: dict, ws: Workspace, tmp: Path) -> dict:
     """Write data.js and photos/ of workspace ``ws`` into ``tmp``; returns the stats."""
-    from ..colmap_io import read_views
+    from ..core.colmap_io import read_views
     from ..index import read_model
     from . import data
 

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import logger
-from ..errors import InputError
+from ..core.errors import InputError
 
 
 def decimate(part: np.ndarray, budget: int, min_per_part: int = 200, seed: int = 0) -> np.ndarray:

@@ -7,8 +7,8 @@ import html
 import os
 from pathlib import Path
 
-from ..io import atomic_file, read_json
-from ..workspace import Workspace
+from ..core.io import atomic_file, read_json
+from ..core.workspace import Workspace
 
 _STYLE = ("body{font:14px/1.4 system-ui,sans-serif;margin:20px;max-width:1100px}"
           "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}"

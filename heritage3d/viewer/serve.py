@@ -8,7 +8,7 @@ import socket
 from pathlib import Path
 
 from .. import logger
-from ..errors import InputError
+from ..core.errors import InputError
 
 LOCAL = "127.0.0.1"
 

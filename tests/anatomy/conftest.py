@@ -9,7 +9,7 @@ import pytest
 
 @pytest.fixture(scope="session")
 def anatomy_gt_ws(small_scene, tmp_path_factory) -> Path:
-    from heritage3d.workspace import workspace_from_gt
+    from heritage3d.testing.workspace import workspace_from_gt
 
     return workspace_from_gt(small_scene, tmp_path_factory.mktemp("anatomy") / "gt_ws")
 
@@ -31,7 +31,7 @@ def fused_ws(anatomy_gt_ws, small_scene, tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def yaw_deg(small_scene) -> float:
-    from heritage3d.io import read_json
+    from heritage3d.core.io import read_json
 
     return float(read_json(small_scene / "gt" / "scene.json")["scenes"][0]["statue"]["yaw_deg"])
 
@@ -41,7 +41,7 @@ def small_handheld_fused(tmp_path_factory) -> Path:
     """A 12-view 320x240 hand-held capture (roll, pointing and distance jitter), fused."""
     from heritage3d import fuse
     from heritage3d.synth import SynthConfig, main
-    from heritage3d.workspace import workspace_from_gt
+    from heritage3d.testing.workspace import workspace_from_gt
 
     root = tmp_path_factory.mktemp("handheld")
     scene = main(SynthConfig(views=12, width=320, height=240, seed=5, handheld=True, surface_points=20_000),
@@ -53,7 +53,7 @@ def small_handheld_fused(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def small_handheld_yaw(small_handheld_fused) -> float:
-    from heritage3d.io import read_json
+    from heritage3d.core.io import read_json
 
     scene = small_handheld_fused.parent / "scene"
     return float(read_json(scene / "gt" / "scene.json")["scenes"][0]["statue"]["yaw_deg"])

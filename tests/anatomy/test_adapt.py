@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from heritage3d.io import read_json
+from heritage3d.core.io import read_json
 
 TINY = {"backbone": "efficientnet_lite0", "weights": "none", "norm": "frozen_bn", "head_norm": "gn", "fpn_channels": 32,
         "box_head_dim": 64, "mask_head_channels": [32], "image_size": 96, "max_size": 160,

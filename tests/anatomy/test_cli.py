@@ -5,8 +5,8 @@ from click.testing import CliRunner
 
 from heritage3d.anatomy.masks import side_free
 from heritage3d.cli import main as cli
-from heritage3d.io import read_json, write_json
-from heritage3d.labels import load_schema
+from heritage3d.core.io import read_json, write_json
+from heritage3d.core.labels import load_schema
 
 from .conftest import copy_ws
 

@@ -10,10 +10,10 @@ from click.testing import CliRunner
 from heritage3d import fuse
 from heritage3d.anatomy.adapt import main as adapt, training_set
 from heritage3d.cli import main as cli
-from heritage3d.colmap_io import read_views, write_model
-from heritage3d.errors import InputError
-from heritage3d.io import read_json, write_json
-from heritage3d.labels import load_schema
+from heritage3d.core.colmap_io import read_views, write_model
+from heritage3d.core.errors import InputError
+from heritage3d.core.io import read_json, write_json
+from heritage3d.core.labels import load_schema
 
 from .conftest import copy_ws
 

@@ -7,9 +7,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from heritage3d.anatomy.frame import angle_deg, camera_up, estimate_frame, mirror_pairs
-from heritage3d.colmap_io import View, read_views
-from heritage3d.io import read_json, read_ply
-from heritage3d.labels import load_schema
+from heritage3d.core.colmap_io import View, read_views
+from heritage3d.core.io import read_json, read_ply
+from heritage3d.core.labels import load_schema
 
 
 def _model(ws):
@@ -54,7 +54,7 @@ def test_camera_up_of_a_tilted_ring_and_of_handheld_cameras():
     """Cameras on a ring (radius 3, height jitter 0.1) around a tilted axis, with roll
     jitter of up to 10 deg per camera: the ring normal is the axis within 3 deg (the
     height jitter alone tilts the fitted plane by about 1.5 deg)."""
-    from heritage3d.geometry import intrinsics, look_at
+    from heritage3d.core.geometry import intrinsics, look_at
 
     rng = np.random.default_rng(0)
     Q = Rotation.from_euler("xyz", [25, -10, 40], degrees=True).as_matrix()
@@ -91,8 +91,8 @@ def test_a_kept_frame_decides_the_sides(fused_ws, small_scene, tmp_path):
     way (front and right negated) swaps every hand and leg point's side, exactly."""
     from heritage3d import fuse
     from heritage3d.anatomy.frame import read_frame
-    from heritage3d.errors import InputError
-    from heritage3d.io import write_json
+    from heritage3d.core.errors import InputError
+    from heritage3d.core.io import write_json
 
     from .conftest import copy_ws
 

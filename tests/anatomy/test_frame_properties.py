@@ -9,9 +9,9 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from heritage3d.anatomy.frame import angle_deg, estimate_frame
-from heritage3d.colmap_io import View, read_views
-from heritage3d.io import read_json, read_ply
-from heritage3d.labels import load_schema
+from heritage3d.core.colmap_io import View, read_views
+from heritage3d.core.io import read_json, read_ply
+from heritage3d.core.labels import load_schema
 
 
 def _model(ws):

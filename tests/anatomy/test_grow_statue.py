@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from heritage3d.anatomy.statue import grow_statue
-from heritage3d.colmap_io import View
-from heritage3d.geometry import intrinsics, look_at
+from heritage3d.core.colmap_io import View
+from heritage3d.core.geometry import intrinsics, look_at
 
 
 def _grid(lo, hi, step):

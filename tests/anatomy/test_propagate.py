@@ -5,11 +5,11 @@ import cv2
 import numpy as np
 
 from heritage3d.anatomy.propagate import render_parts, to_photo
-from heritage3d.coco import decode_mask
-from heritage3d.colmap_io import View, read_views
-from heritage3d.geometry import intrinsics, look_at
-from heritage3d.io import read_json
-from heritage3d.labels import BACKGROUND, BODY, load_schema
+from heritage3d.core.coco import decode_mask
+from heritage3d.core.colmap_io import View, read_views
+from heritage3d.core.geometry import intrinsics, look_at
+from heritage3d.core.io import read_json
+from heritage3d.core.labels import BACKGROUND, BODY, load_schema
 from heritage3d.synth import gt_labels_path
 
 

@@ -8,9 +8,9 @@ from heritage3d import evaluate, fuse
 from heritage3d.anatomy.frame import Frame, estimate_frame
 from heritage3d.anatomy.masks import side_free, swap_sides
 from heritage3d.anatomy.sides import assign_sides
-from heritage3d.colmap_io import read_views
-from heritage3d.io import read_json, read_ply, write_json
-from heritage3d.labels import load_schema
+from heritage3d.core.colmap_io import read_views
+from heritage3d.core.io import read_json, read_ply, write_json
+from heritage3d.core.labels import load_schema
 
 from .conftest import copy_ws
 

@@ -6,8 +6,8 @@ import pytest
 
 from heritage3d import evaluate, fuse
 from heritage3d.anatomy.masks import part_only
-from heritage3d.io import read_json, read_ply, write_json
-from heritage3d.labels import load_schema
+from heritage3d.core.io import read_json, read_ply, write_json
+from heritage3d.core.labels import load_schema
 
 from .conftest import copy_ws
 

@@ -9,7 +9,7 @@ import pytest
 from heritage3d.batch import Records, _resources, check_conf
 from heritage3d.batch.manifest import Statue
 from heritage3d.batch.tasks import error_line, stages_of
-from heritage3d.errors import InputError
+from heritage3d.core.errors import InputError
 
 
 class _Client:

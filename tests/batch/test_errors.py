@@ -14,7 +14,7 @@ from click.testing import CliRunner
 from heritage3d.batch import check_conf, plan_cluster
 from heritage3d.batch.manifest import read_collection
 from heritage3d.cli import main as cli
-from heritage3d.errors import InputError
+from heritage3d.core.errors import InputError
 
 
 def _photos(folder: Path, n: int = 3) -> Path:

@@ -4,7 +4,7 @@ import pytest
 
 from heritage3d.capture.masks import (MaskSource, border_contact, dilate, keypoint_mask, mask_box,
                                       statue_masks)
-from heritage3d.errors import InputError
+from heritage3d.core.errors import InputError
 
 
 def _square(h=60, w=80):
@@ -107,7 +107,7 @@ def test_seg_masks_find_the_background_channel_by_label_ids(tmp_path):
     """probs/*.npz channels are named by label_ids, in no promised order: the statue is
     where the channel labelled 255 is below one half, wherever that channel is."""
     from heritage3d.capture.masks import MaskSource as StatueMasks
-    from heritage3d.errors import InputError
+    from heritage3d.core.errors import InputError
 
     (tmp_path / "probs").mkdir()
     bg = np.zeros((1, 4, 6), np.uint8)

@@ -3,8 +3,8 @@ import json
 import cv2
 import numpy as np
 
-from heritage3d.colmap_io import read_views
-from heritage3d.geometry import depth_to_points, project
+from heritage3d.core.colmap_io import read_views
+from heritage3d.core.geometry import depth_to_points, project
 from heritage3d.synth import gt_depth_path, gt_labels_path
 
 

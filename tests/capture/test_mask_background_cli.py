@@ -11,7 +11,7 @@ def test_mask_background_writes_keypoint_masks(small_scene, tmp_path, monkeypatc
     for: this 12-view scene is too wide-baseline for it)."""
     import heritage3d.reconstruct as reconstruct
     import heritage3d.reconstruct.report as report
-    from heritage3d.io import write_json
+    from heritage3d.core.io import write_json
 
     calls = []
 

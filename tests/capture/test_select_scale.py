@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from heritage3d.capture.select import THUMB, FrameScore, select_diverse, tsne
-from heritage3d.errors import InputError
+from heritage3d.core.errors import InputError
 
 N = 20_000
 LIMIT_MB = 500

@@ -11,7 +11,7 @@ import pytest
 @pytest.fixture(scope="session")
 def fused_ws(small_scene, tmp_path_factory) -> Path:
     from heritage3d import fuse
-    from heritage3d.workspace import workspace_from_gt
+    from heritage3d.testing.workspace import workspace_from_gt
 
     ws = workspace_from_gt(small_scene, tmp_path_factory.mktemp("export") / "ws")
     fuse.main({"method": "vote"}, ws, annotations=small_scene / "gt" / "annotations.json")

@@ -12,7 +12,7 @@ import pytest
 from PIL import Image
 
 from heritage3d import export
-from heritage3d.colmap_io import read_views
+from heritage3d.core.colmap_io import read_views
 
 
 @pytest.fixture

@@ -11,8 +11,8 @@ import pandas as pd
 import pytest
 
 from heritage3d import export
-from heritage3d.colmap_io import read_views
-from heritage3d.io import read_ply
+from heritage3d.core.colmap_io import read_views
+from heritage3d.core.io import read_ply
 
 pye57 = pytest.importorskip("pye57")
 

@@ -8,7 +8,7 @@ from click.testing import CliRunner
 
 from heritage3d import export
 from heritage3d.cli import main as cli
-from heritage3d.errors import InputError
+from heritage3d.core.errors import InputError
 
 
 def one_line_error(args) -> str:

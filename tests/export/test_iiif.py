@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from heritage3d import export
-from heritage3d.colmap_io import read_views
+from heritage3d.core.colmap_io import read_views
 from heritage3d.export.iiif import outlines, raster
 
 BASE = "http://127.0.0.1:8123/iiif/"

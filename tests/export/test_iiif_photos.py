@@ -9,7 +9,7 @@ import shutil
 import pytest
 
 from heritage3d import export
-from heritage3d.errors import InputError
+from heritage3d.core.errors import InputError
 
 
 def distort(ws):

@@ -8,7 +8,7 @@ import pytest
 
 @pytest.fixture(scope="session")
 def gt_ws(small_scene, tmp_path_factory) -> Path:
-    from heritage3d.workspace import workspace_from_gt
+    from heritage3d.testing.workspace import workspace_from_gt
 
     return workspace_from_gt(small_scene, tmp_path_factory.mktemp("fuse") / "ws")
 

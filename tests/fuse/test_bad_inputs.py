@@ -7,8 +7,8 @@ import shutil
 import numpy as np
 import pytest
 
-from heritage3d.colmap_io import read_views
-from heritage3d.io import read_json, write_json
+from heritage3d.core.colmap_io import read_views
+from heritage3d.core.io import read_json, write_json
 
 
 IDS = np.array([255, 0, 1, 2, 3, 4, 5], np.int32)  # background, body, the default schema's parts
@@ -143,7 +143,7 @@ def test_bad_input_gives_one_line_and_no_model(case, gt_ws, small_scene, tmp_pat
     setup, message = CASES[case]
     args = setup(_T(ws, tmp_path, small_scene))
     one_line_error(["fuse", "-w", ws, "--no-meshes", "--no-views", *args], message,
-                   absent=[ws / "model", ws / ".heritage3d.lock"])
+                   absent=[ws / "model", ws / ".heritage3d.core.lock"])
 
 
 def _gt_probs(scene, seg, names):

@@ -7,7 +7,7 @@ import numpy as np
 import trimesh
 
 from heritage3d import export
-from heritage3d.io import read_ply
+from heritage3d.core.io import read_ply
 
 
 def _exported(vote_ws, tmp_path, name, **kw):

@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 
 from heritage3d import evaluate, fuse
-from heritage3d.colmap_io import read_array, read_views
-from heritage3d.errors import InputError
+from heritage3d.core.colmap_io import read_array, read_views
+from heritage3d.core.errors import InputError
 from heritage3d.fuse.sources import AnnotationSource
 from heritage3d.fuse.vote import decide, swapped_views
-from heritage3d.io import read_json, write_json
-from heritage3d.labels import load_schema
+from heritage3d.core.io import read_json, write_json
+from heritage3d.core.labels import load_schema
 from heritage3d.synth import gt_depth_path, gt_labels_path
-from heritage3d.views import undistort_map
+from heritage3d.core.views import undistort_map
 
 
 def _copy_ws(gt_ws, tmp_path):
@@ -39,7 +39,7 @@ def test_workspace_from_gt_writes_colmap_depth(gt_ws, small_scene):
 
 
 def test_normals_from_depth_of_a_plane():
-    from heritage3d.geometry import intrinsics, normals_from_depth
+    from heritage3d.core.geometry import intrinsics, normals_from_depth
 
     K = intrinsics(100, 100, 32, 24)
     cols = np.mgrid[0:48, 0:64][1]
@@ -135,8 +135,8 @@ def test_mirror_check_finds_swapped_views():
 
 def test_similarity_transformed_workspace_evaluates_the_same(gt_ws, small_scene, tmp_path):
     """Reconstruction frames are arbitrary similarities: evaluate must align them."""
-    from heritage3d.colmap_io import View, write_array, write_model
-    from heritage3d.geometry import look_at
+    from heritage3d.core.colmap_io import View, write_array, write_model
+    from heritage3d.core.geometry import look_at
 
     s, c = 0.37, np.array([5.0, -2.0, 1.0])
     Q, _ = look_at(np.array([1.0, 2.0, 0.5]), np.zeros(3))
@@ -161,7 +161,7 @@ def test_similarity_transformed_workspace_evaluates_the_same(gt_ws, small_scene,
 def test_umeyama_recovers_a_similarity():
     rng = np.random.default_rng(0)
     src = rng.normal(size=(20, 3))
-    from heritage3d.geometry import look_at
+    from heritage3d.core.geometry import look_at
 
     R, _ = look_at(np.array([0.3, -1.0, 0.2]), np.zeros(3))
     dst = 2.5 * src @ R.T + np.array([1.0, 2.0, 3.0])
@@ -246,7 +246,7 @@ def test_bad_masks_give_one_line_errors(gt_ws, small_scene, tmp_path):
     with pytest.raises(InputError, match="unknown label names tail"):
         fuse.main(None, ws, annotations=write_json(tmp_path / "u.json", unknown))
     # masks of another aspect ratio than the images
-    from heritage3d.coco import encode_mask
+    from heritage3d.core.coco import encode_mask
     im = coco["images"][0]
     m = np.zeros((im["height"], im["height"]), bool)
     m[5:20, 5:20] = True
@@ -268,7 +268,7 @@ def test_bad_masks_give_one_line_errors(gt_ws, small_scene, tmp_path):
 
 def test_half_size_masks_are_resized(gt_ws, small_scene, tmp_path):
     """Masks of the original photos still fit when reconstruct downscaled the views."""
-    from heritage3d.coco import decode_mask, encode_mask
+    from heritage3d.core.coco import decode_mask, encode_mask
 
     coco = read_json(small_scene / "gt" / "annotations.json")
     images = {im["id"]: im for im in coco["images"]}
@@ -296,8 +296,8 @@ def test_masks_of_the_photos_are_warped_like_undistortion(small_scene):
     """Undistorted views are crops/warps of the photos: masks follow the photo camera."""
     import pycolmap
 
-    from heritage3d.colmap_io import View
-    from heritage3d.geometry import intrinsics
+    from heritage3d.core.colmap_io import View
+    from heritage3d.core.geometry import intrinsics
 
     src = AnnotationSource(small_scene / "gt" / "annotations.json", load_schema())
     photo = read_views(small_scene / "gt" / "sparse")["view_000.jpg"]
@@ -322,7 +322,7 @@ def _npz(folder, name, probs, ids, weight=None):
 
 
 def test_prior_source_combines_by_weight_and_splits_background_like_the_segmenter(tmp_path):
-    from heritage3d.colmap_io import pinhole_view
+    from heritage3d.core.colmap_io import pinhole_view
     from heritage3d.fuse.sources import PriorSource, SegmentSource, classes_of
 
     schema = load_schema(None)

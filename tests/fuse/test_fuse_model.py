@@ -12,9 +12,9 @@ from plyfile import PlyData
 
 from heritage3d import export
 from heritage3d.cli import main as cli
-from heritage3d.errors import InputError
-from heritage3d.io import read_json
-from heritage3d.labels import load_schema
+from heritage3d.core.errors import InputError
+from heritage3d.core.io import read_json
+from heritage3d.core.labels import load_schema
 
 SCALARS = ["scalar_label", "scalar_confidence", "scalar_views", "scalar_part"]
 
@@ -112,7 +112,7 @@ def test_part_mesh_falls_back_to_the_convex_hull(monkeypatch):
     convex hull of its points (here a unit cube's corners and interior points)."""
     import open3d as o3d
 
-    from heritage3d.mesh import part_mesh
+    from heritage3d.core.mesh import part_mesh
 
     def no_surface(pcd, depth):
         return o3d.geometry.TriangleMesh(), o3d.utility.DoubleVector()

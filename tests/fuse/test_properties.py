@@ -7,11 +7,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from heritage3d.colmap_io import pinhole_view
+from heritage3d.core.colmap_io import pinhole_view
 from heritage3d.fuse.sources import MaskSource
 from heritage3d.fuse.vote import decide, vote
 from heritage3d.fuse.voxel import VoxelCloud, _reduce, voxel_keys
-from heritage3d.geometry import pixels_to_points
+from heritage3d.core.geometry import pixels_to_points
 
 VOTE_CONF = {"depth_tolerance": 0.01, "min_cos": 0.1}
 

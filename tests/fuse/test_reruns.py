@@ -12,7 +12,7 @@ from click.testing import CliRunner
 
 from heritage3d import export, fuse
 from heritage3d.cli import main as cli
-from heritage3d.errors import InputError
+from heritage3d.core.errors import InputError
 
 
 @pytest.fixture

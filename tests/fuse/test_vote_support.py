@@ -3,7 +3,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from heritage3d.colmap_io import pinhole_view
+from heritage3d.core.colmap_io import pinhole_view
 from heritage3d.fuse.vote import decide, vote
 
 

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from heritage3d.colmap_io import pinhole_view
-from heritage3d.geometry import look_at, project
+from heritage3d.core.colmap_io import pinhole_view
+from heritage3d.core.geometry import look_at, project
 from heritage3d.prior.blaze import Pose
 from heritage3d.prior.hints import agrees, figure_frame, hint
 

@@ -5,7 +5,7 @@ import zipfile
 
 import pytest
 
-from heritage3d.errors import InputError
+from heritage3d.core.errors import InputError
 from heritage3d.prior.models import MODELS, extract, installed, model_path
 
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from heritage3d.errors import InputError
-from heritage3d.labels import load_schema, load_probs
+from heritage3d.core.errors import InputError
+from heritage3d.core.labels import load_schema, load_probs
 from heritage3d.prior import PriorConfig, label_photo, main
 from heritage3d.prior.blaze import Roi, ssd_anchors
 from heritage3d.prior.models import installed, model_path
@@ -155,7 +155,7 @@ def test_a_pose_with_short_or_unseen_legs_is_no_figure():
 def test_annotate_writes_coco_polygons_that_match_the_labels(tmp_path):
     from pycocotools.coco import COCO
 
-    from heritage3d.coco import decode_mask
+    from heritage3d.core.coco import decode_mask
     from heritage3d.prior.annotate import main as annotate
 
     imgs = tmp_path / "images"

@@ -12,7 +12,7 @@ import pytest
 from PIL import Image
 
 from heritage3d.reconstruct import images as photos
-from heritage3d.reconstruct.sfm import list_images
+from heritage3d.reconstruct.sfm.mapper import list_images
 
 
 def _noise(path, w=160, h=120, seed=0):

@@ -10,11 +10,12 @@ import pycolmap
 import pytest
 from click.testing import CliRunner
 
-from heritage3d.colmap_io import read_views
-from heritage3d.errors import InputError
-from heritage3d.reconstruct import default_conf, features
+from heritage3d.core.colmap_io import read_views
+from heritage3d.core.errors import InputError
+from heritage3d.reconstruct import default_conf
+from heritage3d.reconstruct.sfm import features
 from heritage3d.reconstruct.images import FULL_FRAME_DIAGONAL_MM, PhotoInfo
-from heritage3d.reconstruct.sfm import _import, _learned, _sift, list_images, run_sfm
+from heritage3d.reconstruct.sfm.mapper import _import, _learned, _sift, list_images, run_sfm
 
 SMALL = {"xfeat": {"max_keypoints": 1024}, "aliked": {"max_keypoints": 1024}, "disk": {"max_keypoints": 1024}}
 

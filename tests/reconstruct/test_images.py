@@ -10,10 +10,10 @@ import pycolmap
 import pytest
 from PIL import Image
 
-from heritage3d.errors import InputError
+from heritage3d.core.errors import InputError
 from heritage3d.reconstruct import default_conf
 from heritage3d.reconstruct import images as photos
-from heritage3d.reconstruct.sfm import _import, list_images
+from heritage3d.reconstruct.sfm.mapper import _import, list_images
 
 
 def _photo(path, size, orientation=1, make="Acme", model="P1", focal35=26, exif_size=None):

@@ -6,7 +6,7 @@ import numpy as np
 import pycolmap
 from numpy.testing import assert_array_equal
 
-from heritage3d.colmap_io import read_array
+from heritage3d.core.colmap_io import read_array
 
 
 def test_depth_maps_read_back_by_pycolmap(small_ws):

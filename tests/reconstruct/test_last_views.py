@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pycolmap
 
-from heritage3d.geometry import relative_rotation_errors
+from heritage3d.core.geometry import relative_rotation_errors
 from heritage3d.reconstruct import default_conf
-from heritage3d.reconstruct.register import adjust_last_views
+from heritage3d.reconstruct.sfm.lastviews.register import adjust_last_views
 
 W, H, F = 640, 480, 800.0
 AZIMUTHS = (0, 40, 85, 130, 170, 210, 250)  # deg, the wide-baseline benchmark's

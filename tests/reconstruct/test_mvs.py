@@ -6,10 +6,10 @@ import cv2
 import numpy as np
 import pytest
 
-from heritage3d.geometry import camera_center, intrinsics, look_at
+from heritage3d.core.geometry import camera_center, intrinsics, look_at
 from heritage3d.reconstruct import default_conf
-from heritage3d.reconstruct.filter import DepthView, consistency, filter_view
-from heritage3d.reconstruct.mvs import Frame, estimate_depth
+from heritage3d.reconstruct.dense.filter import DepthView, consistency, filter_view
+from heritage3d.reconstruct.dense.mvs import Frame, estimate_depth
 
 W, H = 192, 144
 SPHERE_C, SPHERE_R = np.array([0.0, 0.0, 0.0]), 0.6
@@ -138,7 +138,7 @@ def test_sorting_network_sorts_every_binary_input(n):
     """0-1 principle: a comparator network that sorts all 2^n binary inputs sorts all inputs."""
     import itertools
 
-    from heritage3d.reconstruct.sweep import sorting_network
+    from heritage3d.reconstruct.dense.sweep import sorting_network
 
     for bits in itertools.product([0, 1], repeat=n):
         a = list(bits)
@@ -148,7 +148,7 @@ def test_sorting_network_sorts_every_binary_input(n):
 
 
 def test_top_k_sum_matches_a_full_sort():
-    from heritage3d.reconstruct.sweep import top_k_sum
+    from heritage3d.reconstruct.dense.sweep import top_k_sum
 
     rng = np.random.default_rng(3)
     for n in range(1, 12):
@@ -162,8 +162,8 @@ def test_top_k_sum_matches_a_full_sort():
 def test_strips_give_the_whole_image_sweep(arc, refine):
     """The row strips (with their halo rows) and the thread pool change nothing: the
     strip sweep of many strips equals one strip over the whole image."""
-    from heritage3d.reconstruct.mvs import _source_maps, _sweep_cpu
-    from heritage3d.reconstruct.sweep import sweep_strip
+    from heritage3d.reconstruct.dense.mvs import _source_maps, _sweep_cpu
+    from heritage3d.reconstruct.dense.sweep import sweep_strip
 
     ref, srcs = arc[2][0], [v[0] for i, v in enumerate(arc) if i != 2]
     if refine:  # per-pixel hypotheses around a depth map (the finer levels)
@@ -179,7 +179,7 @@ def test_strips_give_the_whole_image_sweep(arc, refine):
 
 
 def test_flying_pixels_against_a_brute_force_median():
-    from heritage3d.reconstruct.filter import remove_flying
+    from heritage3d.reconstruct.dense.filter import remove_flying
 
     rng = np.random.default_rng(5)
     depth = (2.0 + 0.08 * rng.random((30, 40))).astype(np.float32)  # spread > max_rel: the median matters
@@ -198,9 +198,9 @@ def test_flying_pixels_against_a_brute_force_median():
 def test_worker_processes_write_the_same_depth_maps_as_one_process(small_ws, tmp_path):
     """run_dense with 2 threads sweeps runs of views in 2 spawned worker processes; the
     depth maps are bit for bit those of one process."""
-    from heritage3d.colmap_io import read_array
+    from heritage3d.core.colmap_io import read_array
     from heritage3d.reconstruct import _plan
-    from heritage3d.reconstruct.mvs import _can_start_workers, run_dense
+    from heritage3d.reconstruct.dense.mvs import _can_start_workers, run_dense
 
     from .conftest import FAST
 
@@ -226,7 +226,7 @@ def test_workers_only_where_the_main_script_will_not_run_again(tmp_path, monkeyp
     import sys
     import types
 
-    from heritage3d.reconstruct.mvs import _can_start_workers
+    from heritage3d.reconstruct.dense.mvs import _can_start_workers
 
     script = tmp_path / "script.py"
     script.write_text(source)

@@ -6,7 +6,7 @@ import pycolmap
 import pytest
 
 from heritage3d.reconstruct import default_conf
-from heritage3d.reconstruct.refine import _without_distortion
+from heritage3d.reconstruct.sfm.refine import _without_distortion
 
 W, H, F = 640, 480, 800.0
 

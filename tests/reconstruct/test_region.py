@@ -6,11 +6,11 @@ import cv2
 import numpy as np
 import pytest
 
-from heritage3d.colmap_io import View
-from heritage3d.geometry import camera_center, intrinsics, look_at
+from heritage3d.core.colmap_io import View
+from heritage3d.core.geometry import camera_center, intrinsics, look_at
 from heritage3d.reconstruct import default_conf
-from heritage3d.reconstruct.mvs import Frame, estimate_view
-from heritage3d.reconstruct.region import find_region, view_bounds
+from heritage3d.reconstruct.dense.mvs import Frame, estimate_view
+from heritage3d.reconstruct.dense.region import find_region, view_bounds
 
 W, H = 192, 144
 SPHERE_R = 0.6

@@ -7,9 +7,9 @@ import numpy as np
 import pycolmap
 import pytest
 
-from heritage3d.colmap_io import read_views
-from heritage3d.geometry import rotation_angle_deg
-from heritage3d.reconstruct.chain import chain_poses, chain_views
+from heritage3d.core.colmap_io import read_views
+from heritage3d.core.geometry import rotation_angle_deg
+from heritage3d.reconstruct.sfm.lastviews.chain import chain_poses, chain_views
 
 W, H, F = 640, 480, 500.0
 CENTRE = np.array([0.0, 0.0, 5.0])

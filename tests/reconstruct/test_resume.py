@@ -3,8 +3,10 @@ from __future__ import annotations
 
 import pytest
 
-from heritage3d.io import read_json, write_json
-from heritage3d.reconstruct import STAGES, main, mvs, sfm
+from heritage3d.core.io import read_json, write_json
+from heritage3d.reconstruct import STAGES, main
+from heritage3d.reconstruct.dense import mvs
+from heritage3d.reconstruct.sfm import mapper as sfm
 
 
 def _boom(*a, **k):

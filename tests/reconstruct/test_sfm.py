@@ -10,10 +10,10 @@ import pycolmap
 import pytest
 from numpy.testing import assert_allclose
 
-from heritage3d.colmap_io import read_views
-from heritage3d.errors import InputError
-from heritage3d.geometry import relative_rotation_errors
-from heritage3d.io import read_json
+from heritage3d.core.colmap_io import read_views
+from heritage3d.core.errors import InputError
+from heritage3d.core.geometry import relative_rotation_errors
+from heritage3d.core.io import read_json
 from heritage3d.reconstruct import main
 
 
@@ -93,7 +93,7 @@ def test_non_overlapping_photos(tmp_path):
 def test_corrupt_and_mixed_sizes_are_reported(small_scene, tmp_path, caplog):
     """A corrupt file is skipped with a warning naming it; mixed sizes get one camera per
     size, with a warning (checked on the listing and camera choice)."""
-    from heritage3d.reconstruct.sfm import _camera_mode, list_images
+    from heritage3d.reconstruct.sfm.mapper import _camera_mode, list_images
 
     imgs = tmp_path / "imgs"
     imgs.mkdir()
@@ -127,7 +127,7 @@ def test_refinement_drops_gross_observations_and_keeps_a_centred_principal_point
     850-point model moves the poses by about as much as the run-to-run noise of SfM.
     The session model was refined with "auto": its centred principal point stayed put."""
     from heritage3d.reconstruct import default_conf
-    from heritage3d.reconstruct.refine import refine
+    from heritage3d.reconstruct.sfm.refine import refine
 
     gt = {n: v.R for n, v in read_views(sfm_scene / "gt" / "sparse").items()}
     clean = pycolmap.Reconstruction(str(small_ws / "sparse"))
@@ -167,7 +167,7 @@ def test_auto_frees_an_off_centre_principal_point(small_ws):
     most over 3 SfM runs before the verification change; after it 0.2-1.7 px over 4 runs
     and 2.02 px in one CI run, as the session model varies between runs)."""
     from heritage3d.reconstruct import default_conf
-    from heritage3d.reconstruct.refine import ba_options, refine
+    from heritage3d.reconstruct.sfm.refine import ba_options, refine
 
     rec = pycolmap.Reconstruction(str(small_ws / "sparse"))
     cam = next(iter(rec.cameras.values()))
@@ -191,7 +191,7 @@ def test_auto_frees_an_off_centre_principal_point(small_ws):
 
 def test_refinement_off(small_ws):
     from heritage3d.reconstruct import default_conf
-    from heritage3d.reconstruct.refine import refine
+    from heritage3d.reconstruct.sfm.refine import refine
 
     rec = pycolmap.Reconstruction(str(small_ws / "sparse"))
     out, rounds = refine(rec, {**default_conf, "refine_max_reproj_error": 0})
@@ -203,7 +203,7 @@ def test_why_a_photo_stayed_out_names_its_best_pair_with_a_registered_photo(tmp_
     whose best pair is with another unregistered photo still names its best pair with a
     registered one (the wide-baseline set's view_002: 427 inliers with view_001, out
     too, and 222 with view_003, registered)."""
-    from heritage3d.reconstruct.register import why_out
+    from heritage3d.reconstruct.sfm.lastviews.register import why_out
 
     db_path = tmp_path / "d.db"
     db = pycolmap.Database.open(db_path)

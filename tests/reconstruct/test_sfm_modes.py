@@ -9,10 +9,10 @@ import numpy as np
 import pycolmap
 import pytest
 
-from heritage3d.colmap_io import read_views
-from heritage3d.geometry import relative_rotation_errors
+from heritage3d.core.colmap_io import read_views
+from heritage3d.core.geometry import relative_rotation_errors
 from heritage3d.reconstruct.config import ReconstructConfig
-from heritage3d.reconstruct.sfm import list_images, run_sfm
+from heritage3d.reconstruct.sfm.mapper import list_images, run_sfm
 
 from .conftest import FAST
 
@@ -61,7 +61,7 @@ def test_a_model_that_disagrees_with_sift_is_not_kept(small_ws):
     disagree with SIFT's: here every camera of a copy is turned 30 deg about its axis."""
     from scipy.spatial.transform import Rotation
 
-    from heritage3d.reconstruct.verified import choose, disagreement
+    from heritage3d.reconstruct.sfm.lastviews.verified import choose, disagreement
 
     sift = pycolmap.Reconstruction(str(small_ws / "sparse"))
     wrong = pycolmap.Reconstruction(sift)
@@ -85,8 +85,8 @@ def test_a_model_that_disagrees_with_its_own_pairs_is_not_kept(small_ws):
     (0.95-0.97 deg in two runs: 560x420 photos, 1024 features)."""
     from scipy.spatial.transform import Rotation
 
-    from heritage3d.reconstruct.verified import pair_consistency_deg
-    from heritage3d.reconstruct.verified import choose
+    from heritage3d.reconstruct.sfm.lastviews.verified import pair_consistency_deg
+    from heritage3d.reconstruct.sfm.lastviews.verified import choose
 
     right = pycolmap.Reconstruction(str(small_ws / "sparse"))
     wrong = pycolmap.Reconstruction(right)

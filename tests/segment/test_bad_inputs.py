@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from heritage3d.io import read_json
+from heritage3d.core.io import read_json
 
 
 def _photos(t, n_junk=0, keep=2):

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from heritage3d.errors import InputError
-from heritage3d.io import read_yaml
+from heritage3d.core.errors import InputError
+from heritage3d.core.io import read_yaml
 from heritage3d.segment import train
 
 ROOT = Path(__file__).resolve().parents[2]

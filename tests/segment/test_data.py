@@ -5,8 +5,8 @@ import cv2
 import numpy as np
 import pytest
 
-from heritage3d.errors import InputError
-from heritage3d.labels import load_schema
+from heritage3d.core.errors import InputError
+from heritage3d.core.labels import load_schema
 from heritage3d.segment.data import AspectRatioBatchSampler, CocoSegmentation, read_coco, split_ids
 from heritage3d.segment.model import class_names
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 from torchvision.ops.misc import FrozenBatchNorm2d
 
-from heritage3d.errors import InputError
+from heritage3d.core.errors import InputError
 from heritage3d.segment import efficientnet as enet
 from heritage3d.segment import train
 from heritage3d.segment.model import build_model, default_arch

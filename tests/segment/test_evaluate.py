@@ -4,7 +4,7 @@ import pytest
 
 from numpy.testing import assert_allclose
 
-from heritage3d.io import read_json
+from heritage3d.core.io import read_json
 from heritage3d.segment import evaluate
 from heritage3d.segment.evaluate import coco_metrics, format_table
 
@@ -31,7 +31,7 @@ def test_wrong_class_scores_zero(photos):
 def test_evaluate_main_on_tiny_model(photos, tiny_run):
     m = evaluate.main({"device": "cpu"}, tiny_run[1], photos / "images", photos / "val.json")
     assert m["images"] == 2 and 0 <= m["segm_AP50"] <= 1
-    table = format_table(m, __import__("heritage3d.labels", fromlist=["x"]).load_schema())
+    table = format_table(m, __import__("heritage3d.core.labels", fromlist=["x"]).load_schema())
     assert "segm" in table and "left_hand" in table
     _check_ranges(m, read_json(photos / "val.json"))
 

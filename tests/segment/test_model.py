@@ -7,7 +7,7 @@ import pytest
 import torch
 from torch.testing import assert_close
 
-from heritage3d.errors import InputError
+from heritage3d.core.errors import InputError
 from heritage3d.segment.model import _context_pool, build_model, check_same_arch, default_arch
 
 

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from heritage3d.coco import decode_mask
-from heritage3d.errors import InputError
-from heritage3d.labels import load_schema
+from heritage3d.core.coco import decode_mask
+from heritage3d.core.errors import InputError
+from heritage3d.core.labels import load_schema
 from heritage3d.segment import predict
-from heritage3d.labels import load_probs
+from heritage3d.core.labels import load_probs
 from heritage3d.segment.predict import label_map, probability_maps
 
 

@@ -8,8 +8,8 @@ import pytest
 import torch
 import yaml
 
-from heritage3d.errors import InputError
-from heritage3d.labels import load_schema
+from heritage3d.core.errors import InputError
+from heritage3d.core.labels import load_schema
 from heritage3d.segment import default, evaluate, predict, train
 from heritage3d.segment.model import load_checkpoint
 from heritage3d.synth import SynthConfig

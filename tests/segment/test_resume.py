@@ -8,7 +8,7 @@ import signal
 import numpy as np
 import pytest
 
-from heritage3d.io import read_json
+from heritage3d.core.io import read_json
 
 pytestmark = pytest.mark.slow
 

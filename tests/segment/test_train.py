@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from heritage3d.errors import InputError
+from heritage3d.core.errors import InputError
 from heritage3d.segment import train
 from heritage3d.segment.model import load_checkpoint
 from heritage3d.segment.train import read_metrics
@@ -65,7 +65,7 @@ def test_checkpoint_of_another_architecture(photos, tiny_run, tmp_path, tiny_con
 def test_checkpoint_of_another_schema(photos, tiny_run, tmp_path, tiny_conf):
     # the bundled labels plus a "tail": every category of the data is known, the model has one class fewer
     import yaml
-    from heritage3d.labels import load_schema
+    from heritage3d.core.labels import load_schema
     d = load_schema().to_dict()
     d["parts"].append({"id": 8, "name": "tail", "color": [1, 2, 3], "mirror": None})
     schema = tmp_path / "labels.yaml"

@@ -2,7 +2,7 @@ import numpy as np
 import torch
 from numpy.testing import assert_allclose
 
-from heritage3d.labels import load_schema
+from heritage3d.core.labels import load_schema
 from heritage3d.segment.model import class_ids, class_names
 from heritage3d.segment.transforms import ColorJitter, RandomScale, boxes_from_masks, build_transforms, hflip
 

@@ -6,8 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from heritage3d.colmap_io import read_views
-from heritage3d.errors import InputError
+from heritage3d.core.colmap_io import read_views
+from heritage3d.core.errors import InputError
 from heritage3d.synth import SynthConfig, main as synth
 
 BASE = dict(mode="photos", statues=3, views=3, width=64, height=48, seed=5, dr_fraction=0.0, surface_points=500)

@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from heritage3d.errors import InputError
+from heritage3d.core.errors import InputError
 from heritage3d.synth import SynthConfig, main as synth
 
 OFF = dict(dr_materials=False, dr_lighting=False, dr_backgrounds=False, dr_camera=False, dr_occluders=False)

@@ -5,7 +5,7 @@ import numpy as np
 from click.testing import CliRunner
 
 from heritage3d.cli import main
-from heritage3d.colmap_io import read_views
+from heritage3d.core.colmap_io import read_views
 
 
 def _cameras(tmp_path, name, *flags):

@@ -11,11 +11,11 @@ import plyfile
 import pytest
 from numpy.testing import assert_array_equal
 
-from heritage3d.coco import decode_mask
-from heritage3d.colmap_io import View
-from heritage3d.errors import InputError
-from heritage3d.geometry import intrinsics, look_at, project
-from heritage3d.labels import load_schema
+from heritage3d.core.coco import decode_mask
+from heritage3d.core.colmap_io import View
+from heritage3d.core.errors import InputError
+from heritage3d.core.geometry import intrinsics, look_at, project
+from heritage3d.core.labels import load_schema
 from heritage3d.synth import SynthConfig, config_from_dict, gt_labels_path, main
 from heritage3d.synth.meshes import (DEFAULT_REGIONS, ScannedMesh, build_scanned, find_region_file,
                                      load_meshes, load_region_file, read_mesh)

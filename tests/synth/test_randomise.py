@@ -12,11 +12,11 @@ import open3d as o3d
 import pytest
 from numpy.testing import assert_array_equal
 
-from heritage3d.coco import decode_mask
-from heritage3d.colmap_io import read_views
-from heritage3d.errors import InputError
-from heritage3d.geometry import camera_rays
-from heritage3d.labels import BACKGROUND, load_schema
+from heritage3d.core.coco import decode_mask
+from heritage3d.core.colmap_io import read_views
+from heritage3d.core.errors import InputError
+from heritage3d.core.geometry import camera_rays
+from heritage3d.core.labels import BACKGROUND, load_schema
 from heritage3d.synth import SynthConfig, gt_depth_path, gt_labels_path, main, make_scene
 from heritage3d.synth.randomise import FACTORS, active, apply_camera
 from heritage3d.synth.render import to_srgb

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 
-from heritage3d.labels import BODY, load_schema
+from heritage3d.core.labels import BODY, load_schema
 from heritage3d.synth.statue import StatueParams, build_statue
 
 

@@ -8,12 +8,12 @@ import pycolmap
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from heritage3d.coco import decode_mask
-from heritage3d.colmap_io import View, read_views
-from heritage3d.errors import InputError
-from heritage3d.geometry import depth_to_points, intrinsics, look_at, project
-from heritage3d.io import read_ply
-from heritage3d.labels import BACKGROUND, load_schema
+from heritage3d.core.coco import decode_mask
+from heritage3d.core.colmap_io import View, read_views
+from heritage3d.core.errors import InputError
+from heritage3d.core.geometry import depth_to_points, intrinsics, look_at, project
+from heritage3d.core.io import read_ply
+from heritage3d.core.labels import BACKGROUND, load_schema
 from heritage3d.synth import SynthConfig, gt_depth_path, gt_labels_path, main
 from heritage3d.synth.render import Lighting, Scene
 from heritage3d.synth.statue import box, room

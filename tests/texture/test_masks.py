@@ -11,7 +11,7 @@ from heritage3d.texture.atlas import render
 from heritage3d.texture.masks import attach_masks, silhouette_background
 from heritage3d.texture.select import cast_view, raycaster, read_rgb
 
-from .conftest import RADIUS, sphere
+from .conftest import sphere
 
 CONF = {"budget": 3000, "texture_size": 512}
 WALL = np.array([0.0, 255.0, 0.0])
@@ -66,7 +66,7 @@ def test_no_wall_colour_textures_the_statue(wall_ws):
     on = main(CONF, wall_ws.root)
     atlas = read_rgb(on.with_suffix(".png").with_name("textured.png"))
     assert greenish(atlas).sum() == 0
-    from heritage3d.io import read_json
+    from heritage3d.core.io import read_json
     assert read_json(wall_ws.report / "texture.json")["masked_views"] == 8
 
 

@@ -13,7 +13,7 @@ CHROMIUM, CHROMEDRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver"
 def build_model_ws(scene: Path, ws: Path) -> Path:
     """``scene`` (heritage3d synth) -> workspace with dense/ and the indexed model (vote, meshes)."""
     from heritage3d import fuse
-    from heritage3d.workspace import workspace_from_gt
+    from heritage3d.testing.workspace import workspace_from_gt
 
     workspace_from_gt(scene, ws)
     fuse.main({"method": "vote"}, ws, annotations=scene / "gt" / "annotations.json")

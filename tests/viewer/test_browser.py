@@ -179,7 +179,7 @@ def test_textured_glb_is_drawn(browser, model_ws, tmp_path):
     shutil.copytree(model_ws / "model", ws / "model")
     shutil.copytree(model_ws / "dense" / "sparse", ws / "dense" / "sparse")
     (ws / "exports").mkdir()
-    from heritage3d.io import read_ply
+    from heritage3d.core.io import read_ply
     p = read_ply(model_ws / "model" / "points.ply")
     xyz = np.stack([p["x"], p["y"], p["z"]], 1)
     box = trimesh.creation.box(bounds=[xyz.min(0), xyz.max(0)])

@@ -8,8 +8,8 @@ import shutil
 import numpy as np
 import pytest
 
-from heritage3d.colmap_io import pinhole_view
-from heritage3d.errors import InputError
+from heritage3d.core.colmap_io import pinhole_view
+from heritage3d.core.errors import InputError
 from heritage3d.viewer import data
 
 

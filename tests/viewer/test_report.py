@@ -7,7 +7,7 @@ import shutil
 from pathlib import Path
 
 from heritage3d.viewer.report import write_report
-from heritage3d.workspace import Workspace
+from heritage3d.core.workspace import Workspace
 
 
 def _links(page: Path) -> list[str]:

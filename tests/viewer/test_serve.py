@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from heritage3d.errors import InputError
+from heritage3d.core.errors import InputError
 from heritage3d.viewer.serve import make_server, url
 
 CLI = str(Path(sys.executable).parent / "heritage3d")  # the console script of this environment

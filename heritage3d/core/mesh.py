@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import logger
+from .. import logger
 
 TRIM_QUANTILE = 0.05  # part meshes: Poisson vertices of the lowest density share are trimmed
 

@@ -19,9 +19,9 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from ..colmap_io import read_array, read_views, write_array
-from ..geometry import normals_from_depth
-from ..io import atomic_file
+from ...core.colmap_io import read_array, read_views, write_array
+from ...core.geometry import normals_from_depth
+from ...core.io import atomic_file
 
 
 @dataclass

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from heritage3d.errors import InputError
-from heritage3d.labels import BACKGROUND, BODY, load_schema, schema_from_dict
+from heritage3d.core.errors import InputError
+from heritage3d.core.labels import BACKGROUND, BODY, load_schema, schema_from_dict
 
 
 def test_default_schema():
@@ -67,14 +67,14 @@ def test_the_schema_has_one_file_and_it_is_package_data():
     from pathlib import Path
 
     import heritage3d
-    from heritage3d.labels import DEFAULT_SCHEMA
+    from heritage3d.core.labels import DEFAULT_SCHEMA
 
     pkg = Path(heritage3d.__file__).parent
-    assert DEFAULT_SCHEMA == pkg / "labels.yaml" and DEFAULT_SCHEMA.is_file()
+    assert DEFAULT_SCHEMA == pkg / "core" / "labels.yaml" and DEFAULT_SCHEMA.is_file()
     root = pkg.parent
     tracked = subprocess.run(["git", "ls-files", "*labels.yaml"], cwd=root, capture_output=True, text=True)
     if tracked.returncode != 0:
         pytest.skip("not a git checkout")
-    assert tracked.stdout.split() == ["heritage3d/labels.yaml"]
+    assert tracked.stdout.split() == ["heritage3d/core/labels.yaml"]
     pyproject = (root / "pyproject.toml").read_text()
-    assert '"labels.yaml"' in pyproject  # shipped as package data
+    assert '"core/labels.yaml"' in pyproject  # shipped as package data

@@ -1,4 +1,4 @@
-"""One workspace, one writer (``heritage3d.lock``): a second command is refused naming
+"""One workspace, one writer (``heritage3d.core.lock``): a second command is refused naming
 the holder, stale locks are taken over, two concurrent ``fuse`` calls leave one intact model."""
 from __future__ import annotations
 
@@ -14,15 +14,15 @@ from pathlib import Path
 import pytest
 
 import heritage3d
-from heritage3d.errors import InputError
-from heritage3d.lock import LOCK_NAME, WorkspaceBusy, holder, workspace_lock
+from heritage3d.core.errors import InputError
+from heritage3d.core.lock import LOCK_NAME, WorkspaceBusy, holder, workspace_lock
 
 ROOT = Path(heritage3d.__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
 
 _HOLD = """
 import sys, time
-from heritage3d.lock import workspace_lock
+from heritage3d.core.lock import workspace_lock
 with workspace_lock(sys.argv[1], "fuse"):
     print("held", flush=True)
     time.sleep(60)
@@ -103,7 +103,7 @@ def _fuse(ws, scene):
 
 
 def test_two_concurrent_fuse_calls_one_proceeds_one_is_refused(tmp_path, small_scene, same_model):
-    from heritage3d.workspace import workspace_from_gt
+    from heritage3d.testing.workspace import workspace_from_gt
 
     ws = workspace_from_gt(small_scene, tmp_path / "ws")
     first = _fuse(ws, small_scene)
@@ -131,7 +131,7 @@ def test_two_concurrent_fuse_calls_one_proceeds_one_is_refused(tmp_path, small_s
 _POOL = """
 import multiprocessing as mp, os, sys, time
 from concurrent.futures import ProcessPoolExecutor
-from heritage3d.lock import die_with_parent
+from heritage3d.core.lock import die_with_parent
 def work(_):
     time.sleep(60)
 if __name__ == "__main__":

@@ -36,16 +36,16 @@ import numpy as np
 import pycolmap
 from tqdm import tqdm
 
-from .. import logger
-from ..errors import InputError
-from . import images as photos
-from .images import list_images  # noqa: F401 (listing the photos is part of the SfM API)
-from .refine import ba_options, refine
-from .chain import chain_views
-from .register import adjust_last_views, last_views, why_out
-from .verified import choose
+from ... import logger
+from ...core.errors import InputError
+from .. import images as photos
+from ..images import list_images  # noqa: F401 (listing the photos is part of the SfM API)
+from .refine import refine
+from .lastviews.chain import chain_views
+from .lastviews.register import adjust_last_views, last_views, why_out
+from .lastviews.verified import choose
 
-# what COLMAP's image reader opens (heritage3d.io.IMAGE_EXTS is what OpenCV opens: it has
+# what COLMAP's image reader opens (heritage3d.core.io.IMAGE_EXTS is what OpenCV opens: it has
 # .webp, which COLMAP does not read, and lacks .ppm/.pgm); HEIC/HEIF are decoded to copies
 FEATURES = ("sift", "aliked", "disk", "xfeat", "auto", "union")
 

@@ -1,6 +1,6 @@
 import numpy as np
 
-from heritage3d.mesh import fill_normals, screened_poisson
+from heritage3d.core.mesh import fill_normals, screened_poisson
 
 
 def sphere(n=6000, seed=0):

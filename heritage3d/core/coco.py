@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from . import __version__
+from .. import __version__
 from .labels import LabelSchema
 
 

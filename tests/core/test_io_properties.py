@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
-from heritage3d.coco import decode_mask, encode_mask
-from heritage3d.colmap_io import pinhole_view, read_array, read_views, write_array, write_model
+from heritage3d.core.coco import decode_mask, encode_mask
+from heritage3d.core.colmap_io import pinhole_view, read_array, read_views, write_array, write_model
 
 
 @st.composite

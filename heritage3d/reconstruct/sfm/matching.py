@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import logger
-from ..errors import InputError
+from ... import logger
+from ...core.errors import InputError
 from .features import Features, preset
 
 default_conf = {

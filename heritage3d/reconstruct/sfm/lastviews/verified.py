@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from .. import logger
-from ..geometry import relative_rotation_errors
+from .... import logger
+from ....core.geometry import relative_rotation_errors
 
 MIN_CHECK_INLIERS = 30  # pairs with fewer inliers check nothing
 

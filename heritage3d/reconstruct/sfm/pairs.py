@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import logger
+from ... import logger
 
 RETRIEVAL_SIZE = 320  # px, longest side fed to the backbone
 
@@ -23,8 +23,8 @@ def global_descriptors(folder: Path, names: list[str]) -> np.ndarray:
     import torch
     from torch import nn
 
-    from ..segment.efficientnet import IMAGE_MEAN, IMAGE_STD, backbone
-    from .images import load_upright
+    from ...segment.efficientnet import IMAGE_MEAN, IMAGE_STD, backbone
+    from ..images import load_upright
     net = backbone("efficientnet_lite0", "imagenet", nn.BatchNorm2d).eval()
     mean, std = torch.tensor(IMAGE_MEAN).view(1, 3, 1, 1), torch.tensor(IMAGE_STD).view(1, 3, 1, 1)
     out = []

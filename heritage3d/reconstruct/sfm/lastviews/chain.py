@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from .. import logger
-from .refine import ba_options
+from .... import logger
+from ..refine import ba_options
 from .register import MAX_MODEL_SHIFT_DEG, check_new_views, model_shift_deg
 from .verified import VerifiedPairs, camera_pose, model_pairs, unit_rays
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pycolmap
 
-from .. import logger
+from ... import logger
 
 
 FEWER_PARAMS_TOLERANCE = 0.002  # relative error increase allowed to a model with one free parameter fewer

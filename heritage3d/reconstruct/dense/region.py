@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..anatomy.statue import statue_region
+from ...anatomy.statue import statue_region
 
 RIM_SAMPLES = 72
 WINDOW_MARGIN = 0.02  # x the image's longer side: the rims are sampled, the statue may lean out

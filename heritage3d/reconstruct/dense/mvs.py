@@ -27,9 +27,9 @@ import numpy as np
 import pycolmap
 from tqdm import tqdm
 
-from ..colmap_io import read_views, write_array
-from ..errors import InputError
-from ..io import atomic_file
+from ...core.colmap_io import read_views, write_array
+from ...core.errors import InputError
+from ...core.io import atomic_file
 from .sweep import parabola, sweep_strip, top_k_sum
 
 
@@ -385,7 +385,7 @@ def run_dense(conf: dict, dense: Path, plan: dict[str, dict], device: str) -> in
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         runs = [list(r) for r in np.array_split(np.array(todo, dtype=object), workers) if len(r)]
-        from ..lock import die_with_parent
+        from ...core.lock import die_with_parent
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=die_with_parent) as pool:
             for done in as_completed([pool.submit(_worker, conf, dense, plan, r, device) for r in runs]):
                 bar.update(done.result())

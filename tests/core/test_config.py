@@ -1,4 +1,4 @@
-"""heritage3d.config: typed stage configs, and every stage refusing a misspelt key in one line."""
+"""heritage3d.core.config: typed stage configs, and every stage refusing a misspelt key in one line."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,8 +7,8 @@ from typing import Literal
 import numpy as np
 import pytest
 
-from heritage3d.config import Config, changed_keys, digest, setting
-from heritage3d.errors import InputError
+from heritage3d.core.config import Config, changed_keys, digest, setting
+from heritage3d.core.errors import InputError
 
 
 class Inner(Config, name="inner"):

@@ -1,7 +1,7 @@
 """The label schema: part ids, names, colours and mirror partners.
 
 This is the only module that reads the schema file; every stage asks it for
-labels. The default schema is ``heritage3d/labels.yaml``, package data and the one
+labels. The default schema is ``heritage3d/core/labels.yaml``, package data and the one
 copy of the schema (annotations/README.md documents it); users pass their own with
 ``--labels``.
 """

@@ -2,8 +2,8 @@ import numpy as np
 import pycolmap
 from numpy.testing import assert_allclose, assert_array_equal
 
-from heritage3d.colmap_io import pinhole_view, read_array, read_views, write_array, write_model
-from heritage3d.geometry import depth_to_points, look_at, project, relative_rotation_errors
+from heritage3d.core.colmap_io import pinhole_view, read_array, read_views, write_array, write_model
+from heritage3d.core.geometry import depth_to_points, look_at, project, relative_rotation_errors
 
 
 def test_dense_array_matches_pycolmap_reader(tmp_path):

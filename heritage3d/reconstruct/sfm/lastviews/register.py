@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from .. import logger
-from ..geometry import relative_rotation_errors
-from .refine import ba_options, refine
+from .... import logger
+from ....core.geometry import relative_rotation_errors
+from ..refine import ba_options, refine
 from .verified import MIN_CHECK_INLIERS, VerifiedPairs, model_pairs, rotation_deg
 
 # check_new_views: a relaxed pose is kept when its own rotation agrees with the relative

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from heritage3d import geometry
-from heritage3d.geometry import intrinsics
+from heritage3d.core import geometry
+from heritage3d.core.geometry import intrinsics
 
 
 def _step():
