@@ -10,8 +10,10 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
+from .. import __version__
 from .config import changed_keys, digest
 from .errors import ChangedOptions
+from .io import read_json, write_json
 
 
 def file_sha256(path: Path) -> str:
@@ -59,3 +61,64 @@ def refuse(stage: str, output: Path, changed: list[str]) -> ChangedOptions:
     shown = "; ".join(changed[:6]) + (f"; and {len(changed) - 6} more" if len(changed) > 6 else "")
     return ChangedOptions(f"{stage}: {output} was made with other options or inputs ({shown}); "
                       "use --overwrite to recompute")
+
+
+class Rerun:
+    """The one rerun record of a stage's output: the options that decide it, its inputs'
+    digests and the heritage3d version, in a JSON file beside the output.
+
+    A stage builds one with :meth:`of` before it computes and asks :meth:`plan`:
+
+    - ``"run"``: nothing was made yet, or ``overwrite``: compute (the stage clears its
+      old output), then :meth:`save`;
+    - ``"same"``: the output was made with these options, inputs and version: the stage
+      skips, or resumes what a killed run left undone (dense views, propagated labels);
+    - otherwise one line (:class:`ChangedOptions`) naming the changed keys; an output
+      that exists with no record (an older heritage3d, or files put there by hand) is
+      refused too, never silently reused.
+    """
+
+    def __init__(self, stage: str, path: Path, output: Path, config: dict, inputs: dict):
+        self.stage, self.path, self.output = stage, Path(path), Path(output)
+        self.config, self.inputs = config, inputs
+
+    @classmethod
+    def of(cls, stage: str, path: Path, output: Path, cfg, inputs: dict) -> "Rerun":
+        """The record of ``cfg`` (a :class:`~.config.Config`; its ``rerun=False`` fields
+        are left out) and ``inputs`` (see :func:`file_record`, :func:`files_record`)."""
+        return cls(stage, path, output, type(cfg).outcome(cfg.to_dict()), inputs)
+
+    def saved(self) -> dict | None:
+        """The record on disk, or None."""
+        return read_json(self.path) if self.path.exists() else None
+
+    def changed(self, old: dict) -> list[str]:
+        """What differs between the record ``old`` and this run."""
+        out = differences(old, self.config, self.inputs)
+        if old.get("version") != __version__:
+            out.append(f"heritage3d version ({old.get('version')!r} -> {__version__!r})")
+        return out
+
+    def plan(self, overwrite: bool = False, output_exists: bool | None = None) -> str:
+        """``"run"`` or ``"same"`` (see the class); raises :class:`ChangedOptions`.
+        ``output_exists`` (default: ``output`` exists and, if a folder, is not empty)
+        decides whether a missing record means a fresh start or an unexplained output."""
+        if overwrite:
+            return "run"
+        old = self.saved()
+        if old is None:
+            if output_exists is None:
+                output_exists = self.output.exists() and (not self.output.is_dir() or any(self.output.iterdir()))
+            if output_exists:
+                raise ChangedOptions(f"{self.stage}: {self.output} exists and no record says how it was made; "
+                                     "use --overwrite to recompute")
+            return "run"
+        changed = self.changed(old)
+        if changed:
+            raise refuse(self.stage, self.output, changed)
+        return "same"
+
+    def save(self, **extra) -> None:
+        """Write the record (atomically), with ``extra`` keys (files written, timings)."""
+        write_json(self.path, {"stage": self.stage, "version": __version__,
+                               **record(self.config, self.inputs), **extra})
