@@ -109,7 +109,7 @@ def _throughput_child(ws: str, annotations: str, q) -> None:
     t = time.perf_counter()
     res = fuse.fuse_cloud({"method": "vote"}, Path(ws), source, schema)
     dt = time.perf_counter() - t
-    q.put({"seconds": dt, "depth_pixels": res["depth_pixels"], "points": len(res["xyz"]),
+    q.put({"seconds": dt, "depth_pixels": res.depth_pixels, "points": len(res.cloud),
            "peak_rss_mb": peak_memory_mb()})
 
 

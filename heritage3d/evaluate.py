@@ -44,9 +44,6 @@ class EvaluateConfig(Config, name="evaluate"):
             raise InputError(f"threshold must be positive, got {self.threshold}")
 
 
-default_conf = EvaluateConfig.defaults()  # derived, for reading only
-
-
 def umeyama(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """Similarity (s, R (3,3), t (3,)) minimising |dst - (s R src + t)|^2 over (N, 3) pairs."""
     if len(src) < 3:
@@ -114,7 +111,7 @@ def masks_2d(manifest: dict, ws: Workspace, gt_dir: Path, schema) -> dict | None
         logger.warning("evaluate: the masks used by fuse (%s) are gone; no 2D figures", m.get("path"))
         return None
     source = (SegmentSource if m["kind"] == "segments" else AnnotationSource)(Path(m["path"]), schema)
-    source.photo_cameras = photo_cameras(ws)
+    photos = photo_cameras(ws)
     classes = classes_of(schema)
     ids = [BODY, *schema.part_ids]
     inter, union = {i: 0 for i in ids}, {i: 0 for i in ids}
@@ -127,7 +124,7 @@ def masks_2d(manifest: dict, ws: Workspace, gt_dir: Path, schema) -> dict | None
         gl = cv2.imread(str(gpath), cv2.IMREAD_UNCHANGED)
         pl = classes[probs.argmax(0)].astype(np.uint8)
         if pl.shape != gl.shape:  # masks of the undistorted view: bring the GT there
-            gl = fit_to_view(gl[None], view, source.photo_cameras.get(name), True, str(gpath), BACKGROUND)[0]
+            gl = fit_to_view(gl[None], view, photos.get(name), True, str(gpath), BACKGROUND)[0]
             if pl.shape != gl.shape:
                 pl = cv2.resize(pl, gl.shape[::-1], interpolation=cv2.INTER_NEAREST)
         ious = []
@@ -208,33 +205,33 @@ def sides_3d(model: dict, gt_label: np.ndarray, nn_of_model: np.ndarray, near: n
     return {"instances": rows, "correct": sum(r["correct"] for r in rows), "total": len(rows)}
 
 
-def main(conf: dict | None, workspace: Path, gt: Path, out: Path | None = None) -> dict:
+def main(cfg: EvaluateConfig | dict | None, workspace: Path, gt: Path, out: Path | None = None) -> dict:
     """Evaluate ``WS/model`` against synth GT folder ``gt`` (the synth OUT, or its gt/);
     writes the report JSON to ``out`` (default ``WS/report/evaluate.json``) and returns it."""
     from .index import read_model
 
-    conf = EvaluateConfig.resolve(conf)
+    cfg = EvaluateConfig.from_dict(cfg)
     ws = Workspace(workspace)
     gt = Path(gt)
     gt_dir = gt / "gt" if (gt / "gt").is_dir() else gt
     if not (gt_dir / "points.ply").exists() or not (gt_dir / "sparse").is_dir():
         raise InputError(f"{gt}: not a heritage3d synth ground truth (no gt/points.ply or gt/sparse)")
-    logger.info("evaluate %s against %s: %s", ws.root, gt_dir, conf)
-    schema = load_schema(conf["labels"])
+    logger.info("evaluate %s against %s: %s", ws.root, gt_dir, cfg)
+    schema = load_schema(cfg.labels)
     model = read_model(ws.model)
     cams, (s, R, t) = camera_errors(read_views(ws.sparse), read_views(gt_dir / "sparse"))
     pts = model["points"]
     pred = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64) @ (s * R).T + t
     g = read_ply(gt_dir / "points.ply")
     gxyz = np.stack([g["x"], g["y"], g["z"]], 1).astype(np.float64)
-    tau = conf["threshold"] * float(np.linalg.norm(gxyz.max(0) - gxyz.min(0)))
+    tau = cfg.threshold * float(np.linalg.norm(gxyz.max(0) - gxyz.min(0)))
     cloud, d_gp, nn = cloud_metrics(pred, gxyz, tau)
     pred_label = np.where(d_gp < tau, pts["scalar_label"][nn].astype(np.int64), -1)
     ids = [BODY, *schema.part_ids]
     iou = iou_table(g["scalar_label"].astype(np.int64), pred_label, ids)
     parts = [iou[i] for i in _scored_parts(schema) if not np.isnan(iou[i])]
     d_pg, nn_pg = cKDTree(gxyz).query(pred, k=1)
-    report = {"workspace": str(ws.root), "gt": str(gt_dir), "method": model["manifest"]["parameters"].get("method"),
+    report = {"workspace": str(ws.root), "gt": str(gt_dir), "method": (model["manifest"].get("config") or {}).get("method"),
               "cameras": cams, "cloud": cloud,
               "labels_3d": {"iou": {schema.by_id[i].name: iou[i] for i in ids},
                             "miou_parts": float(np.mean(parts)) if parts else float("nan"),

@@ -8,7 +8,8 @@ Fixed names::
     parts.csv/.parquet  one row per part instance (columns: PART_COLUMNS)
     clouds/<label>.ply  the points of one label (the seed's per-label clouds)
     meshes/<part>.ply   watertight Poisson mesh of each part instance (when built)
-    manifest.json       inputs with checksums, software versions, parameters, timings,
+    manifest.json       the fuse stage's rerun record (options, input checksums, version)
+                        with its archive fields: software versions, parameters, timings,
                         the statue frame and the 3D side decisions (``sides``)
     frame.json          the statue frame: up, front, right, sagittal plane (anatomy.frame)
     views/<stem>.png    the model's labels rendered in each photo (+ <stem>_preview.jpg)
@@ -19,13 +20,18 @@ named parts, numbered by label id, then by size; fragments below ``min_part_shar
 of the statue join the label around them. ``scalar_views`` = the views whose own
 votes, by fusion's rule, give the point its label (0 for fragment points that joined
 another label); a part's ``views`` = the union of its points' views.
+
+The index step takes the fused cloud as a :class:`LabelledCloud`; the fuse stage runs
+it (outliers, then the anatomy step, then :func:`build_model`), so this module knows
+nothing of fusion or anatomy.
 """
 from __future__ import annotations
 
+import dataclasses
 import platform
 import time
+from dataclasses import dataclass
 from pathlib import Path
-
 
 import numpy as np
 from scipy import sparse
@@ -33,16 +39,17 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from . import __version__, logger
-from .core.config import Config, digest, setting
 from .core.cloud import components, popcount
+from .core.config import Config, setting
 from .core.errors import InputError
 from .core.io import atomic_dir, read_json, read_ply, write_json, write_ply
 from .core.labels import BODY, LabelSchema
 from .core.mesh import mesh_stats, part_mesh
+from .core.reruns import Rerun
 
 
 class IndexConfig(Config, name="index"):
-    """Options of the index step (outliers, part instances, meshes); set through fuse."""
+    """Options of the index step (outliers, part instances, meshes): fuse's ``index`` section."""
 
     sor_neighbors: int = setting(16, "Statistical outlier removal: neighbours considered.")
     sor_std: float = setting(3.0, "Statistical outlier removal: mean-distance threshold in std devs (0 = off).")
@@ -56,21 +63,52 @@ class IndexConfig(Config, name="index"):
     min_part_points: int = setting(30, "... and so are instances with fewer points than this.")
     meshes: bool = setting(True, "Build a watertight mesh per part instance.")
     mesh_body: bool = setting(False, "Also mesh the body (slow on large models).")
-    frame: str | None = setting(
-        None, "The statue frame of an earlier fusion of these cameras (its WS/model/frame.json; adapt keeps a "
-              "copy in its run folder): up, front and sagittal plane kept instead of estimated again; refused "
-              "for another reconstruction's cameras.")
 
     def check(self):
         if not 0 <= self.min_part_share < 1:
             raise InputError(f"min_part_share must be in [0, 1), got {self.min_part_share}")
         if self.instance_gap < 0:
             raise InputError(f"instance_gap must be >= 0, got {self.instance_gap}")
-        if self.frame is not None and not Path(self.frame).is_file():
-            raise InputError(f"{self.frame}: no such frame file")
 
 
-default_conf = IndexConfig.defaults()  # derived, for reading only
+@dataclass
+class LabelledCloud:
+    """N labelled points seen by V views: what the index step turns into a model.
+
+    Per point: ``xyz`` (N, 3) float64 in scene units; ``normal`` (N, 3) float32 unit
+    normals (0 where unknown); ``rgb`` (N, 3) uint8; ``label`` (N,) uint8 label ids;
+    ``confidence`` (N,) float32 in [0, 1], the winner's share of the weighted votes;
+    ``support`` (N, ceil(V/8)) uint8, the bit set (np.packbits order) of the views that
+    support the label. With 3D sides also ``side_margin`` (N,) float (signed distance
+    from the sagittal plane / body width, NaN off the mirror pairs),
+    ``side_low_confidence`` and ``side_2d_agrees`` (N,) bool. ``voxel_size``: the fusion
+    voxel edge, scene units."""
+
+    xyz: np.ndarray
+    normal: np.ndarray
+    rgb: np.ndarray
+    label: np.ndarray
+    confidence: np.ndarray
+    support: np.ndarray
+    voxel_size: float
+    side_margin: np.ndarray | None = None
+    side_low_confidence: np.ndarray | None = None
+    side_2d_agrees: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.xyz)
+
+    @property
+    def views(self) -> np.ndarray:
+        """(N,) uint16: how many views support each point."""
+        return popcount(self.support).astype(np.uint16)
+
+    def select(self, keep: np.ndarray) -> "LabelledCloud":
+        """A new cloud of the points ``keep`` ((N,) bool or indices) selects."""
+        per_point = {f.name: getattr(self, f.name)[keep] for f in dataclasses.fields(self)
+                     if isinstance(getattr(self, f.name), np.ndarray)}
+        return dataclasses.replace(self, **per_point)
+
 
 PART_COLUMNS = ["part_id", "label_id", "name", "label", "points", "centroid_x", "centroid_y", "centroid_z",
                 "aabb_x", "aabb_y", "aabb_z", "obb_x", "obb_y", "obb_z", "mesh_area", "mesh_volume",
@@ -143,7 +181,7 @@ def _neighbour_label(tree: cKDTree, xyz: np.ndarray, label: np.ndarray, members:
     return int(ids[counts.argmax()])
 
 
-def assign_parts(xyz: np.ndarray, label: np.ndarray, schema: LabelSchema, conf: dict, voxel: float):
+def assign_parts(xyz: np.ndarray, label: np.ndarray, schema: LabelSchema, cfg: IndexConfig, voxel: float):
     """Split each named part label into 3D instances (points within
     ``instance_radius`` voxels touch; pieces within ``instance_gap`` x the statue's
     bounding-box diagonal are one instance; the statue: the points of labels in the
@@ -153,12 +191,12 @@ def assign_parts(xyz: np.ndarray, label: np.ndarray, schema: LabelSchema, conf: 
     leaves it still too small. Returns (label (N,), part (N,) int32 part ids,
     [(part_id, label_id, name)])."""
     label = label.copy()
-    touch = conf["instance_radius"] * voxel
+    touch = cfg.instance_radius * voxel
     # the statue is the figure: a plinth or base (labels outside the statue) can be larger than it
     figure = xyz[~np.isin(label, schema.outside_ids)] if len(xyz) else xyz
     figure = figure if len(figure) else xyz
-    gap = conf["instance_gap"] * float(np.linalg.norm(figure.max(0) - figure.min(0))) if len(xyz) else 0.0
-    smallest = max(conf["min_part_points"], int(np.ceil(conf["min_part_share"] * len(figure))))
+    gap = cfg.instance_gap * float(np.linalg.norm(figure.max(0) - figure.min(0))) if len(xyz) else 0.0
+    smallest = max(cfg.min_part_points, int(np.ceil(cfg.min_part_share * len(figure))))
     tree = cKDTree(xyz) if len(xyz) else None
     for final in (False, False, True):  # joining can make a neighbour big enough: twice, then body
         changed = False
@@ -188,44 +226,50 @@ def assign_parts(xyz: np.ndarray, label: np.ndarray, schema: LabelSchema, conf: 
     return label, part, rows
 
 
-def part_table(fused: dict, part: np.ndarray, rows: list, schema: LabelSchema, meshes: dict) -> list[dict]:
+def remove_outliers(cloud: LabelledCloud, cfg: IndexConfig) -> tuple[LabelledCloud, int]:
+    """The cloud without its statistical outliers (:func:`statistical_outliers`), and how many went."""
+    bad = statistical_outliers(cloud.xyz, cfg.sor_neighbors, cfg.sor_std)
+    return cloud.select(~bad), int(bad.sum())
+
+
+def part_table(cloud: LabelledCloud, part: np.ndarray, rows: list, schema: LabelSchema,
+               meshes: dict) -> list[dict]:
     """One dict per part instance (keys PART_COLUMNS); meshes: part id -> (area, volume, watertight)."""
     table = []
     for pid, lab, name in rows:
         sel = part == pid
-        xyz = fused["xyz"][sel]
+        xyz = cloud.xyz[sel]
         n = int(sel.sum())
         if n == 0:
             continue
         lo, hi = xyz.min(0), xyz.max(0)
         obb = oriented_extents(xyz)
         area, volume, tight = meshes.get(pid, (np.nan, np.nan, None))
-        views = int(popcount(np.bitwise_or.reduce(fused["support"][sel], axis=0)[None])[0])
+        views = int(popcount(np.bitwise_or.reduce(cloud.support[sel], axis=0)[None])[0])
         c = xyz.mean(0)
         side = {}
-        if "side_margin" in fused and not np.isnan(fused["side_margin"][sel]).all():
-            side = {"side_margin": float(np.nanmedian(fused["side_margin"][sel])),
-                    "side_low_confidence": bool(fused["side_low_confidence"][sel].any()),
-                    "side_2d_agrees": bool(fused["side_2d_agrees"][sel].mean() >= 0.5)}
+        if cloud.side_margin is not None and not np.isnan(cloud.side_margin[sel]).all():
+            side = {"side_margin": float(np.nanmedian(cloud.side_margin[sel])),
+                    "side_low_confidence": bool(cloud.side_low_confidence[sel].any()),
+                    "side_2d_agrees": bool(cloud.side_2d_agrees[sel].mean() >= 0.5)}
         table.append({**side, "part_id": pid, "label_id": lab, "name": name, "label": schema.by_id[lab].name,
                       "points": n, "centroid_x": c[0], "centroid_y": c[1], "centroid_z": c[2],
                       "aabb_x": hi[0] - lo[0], "aabb_y": hi[1] - lo[1], "aabb_z": hi[2] - lo[2],
                       "obb_x": obb[0], "obb_y": obb[1], "obb_z": obb[2], "mesh_area": area,
                       "mesh_volume": volume, "watertight": tight,
-                      "mean_confidence": float(fused["confidence"][sel].mean()), "views": views})
+                      "mean_confidence": float(cloud.confidence[sel].mean()), "views": views})
     return table
 
 
-def point_fields(fused: dict, sel=slice(None)) -> dict[str, np.ndarray]:
+def point_fields(cloud: LabelledCloud, part: np.ndarray, sel=slice(None)) -> dict[str, np.ndarray]:
     """PLY vertex fields of the model points (CloudCompare reads `scalar_` fields)."""
-    xyz, rgb, nrm = fused["xyz"][sel], fused["rgb"][sel], fused["normal"][sel]
+    xyz, rgb, nrm = cloud.xyz[sel], cloud.rgb[sel], cloud.normal[sel]
     return {"x": xyz[:, 0].astype(np.float32), "y": xyz[:, 1].astype(np.float32),
             "z": xyz[:, 2].astype(np.float32), "red": rgb[:, 0], "green": rgb[:, 1], "blue": rgb[:, 2],
             "nx": nrm[:, 0], "ny": nrm[:, 1], "nz": nrm[:, 2],
-            "scalar_label": fused["label"][sel].astype(np.uint8),
-            "scalar_confidence": fused["confidence"][sel].astype(np.float32),
-            "scalar_views": fused["views"][sel].astype(np.uint16),
-            "scalar_part": fused["part"][sel].astype(np.int32)}
+            "scalar_label": cloud.label[sel].astype(np.uint8),
+            "scalar_confidence": cloud.confidence[sel].astype(np.float32),
+            "scalar_views": cloud.views[sel], "scalar_part": part[sel].astype(np.int32)}
 
 
 def _versions() -> dict:
@@ -239,85 +283,71 @@ def _versions() -> dict:
     return out
 
 
-def build_model(conf: dict, fused: dict, schema: LabelSchema, out: Path, inputs: dict,
-                overwrite: bool = False) -> Path:
-    """Outlier removal, part instances, meshes, and the model folder ``out`` (see the
-    module doc) from :func:`heritage3d.fuse.fuse_cloud`'s result; returns ``out``."""
-    conf = IndexConfig.resolve(conf, extra=True)  # fuse's own keys pass through
-    timings = dict(fused["timings"])
+def index_parts(cloud: LabelledCloud, schema: LabelSchema, cfg: IndexConfig) -> tuple[LabelledCloud, np.ndarray,
+                                                                                        list]:
+    """Part instances of the cloud (:func:`assign_parts`): the relabelled cloud (a
+    fragment that joined another label keeps no supporting views: they voted for its
+    old label), part ids (N,) int32 and the rows [(part_id, label_id, name)]."""
+    label, part, rows = assign_parts(cloud.xyz, cloud.label, schema, cfg, cloud.voxel_size)
+    moved = label != cloud.label
+    support = np.where(moved[:, None], 0, cloud.support).astype(np.uint8)
+    logger.info("index: %d part instances, %d fragment points relabelled", len(rows) - 1, int(moved.sum()))
+    return dataclasses.replace(cloud, label=label, support=support), part, rows
+
+
+def _write_meshes(folder: Path, cloud: LabelledCloud, part: np.ndarray, rows: list, schema: LabelSchema,
+                  cfg: IndexConfig) -> dict:
+    """``folder/<part>.ply`` per part instance (the body with ``mesh_body``); part id -> mesh_stats."""
+    folder.mkdir()
+    meshes = {}
+    for pid, lab, name in rows:
+        sel = part == pid
+        if (pid == 0 and not cfg.mesh_body) or sel.sum() < 10:
+            continue
+        mesh = part_mesh(cloud.xyz[sel], cloud.normal[sel], cloud.voxel_size)
+        if mesh is None:
+            continue
+        colour = np.array([*schema.by_id[lab].color, 255], np.uint8)
+        mesh.visual.vertex_colors = np.tile(colour, (len(mesh.vertices), 1))
+        mesh.export(folder / f"{name}.ply")
+        meshes[pid] = mesh_stats(mesh)
+    return meshes
+
+
+def build_model(cfg: IndexConfig, cloud: LabelledCloud, schema: LabelSchema, out: Path, record: Rerun,
+                manifest: dict, files: dict[str, dict] | None = None, overwrite: bool = False) -> Path:
+    """Part instances, meshes and the model folder ``out`` (see the module doc) of a
+    cloud whose outliers are already removed; returns ``out``. ``record`` (the fuse
+    stage's) becomes ``manifest.json``, with ``manifest``'s archive fields
+    (``timings_s`` gets the index and mesh times added); ``files``: more JSON files
+    to write (name -> content, e.g. ``frame.json``). The folder appears whole or not at all."""
+    cfg = IndexConfig.from_dict(cfg)
+    timings = dict(manifest.get("timings_s") or {})
     t = time.perf_counter()
-    per_point = [k for k, v in fused.items() if isinstance(v, np.ndarray) and len(v) == len(fused["xyz"])]
-    bad = statistical_outliers(fused["xyz"], conf["sor_neighbors"], conf["sor_std"])
-    fused = {**fused, **{k: fused[k][~bad] for k in per_point}}
-    frame, sides = None, None
-    if fused.get("cameras") or conf["frame"]:
-        from .anatomy.frame import estimate_frame, read_frame
-        from .anatomy.sides import assign_sides
-
-        centres = {v.name: v.center for v in fused.get("cameras") or []}
-        if conf["frame"]:
-            frame = read_frame(Path(conf["frame"]), fused["xyz"], centres)
-        else:
-            frame = estimate_frame(fused["xyz"], fused["normal"], fused["label"], fused["cameras"], schema,
-                                   fused["voxel_size"])
-            # what fuse --frame checks: the frame holds for these cameras' coordinates only
-            frame.info["camera_centres"] = {n: [float(x) for x in c] for n, c in centres.items()}
-        if fused.get("sides_mode") == "3d":
-            fused["label"], arrays, sides = assign_sides(
-                fused["xyz"], fused["label"], frame, schema, conf["instance_radius"] * fused["voxel_size"],
-                conf["min_part_points"])
-            fused.update(arrays)
-    label, part, rows = assign_parts(fused["xyz"], fused["label"], schema, conf, fused["voxel_size"])
-    moved = label != fused["label"]
-    if "support" in fused:  # a fragment's views voted for its old label, not the one it joined
-        fused["support"] = np.where(moved[:, None], 0, fused["support"]).astype(np.uint8)
-        fused["views"] = popcount(fused["support"]).astype(np.uint16)
-    fused["label"], fused["part"] = label, part
+    cloud, part, rows = index_parts(cloud, schema, cfg)
     timings["index"] = time.perf_counter() - t
-    logger.info("index: %d outliers removed, %d part instances, %d fragment points relabelled", int(bad.sum()),
-                len(rows) - 1, int(moved.sum()))
-
     with atomic_dir(out, overwrite) as tmp:
         t = time.perf_counter()
-        meshes = {}
-        if conf["meshes"]:
-            (tmp / "meshes").mkdir()
-            for pid, lab, name in rows:
-                sel = part == pid
-                if (pid == 0 and not conf["mesh_body"]) or sel.sum() < 10:
-                    continue
-                mesh = part_mesh(fused["xyz"][sel], fused["normal"][sel], fused["voxel_size"])
-                if mesh is None:
-                    continue
-                colour = np.array([*schema.by_id[lab].color, 255], np.uint8)
-                mesh.visual.vertex_colors = np.tile(colour, (len(mesh.vertices), 1))
-                mesh.export(tmp / "meshes" / f"{name}.ply")
-                meshes[pid] = mesh_stats(mesh)
+        meshes = _write_meshes(tmp / "meshes", cloud, part, rows, schema, cfg) if cfg.meshes else {}
         timings["meshes"] = time.perf_counter() - t
-        write_ply(tmp / "points.ply", point_fields(fused))
+        write_ply(tmp / "points.ply", point_fields(cloud, part))
         (tmp / "clouds").mkdir()
         for lab in (schema.body, *schema.parts):
-            sel = label == lab.id
+            sel = cloud.label == lab.id
             if sel.any():
-                write_ply(tmp / "clouds" / f"{lab.name}.ply", point_fields(fused, sel))
+                write_ply(tmp / "clouds" / f"{lab.name}.ply", point_fields(cloud, part, sel))
         write_json(tmp / "labels.json", {str(lab.id): {"name": lab.name, "color": list(lab.color)}
                                          for lab in (schema.body, *schema.parts)})
         import pandas as pd
-        table = pd.DataFrame(part_table(fused, part, rows, schema, meshes), columns=PART_COLUMNS)
+        table = pd.DataFrame(part_table(cloud, part, rows, schema, meshes), columns=PART_COLUMNS)
         table.to_csv(tmp / "parts.csv", index=False, float_format="%.6g")
         table.to_parquet(tmp / "parts.parquet", index=False)
-        if frame is not None:
-            write_json(tmp / "frame.json", frame.to_dict())
-        write_json(tmp / "manifest.json", {
-            "frame": frame.to_dict() if frame is not None else None,
-            "sides": {"mode": fused.get("sides_mode", "2d"), **(sides or {})},
-            "statue": fused.get("statue"), "grown_statue": fused.get("grown"),
-            "inputs": inputs, "software": _versions(), "parameters": conf, "config_sha256": digest(conf),
-            "voxel_size": fused["voxel_size"], "views": fused["view_names"],
-            "views_without_masks": fused["missing"], "views_mirrored": fused["mirrored"],
-            "depth_pixels": fused["depth_pixels"],
-            "points": int(len(label)), "outliers_removed": int(bad.sum()),
-            "timings_s": {k: round(v, 3) for k, v in timings.items()}})
+        for name, content in (files or {}).items():
+            write_json(tmp / name, content)
+        # the record is written inside the folder: a model never stands without it
+        facts = {**manifest, "software": _versions(), "voxel_size": cloud.voxel_size, "points": int(len(cloud)),
+                 "timings_s": {k: round(v, 3) for k, v in timings.items()}}
+        Rerun(record.stage, tmp / "manifest.json", record.output, record.config, record.inputs).save(**facts)
     return Path(out)
 
 

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from heritage3d.core.errors import InputError
-from heritage3d.index import IndexConfig, assign_parts, instances, part_table
+from heritage3d.index import IndexConfig, LabelledCloud, assign_parts, instances, part_table
 from heritage3d.core.labels import BODY, load_schema
 
 SPACING = 0.01  # grid step of the test clouds (m); the voxel of assign_parts
@@ -37,7 +37,7 @@ def scene():
 
 def conf(**kw):
     """Points touch within 1.5 cm; pieces within 3 % of the ~1.09 m diagonal (3.3 cm) join."""
-    return IndexConfig.resolve({"instance_radius": 1.5, "instance_gap": 0.03, **kw})
+    return IndexConfig.from_dict({"instance_radius": 1.5, "instance_gap": 0.03, **kw})
 
 
 def test_fragments_join_their_neighbour_or_the_body_and_gaps_join_instances():
@@ -110,8 +110,9 @@ def test_views_are_the_union_of_the_points_views():
     bits[n // 2:, [2, 9]] = True
     support[:] = np.packbits(bits, axis=1)
     part = np.ones(n, np.int32)
-    fused = {"xyz": xyz, "support": support, "confidence": np.ones(n, np.float32)}
-    table = part_table(fused, part, [(0, BODY, "body"), (1, s["face"].id, "face")], s, {})
+    cloud = LabelledCloud(xyz, np.zeros_like(xyz, np.float32), np.zeros((n, 3), np.uint8), np.full(n, s["face"].id),
+                          np.ones(n, np.float32), support, SPACING)
+    table = part_table(cloud, part, [(0, BODY, "body"), (1, s["face"].id, "face")], s, {})
     assert [r["views"] for r in table] == [3]
 
 

@@ -55,9 +55,6 @@ class FrameConfig(Config, name="frame"):
     seed: int = setting(0, "Random seed of the RANSAC.")
 
 
-default_conf = FrameConfig.defaults()  # derived, for reading only
-
-
 @dataclass
 class Frame:
     """Unit vectors (3,) up, front, right (world coordinates) and the sagittal plane
@@ -148,18 +145,20 @@ def camera_up(views, planarity: float = 0.5) -> tuple[np.ndarray, str, dict]:
     return mean_up, "camera-up", info
 
 
-def upward_plane(xyz: np.ndarray, normals: np.ndarray, up: np.ndarray, tol: float, conf: dict):
-    """RANSAC plane among the points (N, 3) whose normals (N, 3) lie within
-    ``plane_normal_deg`` of `up`. Returns (normal (3,) signed like up, offset d with
-    n.x = d, inlier mask (N,)) or None."""
-    cand = np.flatnonzero(normals @ up > np.cos(np.radians(conf["plane_normal_deg"])))
+def upward_plane(xyz: np.ndarray, normals: np.ndarray, up: np.ndarray, tol: float, normal_deg: float,
+                 max_deg: float, iters: int, seed: int):
+    """RANSAC plane (``iters`` draws, ``seed``) among the points (N, 3) whose normals
+    (N, 3) lie within ``normal_deg`` of `up`, its normal within ``max_deg`` of up, inliers
+    within ``tol``. Returns (normal (3,) signed like up, offset d with n.x = d, inlier
+    mask (N,)) or None."""
+    cand = np.flatnonzero(normals @ up > np.cos(np.radians(normal_deg)))
     if len(cand) < 50:
         return None
-    rng = np.random.default_rng(conf["seed"])
+    rng = np.random.default_rng(seed)
     P = xyz[cand]
     best, best_n = None, 0
-    cos_max = np.cos(np.radians(conf["plane_max_deg"]))
-    for _ in range(int(conf["plane_iters"])):
+    cos_max = np.cos(np.radians(max_deg))
+    for _ in range(iters):
         a, b, c = P[rng.choice(len(P), 3, replace=False)]
         n = np.cross(b - a, c - a)
         if np.linalg.norm(n) < 1e-12:
@@ -239,18 +238,18 @@ def mirror_pairs(schema: LabelSchema) -> list[tuple[int, int]]:
 
 
 def estimate_frame(xyz: np.ndarray, normals: np.ndarray, label: np.ndarray, views,
-                   schema: LabelSchema, voxel: float, conf: dict | None = None) -> Frame:
+                   schema: LabelSchema, voxel: float, cfg: FrameConfig | dict | None = None) -> Frame:
     """The statue frame from the model points xyz (N, 3) with normals (N, 3) and label
     ids (N,), the cameras (list of View) and the schema; see the module doc."""
-    conf = FrameConfig.resolve(conf)
-    up, up_source, info = camera_up(views, conf["ring_planarity"])
+    cfg = FrameConfig.from_dict(cfg)
+    up, up_source, info = camera_up(views, cfg.ring_planarity)
     if len(xyz) < 30:  # nothing to measure: the cameras' up, no front
         return Frame(up, None, None, xyz.mean(0) if len(xyz) else np.zeros(3), 0.0, 0.0, up_source, "none",
                      None, info)
     tol = max(2 * voxel, 1e-3 * float(np.linalg.norm(xyz.max(0) - xyz.min(0))))
-    plane = upward_plane(xyz, normals, up, tol, conf)
+    plane = upward_plane(xyz, normals, up, tol, cfg.plane_normal_deg, cfg.plane_max_deg, cfg.plane_iters, cfg.seed)
     base = None
-    if plane is not None and plane[2].sum() >= conf["plane_min_share"] * len(xyz):
+    if plane is not None and plane[2].sum() >= cfg.plane_min_share * len(xyz):
         info["plane_vs_camera_deg"] = angle_deg(plane[0], up)
         info["plane_points"] = int(plane[2].sum())
         up, base = plane[0], plane[1]
@@ -291,7 +290,7 @@ def estimate_frame(xyz: np.ndarray, normals: np.ndarray, label: np.ndarray, view
     lat_coord = (pts - origin) @ lateral
     body_width = float(np.quantile(lat_coord, 0.95) - np.quantile(lat_coord, 0.05)) if len(pts) else 0.0
     info["torso_ratio"] = ratio
-    has_axis = ratio >= conf["torso_ratio"]
+    has_axis = ratio >= cfg.torso_ratio
     # the mirror-symmetry plane refines the lateral axis (arms bias the PCA); the plinth takes
     # part: plinths are usually aligned with the figure, and on asymmetric poses (one arm
     # raised forward, head turned) the body alone put the plane up to 10 deg off (benchmark seed 6)

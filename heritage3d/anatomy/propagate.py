@@ -51,14 +51,12 @@ class PropagateConfig(Config, name="propagate"):
     labels: str | None = setting(None, "Label schema file (default: the bundled one).")
 
 
-default_conf = PropagateConfig.defaults()  # derived, for reading only
-
-
 def render_parts(view: View, depth: np.ndarray | None, xyz: np.ndarray, part: np.ndarray,
-                 tree: cKDTree, voxel: float, conf: dict) -> np.ndarray:
+                 tree: cKDTree, voxel: float, cfg: PropagateConfig | dict | None = None) -> np.ndarray:
     """Part id map (H, W) int32 of one view (-1 = background) from the model points
     xyz (N, 3) with part ids (N,) (tree: their cKDTree); depth (H, W) z-depth with 0
     invalid, or None. Units: the scene's."""
+    cfg = PropagateConfig.from_dict(cfg)
     h, w = view.height, view.width
     out = np.full(h * w, -1, np.int32)
     lo, hi = xyz.min(0), xyz.max(0)
@@ -69,7 +67,7 @@ def render_parts(view: View, depth: np.ndarray | None, xyz: np.ndarray, part: np
         idx = np.flatnonzero(valid)
         rays = camera_rays(view.K, w, h).reshape(-1, 3)[idx]
         world = (rays * d[idx, None] - view.t) @ view.R
-        tol = np.maximum(conf["tol_voxels"] * voxel, conf["tol_depth"] * d[idx])
+        tol = np.maximum(cfg.tol_voxels * voxel, cfg.tol_depth * d[idx])
         near = np.all((world > lo - tol[:, None]) & (world < hi + tol[:, None]), axis=1)
         idx, world, tol = idx[near], world[near], tol[near]
         if len(idx):
@@ -83,7 +81,7 @@ def render_parts(view: View, depth: np.ndarray | None, xyz: np.ndarray, part: np
     u = view.K[0, 0] * cam[front, 0] / z[front] + view.K[0, 2]
     v = view.K[1, 1] * cam[front, 1] / z[front] + view.K[1, 2]
     zf, pf = z[front], part[front]
-    r = np.maximum(np.ceil(0.5 * conf["splat"] * voxel * view.K[0, 0] / zf - 0.5), 0).astype(int)
+    r = np.maximum(np.ceil(0.5 * cfg.splat * voxel * view.K[0, 0] / zf - 0.5), 0).astype(int)
     best = np.full(h * w, np.inf)
     owner = np.full(h * w, -1, np.int64)
     for k in range(int(r.max()) + 1 if len(r) else 0):
@@ -128,7 +126,7 @@ def preview(labels: np.ndarray, image: np.ndarray | None, schema: LabelSchema, a
     return out
 
 
-def main(conf: dict | None, workspace: Path) -> Path:
+def main(cfg: PropagateConfig | dict | None, workspace: Path) -> Path:
     """Render ``WS/model``'s labels into every registered photo: ``WS/model/views/`` and
     ``WS/model/annotations.json`` (see the module doc); returns the annotations path."""
     from ..core.coco import coco_dataset, encode_mask
@@ -136,10 +134,10 @@ def main(conf: dict | None, workspace: Path) -> Path:
     from ..index import read_model
     from pycocotools import mask as mask_utils
 
-    conf = PropagateConfig.resolve(conf)
+    cfg = PropagateConfig.from_dict(cfg)
     ws = Workspace(workspace)
     model = read_model(ws.model)
-    schema = load_schema(conf["labels"])
+    schema = load_schema(cfg.labels)
     pts = model["points"]
     xyz = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64)
     part = pts["scalar_part"].astype(np.int32)
@@ -165,12 +163,12 @@ def main(conf: dict | None, workspace: Path) -> Path:
             if cam is not None and (cam.width, cam.height) == (view.width, view.height) and \
                     "PINHOLE" in str(cam.model):  # the view is the photo
                 cam = None
-            parts = to_photo(render_parts(view, depth, xyz, part, tree, voxel, conf), view, cam, -1)
+            parts = to_photo(render_parts(view, depth, xyz, part, tree, voxel, cfg), view, cam, -1)
             lab = np.where(parts >= 0, label_of[np.maximum(parts, 0)], BACKGROUND).astype(np.uint8)
             stem = Path(name).stem
             cv2.imwrite(str(tmp / f"{stem}.png"), lab)
             img = cv2.imread(str(ws.images / name), cv2.IMREAD_COLOR)
-            cv2.imwrite(str(tmp / f"{stem}_preview.jpg"), preview(lab, img, schema, conf["preview_alpha"]))
+            cv2.imwrite(str(tmp / f"{stem}_preview.jpg"), preview(lab, img, schema, cfg.preview_alpha))
             image_id = k + 1
             images.append({"id": image_id, "file_name": name, "width": int(lab.shape[1]),
                            "height": int(lab.shape[0])})

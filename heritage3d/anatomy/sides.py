@@ -47,22 +47,19 @@ class SidesConfig(Config, name="sides"):
     max_straddle: float = setting(0.25, "Share of points across the sagittal plane above this: low confidence.")
 
 
-default_conf = SidesConfig.defaults()  # derived, for reading only
-
-
 def _components(xyz: np.ndarray, radius: float) -> np.ndarray:
     from ..core.cloud import components  # one connectivity rule for instances and sides
     return components(xyz, radius)
 
 
 def assign_sides(xyz: np.ndarray, label: np.ndarray, frame: Frame, schema: LabelSchema,
-                 radius: float, min_points: int, conf: dict | None = None):
+                 radius: float, min_points: int, cfg: SidesConfig | dict | None = None):
     """Anatomical side of every mirror-pair instance of points xyz (N, 3) with 2D-voted
     label ids (N,), from the sagittal plane of `frame`; `radius` links the points of an
     instance (scene units). Returns (label (N,) with the sides decided in 3D,
     per-point arrays {"side_margin": float (NaN off pairs), "side_low_confidence": bool,
     "side_2d_agrees": bool}, report dict)."""
-    conf = SidesConfig.resolve(conf)
+    cfg = SidesConfig.from_dict(cfg)
     label = label.copy()
     n = len(label)
     margin = np.full(n, np.nan, np.float32)
@@ -90,7 +87,7 @@ def assign_sides(xyz: np.ndarray, label: np.ndarray, frame: Frame, schema: Label
             straddle = float((np.sign(signed[members]) != np.sign(m)).mean())
             # one component across the plane (legs touching at the crotch, joined hands):
             # split at the plane, each half an instance
-            pieces = [members] if straddle <= conf["max_straddle"] else \
+            pieces = [members] if straddle <= cfg.max_straddle else \
                 [members[signed[members] > 0], members[signed[members] <= 0]]
             for mem in pieces:
                 if len(mem) < min_points:
@@ -122,7 +119,7 @@ def assign_sides(xyz: np.ndarray, label: np.ndarray, frame: Frame, schema: Label
         left, right = i["pair"]
         side = right if i["margin"] > 0 else left
         side_2d = right if i["votes_right"] > i["votes_left"] else left
-        flags = [f for f, bad in (("near the plane", abs(i["margin"]) < conf["low_margin"]),
+        flags = [f for f, bad in (("near the plane", abs(i["margin"]) < cfg.low_margin),
                                   ("two on one side", i.get("crowded", False))) if bad]
         label[i["members"]] = side
         margin[i["members"]] = i["margin"]

@@ -42,9 +42,6 @@ class StatueConfig(Config, name="statue"):
     seed: int = setting(0, "Random seed of the plinth-plane RANSAC.")
 
 
-default_conf = StatueConfig.defaults()  # derived, for reading only
-
-
 def _coarse_components(xyz: np.ndarray, cell: float) -> np.ndarray:
     """(N,) component index of points (N, 3) linked through occupied cells of size
     `cell` that touch (26-neighbourhood): connectivity at a fraction of the cost of
@@ -74,24 +71,23 @@ def _around(xyz: np.ndarray, centre: np.ndarray, views, region: float):
 
 
 def find_statue(xyz: np.ndarray, normals: np.ndarray, label: np.ndarray, views, part_ids,
-                voxel: float, conf: dict | None = None) -> tuple[np.ndarray, dict]:
+                voxel: float, cfg: StatueConfig | dict | None = None) -> tuple[np.ndarray, dict]:
     """Which points (N, 3) (normals (N, 3), label ids (N,)) are the statue, from the
     cameras (list of View) and the named parts (`part_ids`, every named label counts
     as foreground, a plinth included). Returns (keep (N,) bool, info dict)."""
-    conf = StatueConfig.resolve(conf)
+    cfg = StatueConfig.from_dict(cfg)
     named = np.isin(label, list(part_ids))
     info = {"points_before": int(len(xyz))}
     if named.sum() < 10:
         logger.warning("statue: fewer than 10 named-part points; the surroundings are kept")
         return np.ones(len(xyz), bool), {**info, "rule": "kept (no named parts)"}
-    up, up_source, radius, horiz, _ = _around(xyz, xyz[named].mean(0), views, conf["region"])
+    up, up_source, radius, horiz, _ = _around(xyz, xyz[named].mean(0), views, cfg.region)
     keep = horiz < radius
     info.update({"up_source": up_source, "region_radius": radius, "region_points": int(keep.sum())})
     idx = np.flatnonzero(keep)
     span = float(np.linalg.norm(xyz[named].max(0) - xyz[named].min(0)))
     tol = max(2 * voxel, 2e-3 * span)
-    plane = upward_plane(xyz[idx], normals[idx], up, tol, {"plane_normal_deg": 25.0, "plane_max_deg": 20.0,
-                                                           "plane_iters": 300, "seed": conf["seed"]})
+    plane = upward_plane(xyz[idx], normals[idx], up, tol, 25.0, 20.0, 300, cfg.seed)
     if plane is not None and plane[1] < float(np.quantile(xyz[named] @ plane[0], 0.01)):
         n, d, _ = plane
         keep &= xyz @ n > d + tol
@@ -100,9 +96,9 @@ def find_statue(xyz: np.ndarray, normals: np.ndarray, label: np.ndarray, views, 
     else:
         info["ground"] = None
     idx = np.flatnonzero(keep)
-    comp = _coarse_components(xyz[idx], conf["link"] * voxel)
+    comp = _coarse_components(xyz[idx], cfg.link * voxel)
     n_named = np.bincount(comp, weights=named[idx].astype(float), minlength=comp.max() + 1)
-    good = n_named >= conf["min_part_share"] * named[idx].sum()
+    good = n_named >= cfg.min_part_share * named[idx].sum()
     keep[idx[~good[comp]]] = False
     info.update({"components_kept": int(good.sum()), "points_kept": int(keep.sum())})
     logger.info("statue: kept %d of %d points (region r=%.3g, %d component(s))", keep.sum(),
@@ -111,24 +107,24 @@ def find_statue(xyz: np.ndarray, normals: np.ndarray, label: np.ndarray, views, 
 
 
 def grow_statue(xyz: np.ndarray, statue: np.ndarray, floor: np.ndarray, views, voxel: float,
-                conf: dict | None = None) -> tuple[np.ndarray, dict]:
+                cfg: StatueConfig | dict | None = None) -> tuple[np.ndarray, dict]:
     """Points (N, 3) to add to the statue points ``statue`` (N,) bool: those in the 3D
     components (``link`` x the voxel) that hold statue points, among the points higher
     than the lowest of ``floor`` (N,) bool (the statue points that stand on something:
     its figure without the plinth) and within ``region`` x the near cameras' horizontal
     distance of the statue's vertical axis. The floor, the plinth and the room stay
     out; arms and heads the masks missed come in. -> (added (N,) bool, info)."""
-    conf = StatueConfig.resolve(conf)
+    cfg = StatueConfig.from_dict(cfg)
     info = {"statue_points": int(statue.sum())}
     if floor.sum() < 10:
         return np.zeros(len(xyz), bool), {**info, "added": 0}
-    _, _, radius, horiz, h = _around(xyz, xyz[floor].mean(0), views, conf["region"])
+    _, _, radius, horiz, h = _around(xyz, xyz[floor].mean(0), views, cfg.region)
     near = (horiz < radius) & (h > float(h[floor].min()) + 2 * voxel)
     idx = np.flatnonzero(near | statue)
-    comp = _coarse_components(xyz[idx], conf["link"] * voxel)
+    comp = _coarse_components(xyz[idx], cfg.link * voxel)
     held = np.bincount(comp, weights=statue[idx].astype(float), minlength=comp.max() + 1)
     added = np.zeros(len(xyz), bool)
-    added[idx] = (held[comp] >= conf["min_part_share"] * statue.sum()) & ~statue[idx]
+    added[idx] = (held[comp] >= cfg.min_part_share * statue.sum()) & ~statue[idx]
     info.update({"region_radius": radius, "candidates": int(near.sum()), "added": int(added.sum())})
     logger.info("statue: %d points the masks called background joined to the statue in 3D", added.sum())
     return added, info

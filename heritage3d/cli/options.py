@@ -76,7 +76,9 @@ def cli_fields(cls: type[Config], prefix: str = "", with_types: bool = False):
     for f in cls.config_fields():
         tp = hints[f.name]
         if isinstance(tp, type) and issubclass(tp, Config):
-            yield from cli_fields(tp, f"{prefix}{f.name}.", with_types)
+            # cli="flat": the section's options stand beside its parent's (fuse's index options)
+            inner = prefix if f.metadata.get("cli") == "flat" else f"{prefix}{f.name}."
+            yield from cli_fields(tp, inner, with_types)
             continue
         if f.metadata.get("cli", True) is False:
             continue

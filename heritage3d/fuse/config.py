@@ -1,17 +1,25 @@
-"""The fuse stage's typed config: fusion and voting, plus the index step's options."""
+"""The fuse stage's typed config: fusion and voting, with the index step's options as a section."""
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Literal
 
-from ..core.config import setting
+from ..core.config import Config, setting
 from ..core.errors import InputError
 from ..index import IndexConfig
 
 
-class FuseConfig(IndexConfig, name="fuse"):
-    """Options of ``heritage3d fuse`` (the fuse stage of ``run``); the index step's
-    options (outliers, instances, meshes) are part of it."""
+class FuseConfig(Config, name="fuse"):
+    """Options of ``heritage3d fuse`` (the fuse stage of ``run``). The index step's
+    options are the ``index`` section (``cfg.index.meshes``); on the command line and
+    in a mapping they may also stand beside fuse's own (``--no-meshes``,
+    ``{"meshes": False}``): the two sets share no name, so each key has one home."""
 
+    index: IndexConfig = setting(IndexConfig, "The index step: outliers, part instances, meshes.", cli="flat")
+    frame: str | None = setting(
+        None, "The statue frame of an earlier fusion of these cameras (its WS/model/frame.json; adapt keeps a "
+              "copy in its run folder): up, front and sagittal plane kept instead of estimated again; refused "
+              "for another reconstruction's cameras.")
     method: Literal["vote", "naive"] = setting(
         "vote", "vote: occlusion-aware multi-view voting; naive: per-view masks united (baseline).")
     voxel_size: float | None = setting(None, "Fusion voxel in scene units (default: voxel_factor x one median "
@@ -42,8 +50,22 @@ class FuseConfig(IndexConfig, name="fuse"):
     prior_weight: float = setting(0.5, "The prior's weight against the other masks where it found a figure "
                                        "(0..1; see docs/prior.md).")
 
+    @classmethod
+    def from_dict(cls, data, where: str | None = None, extra: bool = False):
+        """As :meth:`Config.from_dict`; the index options given beside fuse's go to ``index``."""
+        if isinstance(data, dict):
+            data = {str(k).replace("-", "_"): v for k, v in data.items()}
+            moved = {k: data.pop(k) for k in IndexConfig.option_names() if k in data}
+            inner = data.get("index", {})
+            inner = inner.to_dict() if isinstance(inner, IndexConfig) else inner
+            if moved and isinstance(inner, dict):
+                data["index"] = {**inner, **moved}
+        return super().from_dict(data, where, extra)
+
     def check(self):
         if not 0 <= self.prior_weight <= 1:
             raise InputError(f"prior_weight must be in [0, 1], got {self.prior_weight}")
         if not 0 < self.part_share <= 0.5:
             raise InputError(f"part_share must be in (0, 0.5], got {self.part_share}")
+        if self.frame is not None and not Path(self.frame).is_file():
+            raise InputError(f"{self.frame}: no such frame file")

@@ -11,10 +11,11 @@ from ..core.workspace import Workspace
 
 
 class ViewData:
-    """Depth (H, W) float32 (0 invalid, consistency-filtered), normals and colours of one view."""
+    """Depth (H, W) float32 (0 invalid, consistency-filtered), normals and colours of one
+    view; ``photo``: the pycolmap camera of its original photo (None: the view is the photo)."""
 
-    def __init__(self, ws: Workspace, view: View, conf: dict):
-        self.view, self.ws = view, ws
+    def __init__(self, ws: Workspace, view: View, min_consistency: int, photo=None):
+        self.view, self.ws, self.photo = view, ws, photo
         path = ws.depth_map(view.name)
         if not path.exists():
             raise InputError(f"{path}: missing depth map (run reconstruct first)")
@@ -24,8 +25,8 @@ class ViewData:
                              f"camera {view.name} is {view.width}x{view.height}")
         d = np.where(np.isfinite(d) & (d > 0), d, 0).astype(np.float32)
         cpath = ws.consistency_map(view.name)
-        if cpath.exists() and conf["min_consistency"] > 0:
-            d[read_array(cpath) < conf["min_consistency"]] = 0
+        if cpath.exists() and min_consistency > 0:
+            d[read_array(cpath) < min_consistency] = 0
         self.depth = d
 
     def normals_world(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
@@ -35,9 +36,8 @@ class ViewData:
         if path.exists():
             n = read_array(path)[rows, cols].astype(np.float64)
         else:
-            # radius 1 and 0 ("no normal") across 5 % jumps: radius 2 blanked most of a small
-            # face (tests/fuse: face IoU 0.38 -> 0), and normals averaged across silhouettes
-            # made a false ground plane for the statue frame (part mIoU 0.94 -> 0.25)
+            # radius 1 and no normal across 5 % jumps: a wider window blanks small parts, and
+            # normals averaged across silhouettes make false ground planes for the statue frame
             n = normals_from_depth(self.depth, self.view.K, radius=1, max_jump=0.05)[rows, cols]
             n = n.astype(np.float64)
         return n @ self.view.R  # camera -> world: R^T n, row-vector form

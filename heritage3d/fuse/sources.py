@@ -29,14 +29,15 @@ def classes_of(schema: LabelSchema) -> np.ndarray:
 class MaskSource:
     """Per-view class probabilities (C, H, W) float32 over :func:`classes_of`.
 
-    ``raw(view)`` gives them at the masks' own resolution; ``probs(view)`` fits them to
-    the workspace view (see :meth:`fit`)."""
+    ``raw(view)`` gives them at the masks' own resolution; ``probs(view, photo)`` fits
+    them to the workspace view (see :meth:`fit`); ``photo`` is the pycolmap camera of
+    the original photo (:func:`heritage3d.core.views.photo_cameras`), None when the
+    view is the photo."""
 
     kind = "?"
     has_statue = True  # the masks tell statue from surroundings (a statue mask or background)
     nearest = True  # resampling: nearest for hard masks, linear for soft probabilities
     path: Path
-    photo_cameras: dict = {}  # image name -> pycolmap camera of the original photo
 
     def raw(self, view: View) -> np.ndarray | None:
         raise NotImplementedError
@@ -44,14 +45,14 @@ class MaskSource:
     def files(self) -> list[Path]:
         return [self.path]
 
-    def probs(self, view: View) -> np.ndarray | None:
+    def probs(self, view: View, photo=None) -> np.ndarray | None:
         a = self.raw(view)
-        return None if a is None else self.fit(a, view)
+        return None if a is None else self.fit(a, view, photo)
 
-    def fit(self, a: np.ndarray, view: View) -> np.ndarray:
-        """Masks of the original photos (C, h, w) -> the workspace view (C, H, W), see
-        :func:`fit_to_view`."""
-        return fit_to_view(a, view, self.photo_cameras.get(view.name), self.nearest, str(self.path))
+    def fit(self, a: np.ndarray, view: View, photo=None) -> np.ndarray:
+        """Masks of the original photo (C, h, w) of camera ``photo`` -> the workspace
+        view (C, H, W), see :func:`fit_to_view`."""
+        return fit_to_view(a, view, photo, self.nearest, str(self.path))
 
 
 class AnnotationSource(MaskSource):
@@ -61,7 +62,7 @@ class AnnotationSource(MaskSource):
     overlap) with the mask's ``score`` (1 for annotations); the rest of the
     probability goes to ``body`` inside the image's ``statue`` mask and to
     background outside it. Files without any statue mask make every non-part pixel
-    body (``has_statue`` False: fuse_cloud then finds the statue, anatomy.statue,
+    body (``has_statue`` False: fusion then finds the statue, anatomy.statue,
     unless ``keep_surroundings``)."""
 
     kind = "annotations"
@@ -193,29 +194,19 @@ class PriorSource(MaskSource):
         classes = classes_of(schema)
         self.outside = np.flatnonzero(np.isin(classes, schema.outside_ids))
 
-    @property
-    def photo_cameras(self) -> dict:
-        return self.prior.photo_cameras
-
-    @photo_cameras.setter
-    def photo_cameras(self, cams: dict):
-        for src in (self.prior, self.other):
-            if src is not None:
-                src.photo_cameras = cams
-
     def files(self) -> list[Path]:
         return (self.other.files() if self.other is not None else []) + self.prior.files()
 
-    def probs(self, view: View) -> np.ndarray | None:
-        other = self.other.probs(view) if self.other is not None else None
+    def probs(self, view: View, photo=None) -> np.ndarray | None:
+        other = self.other.probs(view, photo) if self.other is not None else None
         raw = self.prior.raw(view)
         if raw is None:
             return other
-        p = self.prior.fit(raw, view)
+        p = self.prior.fit(raw, view, photo)
         if other is None:
             return p
         w = self.weight * self.prior.fit(load_weight(self.prior.stems[Path(view.name).stem], raw.shape[1:])[None],
-                                         view)[0]
+                                         view, photo)[0]
         if len(self.outside):  # the prior's background, split as the other source splits it
             split = other[[0, *self.outside]]
             split = split / np.maximum(split.sum(0, keepdims=True), 1e-6)

@@ -8,12 +8,13 @@ from tqdm import tqdm
 from ..anatomy.frame import mirror_pairs
 from ..core.geometry import project
 from ..core.labels import LabelSchema
+from .config import FuseConfig
 from .geometry import ViewData
 from .sources import MaskSource, classes_of
 
 
 def visible_in(vd: ViewData, points: np.ndarray, pts32: np.ndarray, normals: np.ndarray,
-               conf: dict, voxel: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               cfg: FuseConfig, voxel: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Which of the points (N, 3) (``pts32`` the same as float32) one view sees, and how well.
 
     A point is seen when it projects inside the image, in front of the camera, onto a
@@ -29,18 +30,18 @@ def visible_in(vd: ViewData, points: np.ndarray, pts32: np.ndarray, normals: np.
     inside = (col >= 0) & (col < v.width) & (row >= 0) & (row < v.height)
     idx, zi, col, row = idx[inside], zi[inside], col[inside], row[inside]
     d = vd.depth[row, col]
-    seen = (d > 0) & (np.abs(zi - d) < np.maximum(conf["depth_tolerance"] * zi, 2 * voxel))
+    seen = (d > 0) & (np.abs(zi - d) < np.maximum(cfg.depth_tolerance * zi, 2 * voxel))
     idx, lin = idx[seen], row[seen] * v.width + col[seen]
     ray = v.center - points[idx]
     n = normals[idx]
     cos = (n * ray).sum(1) / np.maximum(np.linalg.norm(ray, axis=1), 1e-12)
     w = np.where(np.abs(n).sum(1) > 0, cos, 0.5)
-    ok = w >= conf["min_cos"]
+    ok = w >= cfg.min_cos
     return idx[ok], w[ok].astype(np.float32), lin[ok]
 
 
 def vote(points: np.ndarray, normals: np.ndarray, views: list[ViewData], source: MaskSource,
-         n_classes: int, conf: dict, voxel: float, pairs: list[tuple[int, int]] = ()):
+         n_classes: int, cfg: FuseConfig, voxel: float, pairs: list[tuple[int, int]] = ()):
     """Occlusion-aware voting of points (N, 3) with normals (N, 3) in every view.
 
     Returns acc (N, C) float32 weighted class votes, view_class (N, V) uint8:
@@ -54,14 +55,14 @@ def vote(points: np.ndarray, normals: np.ndarray, views: list[ViewData], source:
     view_pick = np.full((N, len(views)), 255, np.uint8)
     pts32 = points.astype(np.float32)
     for vi, vd in enumerate(tqdm(views, desc="vote", unit="view", leave=False)):
-        probs = source.probs(vd.view)
+        probs = source.probs(vd.view, vd.photo)
         if probs is None:
             continue
-        idx, w, lin = visible_in(vd, points, pts32, normals, conf, voxel)
+        idx, w, lin = visible_in(vd, points, pts32, normals, cfg, voxel)
         p = probs.reshape(len(probs), -1)[:, lin].T  # (M, C)
         acc[idx] += w[:, None] * p
         view_class[idx, vi] = p.argmax(1)
-        view_pick[idx, vi] = decide(merge_pairs(p, pairs), float(conf["part_share"]))
+        view_pick[idx, vi] = decide(merge_pairs(p, pairs), cfg.part_share)
     return acc, view_class, view_pick
 
 
@@ -72,9 +73,7 @@ def decide(acc: np.ndarray, part_share: float) -> np.ndarray:
 
     A view that misses a part votes body there, and segmenters (and annotators) miss
     parts far more often than they invent them, so a part needs only a minority against
-    body. 3D part mIoU, 0.5 (plain argmax) -> 0.3 in benchmarks/fuse.py: CPU segmenters
-    0.088 -> 0.149 and (demo) 0.061 -> 0.116, corrupted masks +0.016 (4 seeds), GT
-    masks -0.003."""
+    body (measured in benchmarks/fuse.py)."""
     cls = acc.argmax(1)
     if part_share >= 0.5 or acc.shape[1] < 3:
         return cls
@@ -110,12 +109,13 @@ def swapped_views(view_class: np.ndarray, consensus: np.ndarray, perm: np.ndarra
     return out
 
 
-def unswap(acc, view_class, points, normals, views, source, perm, conf, voxel, swapped, view_pick=None) -> None:
+def unswap(acc, view_class, points, normals, views, source, perm, cfg: FuseConfig, voxel, swapped,
+           view_pick=None) -> None:
     """Replace, in place, the votes of the `swapped` views by their mirrored votes."""
     pts32 = points.astype(np.float32)
     for vi in swapped:
-        probs = source.probs(views[vi].view)
-        idx, w, lin = visible_in(views[vi], points, pts32, normals, conf, voxel)
+        probs = source.probs(views[vi].view, views[vi].photo)
+        idx, w, lin = visible_in(views[vi], points, pts32, normals, cfg, voxel)
         p = probs.reshape(len(probs), -1)[:, lin].T
         acc[idx] += w[:, None] * (p[:, perm] - p)
         view_class[idx, vi] = perm[view_class[idx, vi]]
@@ -123,9 +123,9 @@ def unswap(acc, view_class, points, normals, views, source, perm, conf, voxel, s
             view_pick[idx, vi] = perm[view_pick[idx, vi]]
 
 
-def sides_mode(conf: dict, schema: LabelSchema) -> str:
+def sides_mode(cfg: FuseConfig, schema: LabelSchema) -> str:
     """``3d`` or ``2d``: the configured mode, else 3d when the schema has mirror pairs."""
-    return conf["sides"] or ("3d" if mirror_pairs(schema) else "2d")
+    return cfg.sides or ("3d" if mirror_pairs(schema) else "2d")
 
 
 def pair_channels(schema: LabelSchema) -> list[tuple[int, int]]:

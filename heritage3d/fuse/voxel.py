@@ -6,6 +6,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..core.errors import InputError
+from .config import FuseConfig
 from .geometry import ViewData, points_of
 from .sources import MaskSource
 
@@ -73,18 +74,18 @@ def candidate_pixels(vd: ViewData, probs: np.ndarray):
     return rows, cols, hard[rows, cols]
 
 
-def accumulate(conf: dict, views: list[ViewData], source: MaskSource, voxel: float,
+def accumulate(cfg: FuseConfig, views: list[ViewData], source: MaskSource, voxel: float,
                naive: bool) -> tuple[dict[int, "VoxelCloud"], list[str]]:
     """Voxel clouds of the views' candidate pixels: {0: cloud} for vote, {class: cloud}
     for naive (one voxel grid per label, the seed's per-label union), and the names of
     the views without masks. ``voxel`` is the voxel edge in scene units."""
     clouds: dict[int, VoxelCloud] = {}
     missing = []
-    for start in tqdm(range(0, len(views), conf["view_chunk"]), desc=f"fuse ({conf['method']})",
+    for start in tqdm(range(0, len(views), cfg.view_chunk), desc=f"fuse ({cfg.method})",
                       unit="chunk", leave=False):
-        for vi in range(start, min(start + conf["view_chunk"], len(views))):
+        for vi in range(start, min(start + cfg.view_chunk, len(views))):
             vd = views[vi]
-            probs = source.probs(vd.view)
+            probs = source.probs(vd.view, vd.photo)
             if probs is None:
                 missing.append(vd.view.name)
                 continue

@@ -302,16 +302,14 @@ def test_masks_of_the_photos_are_warped_like_undistortion(small_scene):
     src = AnnotationSource(small_scene / "gt" / "annotations.json", load_schema())
     photo = read_views(small_scene / "gt" / "sparse")["view_000.jpg"]
     f = photo.K[0, 0]
-    src.photo_cameras = {"view_000.jpg": pycolmap.Camera(model="SIMPLE_RADIAL", width=320, height=240,
-                                                         params=[f, 160, 120, 0.0])}
+    camera = pycolmap.Camera(model="SIMPLE_RADIAL", width=320, height=240, params=[f, 160, 120, 0.0])
     view = View("view_000.jpg", intrinsics(f, f, 157, 118), photo.R, photo.t, 314, 236)  # a 3/2 px crop
-    a, b = src.raw(view), src.probs(view)
+    a, b = src.raw(view), src.probs(view, camera)
     assert b.shape == (a.shape[0], 236, 314)
     np.testing.assert_array_equal(b, a[:, 2:238, 3:317])
     # with distortion the warp moves pixels outwards, most near the corners
-    src.photo_cameras["view_000.jpg"] = pycolmap.Camera(model="SIMPLE_RADIAL", width=320, height=240,
-                                                        params=[f, 160, 120, 0.05])
-    mx, _ = undistort_map(src.photo_cameras["view_000.jpg"], view)
+    camera = pycolmap.Camera(model="SIMPLE_RADIAL", width=320, height=240, params=[f, 160, 120, 0.05])
+    mx, _ = undistort_map(camera, view)
     assert mx[118, 0] < 3 - 0.5 and abs(mx[118, 157] - 160) < 1e-2  # map: photo pixel index
 
 

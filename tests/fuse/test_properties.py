@@ -8,12 +8,13 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from heritage3d.core.colmap_io import pinhole_view
+from heritage3d.fuse.config import FuseConfig
 from heritage3d.fuse.sources import MaskSource
 from heritage3d.fuse.vote import decide, vote
 from heritage3d.fuse.voxel import VoxelCloud, _reduce, voxel_keys
 from heritage3d.core.geometry import pixels_to_points
 
-VOTE_CONF = {"depth_tolerance": 0.01, "min_cos": 0.1}
+VOTE_CONF = {"depth_tolerance": 0.01, "min_cos": 0.1}  # FuseConfig options
 
 coords = st.floats(-2.0, 2.0, allow_nan=False, width=64)
 
@@ -73,7 +74,7 @@ class _Fixed(MaskSource):
     def __init__(self, probs):
         self.p = probs
 
-    def probs(self, view):
+    def probs(self, view, photo=None):
         return self.p
 
 
@@ -81,7 +82,7 @@ class _View:
     """What vote reads of a ViewData: the view and its depth map."""
 
     def __init__(self, view, depth):
-        self.view, self.depth = view, depth
+        self.view, self.depth, self.photo = view, depth, None
 
 
 @st.composite
@@ -112,7 +113,7 @@ def test_one_view_alone_reproduces_its_own_labels(data, part_share):
     rows, cols = np.nonzero(depth > 0)
     xyz = pixels_to_points(rows, cols, depth[rows, cols], view.K, view.R, view.t)
     acc, view_class, view_pick = vote(xyz, np.zeros_like(xyz), [_View(view, depth)], _Fixed(probs), 5,
-                                      {**VOTE_CONF, "part_share": part_share}, 1e-3)
+                                      FuseConfig(**VOTE_CONF, part_share=part_share), 1e-3)
     own = probs[:, rows, cols].T
     np.testing.assert_array_equal(view_class[:, 0], own.argmax(1))
     np.testing.assert_array_equal(view_pick[:, 0], decide(own, part_share))
