@@ -116,7 +116,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--json", type=Path, default=None)
     add_markdown_arg(ap)
     args = ap.parse_args(argv)
-    from heritage3d.anatomy.masks import side_free, swap_sides
+    from heritage3d.testing.masks import side_free, swap_sides
     from heritage3d.core.io import read_json
     from heritage3d.core.labels import load_schema
 
@@ -220,7 +220,7 @@ def _summary(rows, tot) -> dict:
 
 
 def part_only_run(args, schema, out: dict, gt_only: bool = False) -> None:
-    from heritage3d.anatomy.masks import part_only
+    from heritage3d.testing.masks import part_only
     from heritage3d.core.io import read_json
 
     psize = tuple(int(v) for v in args.part_only_size.lower().split("x"))

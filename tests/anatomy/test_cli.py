@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from click.testing import CliRunner
 
-from heritage3d.anatomy.masks import side_free
+from heritage3d.testing.masks import side_free
 from heritage3d.cli import main as cli
 from heritage3d.core.io import read_json, write_json
 from heritage3d.core.labels import load_schema

@@ -6,7 +6,7 @@ import pandas as pd
 
 from heritage3d import evaluate, fuse
 from heritage3d.anatomy.frame import Frame, estimate_frame
-from heritage3d.anatomy.masks import side_free, swap_sides
+from heritage3d.testing.masks import side_free, swap_sides
 from heritage3d.anatomy.sides import assign_sides
 from heritage3d.core.colmap_io import read_views
 from heritage3d.core.io import read_json, read_ply, write_json

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from heritage3d import evaluate, fuse
-from heritage3d.anatomy.masks import part_only
+from heritage3d.testing.masks import part_only
 from heritage3d.core.io import read_json, read_ply, write_json
 from heritage3d.core.labels import load_schema
 

@@ -1,4 +1,4 @@
-"""COCO mask variants for measuring anatomy in 3D (benchmarks/anatomy.py, tests).
+"""COCO mask variants for measuring anatomy in 3D (benchmarks/anatomy.py, tests); no stage uses them.
 
 - :func:`side_free`: both members of every mirror pair given the left member's
   category (all hands ``left_hand``...), as a segmenter without sides would say;
@@ -11,8 +11,8 @@ import copy
 
 import numpy as np
 
+from ..anatomy.frame import mirror_pairs
 from ..core.labels import LabelSchema
-from .frame import mirror_pairs
 
 
 def side_free(coco: dict, schema: LabelSchema) -> dict:
