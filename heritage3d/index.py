@@ -54,12 +54,10 @@ class IndexConfig(Config, name="index"):
     sor_neighbors: int = setting(16, "Statistical outlier removal: neighbours considered.")
     sor_std: float = setting(3.0, "Statistical outlier removal: mean-distance threshold in std devs (0 = off).")
     instance_radius: float = setting(3.0, "Connectivity radius of part instances, in voxels.")
-    instance_gap: float = setting(
-        0.02, "Pieces of one part label closer than this share of the statue's bounding-box diagonal are one "
-              "instance (the statue: body and parts in it, not the plinth).")
-    min_part_share: float = setting(
-        0.005, "Part instances with fewer than this share of the statue's points (plinth excluded) are fragments: "
-               "they join the label around them (a neighbouring part or the body).")
+    instance_gap: float = setting(0.02, "Pieces of one part label closer than this share of the statue's "
+                                        "bounding-box diagonal are one instance (the statue: not the plinth).")
+    min_part_share: float = setting(0.005, "Part instances with fewer than this share of the statue's points "
+                                           "(plinth excluded) are fragments: they join the label around them.")
     min_part_points: int = setting(30, "... and so are instances with fewer points than this.")
     meshes: bool = setting(True, "Build a watertight mesh per part instance.")
     mesh_body: bool = setting(False, "Also mesh the body (slow on large models).")
