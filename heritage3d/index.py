@@ -6,7 +6,7 @@ Fixed names::
                         scalar_confidence, scalar_views, scalar_part
     labels.json         {"<id>": {"name", "color"}} for body and the parts
     parts.csv/.parquet  one row per part instance (columns: PART_COLUMNS)
-    clouds/<label>.ply  the points of one label (the seed's per-label clouds)
+    clouds/<label>.ply  the points of one label
     meshes/<part>.ply   watertight Poisson mesh of each part instance (when built)
     manifest.json       the fuse stage's rerun record (options, input checksums, version)
                         with its archive fields: software versions, parameters, timings,

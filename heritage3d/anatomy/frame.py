@@ -1,6 +1,6 @@
 """The statue's own frame: *up*, *front*, *right* = front x up and the sagittal plane.
 
-Rules (measured in ``benchmarks/anatomy.py``, documented in docs/anatomy.md):
+Rules (docs/anatomy.md; benchmarks/anatomy.py measures them):
 
 up
     1. from the cameras: the normal of the plane through the camera centres (the
@@ -292,8 +292,7 @@ def estimate_frame(xyz: np.ndarray, normals: np.ndarray, label: np.ndarray, view
     info["torso_ratio"] = ratio
     has_axis = ratio >= cfg.torso_ratio
     # the mirror-symmetry plane refines the lateral axis (arms bias the PCA); the plinth takes
-    # part: plinths are usually aligned with the figure, and on asymmetric poses (one arm
-    # raised forward, head turned) the body alone put the plane up to 10 deg off (benchmark seed 6)
+    # part: it is usually aligned with the figure, and steadies the plane on asymmetric poses
     sym = xyz
     if len(sym) >= 100:
         lateral, origin, score = symmetry_plane(sym, origin, up, lateral, voxel, height,

@@ -2,7 +2,7 @@
 
 Two methods:
 
-``naive`` (the seed's method, the measured baseline)
+``naive`` (the baseline)
     per view, each hard label mask AND valid depth -> back-projected points of that
     label; the clouds of one label are united (voxel-merged per label).
 ``vote`` (default)

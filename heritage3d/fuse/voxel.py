@@ -77,7 +77,7 @@ def candidate_pixels(vd: ViewData, probs: np.ndarray):
 def accumulate(cfg: FuseConfig, views: list[ViewData], source: MaskSource, voxel: float,
                naive: bool) -> tuple[dict[int, "VoxelCloud"], list[str]]:
     """Voxel clouds of the views' candidate pixels: {0: cloud} for vote, {class: cloud}
-    for naive (one voxel grid per label, the seed's per-label union), and the names of
+    for naive (one voxel grid per label: the per-label union), and the names of
     the views without masks. ``voxel`` is the voxel edge in scene units."""
     clouds: dict[int, VoxelCloud] = {}
     missing = []
