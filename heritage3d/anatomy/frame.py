@@ -237,6 +237,46 @@ def mirror_pairs(schema: LabelSchema) -> list[tuple[int, int]]:
     return out
 
 
+def _torso_band(h: np.ndarray, label: np.ndarray, schema: LabelSchema, base: float, height: float,
+                free: np.ndarray, face: np.ndarray, info: dict) -> np.ndarray:
+    """(N,) bool: the body points among ``free`` (the points above the base in no named
+    part; heights h (N,) along up) in the torso band, between the top of the lowest mirror
+    pair (the legs) and the face's bottom (55-75 % of the height where they are missing);
+    every ``free`` point at 55-75 % when the band holds fewer than 30 body points.
+    Records the band in ``info``."""
+    pairs = [(l, r) for l, r in mirror_pairs(schema) if np.isin(label, (l, r)).sum() >= 30]
+    lo, hi = base + 0.55 * height, base + 0.75 * height
+    if pairs:
+        lowest = min(pairs, key=lambda p: np.median(h[np.isin(label, p)]))
+        lo = max(lo - 0.2 * height, float(np.quantile(h[np.isin(label, lowest)], 0.98)))
+    if face.sum() >= 10:
+        hi = min(hi + 0.2 * height, float(np.quantile(h[face], 0.02)))
+    band = free & (label == BODY) & (h >= lo) & (h <= hi)
+    if band.sum() < 30:
+        band = free & (h >= base + 0.55 * height) & (h <= base + 0.75 * height)
+    info.update({"band": [lo - base, hi - base], "band_points": int(band.sum())})
+    return band
+
+
+def _with_front(frame: Frame, face_xyz: np.ndarray | None, info: dict) -> Frame:
+    """The frame with its front: perpendicular to the lateral axis on the face's side
+    (``torso+face``), the face's horizontal offset without a lateral axis (``face``), or,
+    with no face (``face_xyz`` None), the lateral axis with its sign left to the 2D votes."""
+    up, lateral = frame.up, frame.lateral
+    if face_xyz is not None:
+        off = face_xyz.mean(0) - frame.origin
+        off = off - (off @ up) * up
+        info["face_offset"] = float(np.linalg.norm(off))
+        if lateral is not None:
+            fwd = np.cross(up, lateral)  # perpendicular to the lateral axis, horizontal
+            return frame.with_front(fwd if fwd @ off > 0 else -fwd, "torso+face")
+        if np.linalg.norm(off) > 1e-9:
+            return frame.with_front(off, "face")
+    elif lateral is not None:
+        frame.front_source = "2d-votes"  # the sign is left to the 2D votes (sides.assign_sides)
+    return frame
+
+
 def estimate_frame(xyz: np.ndarray, normals: np.ndarray, label: np.ndarray, views,
                    schema: LabelSchema, voxel: float, cfg: FrameConfig | dict | None = None) -> Frame:
     """The statue frame from the model points xyz (N, 3) with normals (N, 3) and label
@@ -262,19 +302,8 @@ def estimate_frame(xyz: np.ndarray, normals: np.ndarray, label: np.ndarray, view
     above = (h > base + tol) & ~plinth
     top = float(h[above].max()) if above.any() else float(h.max())
     height = top - base
-    # torso band: between the top of the lowest mirror pair (legs) and the face's bottom
     face = label == schema.by_name["face"].id if "face" in schema.by_name else np.zeros(len(h), bool)
-    pairs = [(l, r) for l, r in mirror_pairs(schema) if np.isin(label, (l, r)).sum() >= 30]
-    lo, hi = base + 0.55 * height, base + 0.75 * height
-    if pairs:
-        lowest = min(pairs, key=lambda p: np.median(h[np.isin(label, p)]))
-        lo = max(lo - 0.2 * height, float(np.quantile(h[np.isin(label, lowest)], 0.98)))
-    if face.sum() >= 10:
-        hi = min(hi + 0.2 * height, float(np.quantile(h[face], 0.02)))
-    band = above & (label == BODY) & (h >= lo) & (h <= hi)
-    if band.sum() < 30:
-        band = above & ~named & (h >= base + 0.55 * height) & (h <= base + 0.75 * height)
-    info.update({"band": [lo - base, hi - base], "band_points": int(band.sum())})
+    band = _torso_band(h, label, schema, base, height, above & ~named, face, info)
     # horizontal basis (e1, e2) orthogonal to up
     e1 = _unit(np.cross(up, [1.0, 0, 0] if abs(up[0]) < 0.9 else [0, 1.0, 0]))
     e2 = np.cross(up, e1)
@@ -293,9 +322,8 @@ def estimate_frame(xyz: np.ndarray, normals: np.ndarray, label: np.ndarray, view
     has_axis = ratio >= cfg.torso_ratio
     # the mirror-symmetry plane refines the lateral axis (arms bias the PCA); the plinth takes
     # part: it is usually aligned with the figure, and steadies the plane on asymmetric poses
-    sym = xyz
-    if len(sym) >= 100:
-        lateral, origin, score = symmetry_plane(sym, origin, up, lateral, voxel, height,
+    if len(xyz) >= 100:
+        lateral, origin, score = symmetry_plane(xyz, origin, up, lateral, voxel, height,
                                                 30.0 if has_axis else 90.0)
         info["symmetry_score"] = score
         has_axis = has_axis or score >= 0.5
@@ -303,17 +331,7 @@ def estimate_frame(xyz: np.ndarray, normals: np.ndarray, label: np.ndarray, view
         body_width = float(np.quantile(lat_coord, 0.95) - np.quantile(lat_coord, 0.05))
     frame = Frame(up, None, None, origin, height, body_width, up_source, "none",
                   lateral if has_axis else None, info)
-    if face.sum() >= 10:
-        off = xyz[face].mean(0) - origin
-        off = off - (off @ up) * up
-        info["face_offset"] = float(np.linalg.norm(off))
-        if frame.lateral is not None:
-            fwd = np.cross(up, lateral)  # perpendicular to the lateral axis, horizontal
-            frame = frame.with_front(fwd if fwd @ off > 0 else -fwd, "torso+face")
-        elif np.linalg.norm(off) > 1e-9:
-            frame = frame.with_front(off, "face")
-    elif frame.lateral is not None:
-        frame.front_source = "2d-votes"  # the sign is left to the 2D votes (sides.assign_sides)
+    frame = _with_front(frame, xyz[face] if face.sum() >= 10 else None, info)
     logger.info("frame: up from %s, front from %s (torso ratio %.2f)", frame.up_source,
                 frame.front_source, ratio)
     return frame

@@ -126,13 +126,40 @@ def preview(labels: np.ndarray, image: np.ndarray | None, schema: LabelSchema, a
     return out
 
 
+def _instances(parts: np.ndarray, lab: np.ndarray, image_id: int, first_id: int, table, low: dict,
+               schema: LabelSchema) -> list[dict]:
+    """COCO instances (RLE) of one photo: one per model part instance in the part id map
+    ``parts`` (H, W) (score: its mean confidence; attributes: part, low_confidence), and
+    the ``statue`` of label map ``lab`` (H, W); ids from ``first_id``."""
+    from pycocotools import mask as mask_utils
+
+    from ..core.coco import encode_mask
+
+    masks = [(int(pid), parts == pid) for pid in np.unique(parts[parts > 0])]
+    statue = schema.statue_mask(lab) if hasattr(schema, "statue_mask") else lab != BACKGROUND
+    out = []
+    for pid, m in masks + [(None, statue)]:
+        if not m.any():
+            continue
+        rle = encode_mask(m)
+        a = {"id": first_id + len(out), "image_id": image_id, "segmentation": rle, "area": int(m.sum()),
+             "bbox": [float(x) for x in mask_utils.toBbox(rle)], "iscrowd": 0}
+        if pid is None:
+            a.update({"category_id": schema.statue.id, "score": 1.0})
+        else:
+            row = table.loc[pid]
+            a.update({"category_id": int(row["label_id"]), "score": float(row["mean_confidence"]),
+                      "attributes": {"part": str(row["name"]), "low_confidence": low.get(pid, False)}})
+        out.append(a)
+    return out
+
+
 def main(cfg: PropagateConfig | dict | None, workspace: Path) -> Path:
     """Render ``WS/model``'s labels into every registered photo: ``WS/model/views/`` and
     ``WS/model/annotations.json`` (see the module doc); returns the annotations path."""
-    from ..core.coco import coco_dataset, encode_mask
+    from ..core.coco import coco_dataset
     from ..core.views import photo_cameras
     from ..index import read_model
-    from pycocotools import mask as mask_utils
 
     cfg = PropagateConfig.from_dict(cfg)
     ws = Workspace(workspace)
@@ -172,21 +199,7 @@ def main(cfg: PropagateConfig | dict | None, workspace: Path) -> Path:
             image_id = k + 1
             images.append({"id": image_id, "file_name": name, "width": int(lab.shape[1]),
                            "height": int(lab.shape[0])})
-            masks = [(int(pid), parts == pid) for pid in np.unique(parts[parts > 0])]
-            statue = schema.statue_mask(lab) if hasattr(schema, "statue_mask") else lab != BACKGROUND
-            for pid, m in masks + [(None, statue)]:
-                if not m.any():
-                    continue
-                rle = encode_mask(m)
-                a = {"id": len(anns) + 1, "image_id": image_id, "segmentation": rle, "area": int(m.sum()),
-                     "bbox": [float(x) for x in mask_utils.toBbox(rle)], "iscrowd": 0}
-                if pid is None:
-                    a.update({"category_id": schema.statue.id, "score": 1.0})
-                else:
-                    row = table.loc[pid]
-                    a.update({"category_id": int(row["label_id"]), "score": float(row["mean_confidence"]),
-                              "attributes": {"part": str(row["name"]), "low_confidence": low.get(pid, False)}})
-                anns.append(a)
+            anns += _instances(parts, lab, image_id, len(anns) + 1, table, low, schema)
     out = write_json(ws.model / "annotations.json", coco_dataset(images, anns, schema))
     logger.info("propagate: %d views, %d instances -> %s", len(images), len(anns), out)
     return out

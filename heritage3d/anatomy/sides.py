@@ -52,6 +52,52 @@ def _components(xyz: np.ndarray, radius: float) -> np.ndarray:
     return components(xyz, radius)
 
 
+def _instances(xyz: np.ndarray, label: np.ndarray, signed: np.ndarray, pairs, radius: float, min_points: int,
+               max_straddle: float) -> list[dict]:
+    """The mirror-pair instances (3D components of each pair's points, split at the
+    sagittal plane when they straddle it) with at least ``min_points`` points: their
+    members, median signed distance ``margin``, straddle share and 2D votes."""
+    insts = []
+    for left, right in pairs:
+        idx = np.flatnonzero(np.isin(label, (left, right)))
+        if len(idx) == 0:
+            continue
+        comp = _components(xyz[idx], radius)
+        for c in range(comp.max() + 1):
+            members = idx[comp == c]
+            if len(members) < min_points:
+                continue
+            m = float(np.median(signed[members]))
+            straddle = float((np.sign(signed[members]) != np.sign(m)).mean())
+            # one component across the plane (legs touching at the crotch, joined hands):
+            # split at the plane, each half an instance
+            pieces = [members] if straddle <= max_straddle else \
+                [members[signed[members] > 0], members[signed[members] <= 0]]
+            for mem in pieces:
+                if len(mem) < min_points:
+                    continue
+                m = float(np.median(signed[mem]))
+                vote_right = int((label[mem] == right).sum())
+                insts.append({"pair": (left, right), "members": mem, "margin": m,
+                              "straddle": float((np.sign(signed[mem]) != np.sign(m)).mean()),
+                              "split": len(pieces) > 1,
+                              "votes_right": vote_right, "votes_left": len(mem) - vote_right})
+    return insts
+
+
+def _mark_crowded(insts: list[dict], pairs) -> None:
+    """Flag (``crowded``) the instances of a pair that share a side with a larger one,
+    unless the next is under ``CROWD_SHARE`` of the largest (a fragment beside a hand)."""
+    for left, right in pairs:
+        mine = [i for i in insts if i["pair"] == (left, right)]
+        for side in (1, -1):
+            same = sorted((i for i in mine if np.sign(i["margin"]) == side), key=lambda i: -len(i["members"]))
+            if len(same) > 1:
+                sure = len(same[1]["members"]) < CROWD_SHARE * len(same[0]["members"])
+                for i in same[int(sure):]:
+                    i["crowded"] = True
+
+
 def assign_sides(xyz: np.ndarray, label: np.ndarray, frame: Frame, schema: LabelSchema,
                  radius: float, min_points: int, cfg: SidesConfig | dict | None = None):
     """Anatomical side of every mirror-pair instance of points xyz (N, 3) with 2D-voted
@@ -73,31 +119,7 @@ def assign_sides(xyz: np.ndarray, label: np.ndarray, frame: Frame, schema: Label
         return label, {"side_margin": margin, "side_low_confidence": low, "side_2d_agrees": agrees}, report
     width = max(frame.body_width, 1e-9)
     signed = ((xyz - frame.origin) @ normal) / width
-    insts = []
-    for left, right in pairs:
-        idx = np.flatnonzero(np.isin(label, (left, right)))
-        if len(idx) == 0:
-            continue
-        comp = _components(xyz[idx], radius)
-        for c in range(comp.max() + 1):
-            members = idx[comp == c]
-            if len(members) < min_points:
-                continue
-            m = float(np.median(signed[members]))
-            straddle = float((np.sign(signed[members]) != np.sign(m)).mean())
-            # one component across the plane (legs touching at the crotch, joined hands):
-            # split at the plane, each half an instance
-            pieces = [members] if straddle <= cfg.max_straddle else \
-                [members[signed[members] > 0], members[signed[members] <= 0]]
-            for mem in pieces:
-                if len(mem) < min_points:
-                    continue
-                m = float(np.median(signed[mem]))
-                vote_right = int((label[mem] == right).sum())
-                insts.append({"pair": (left, right), "members": mem, "margin": m,
-                              "straddle": float((np.sign(signed[mem]) != np.sign(m)).mean()),
-                              "split": len(pieces) > 1,
-                              "votes_right": vote_right, "votes_left": len(mem) - vote_right})
+    insts = _instances(xyz, label, signed, pairs, radius, min_points, cfg.max_straddle)
     if frame.right is None:  # front unknown: the sign that keeps most 2D-voted sides
         keep = sum((i["votes_right"] - i["votes_left"]) * np.sign(i["margin"]) for i in insts)
         report["fallback"] = ("front unknown (no face points): lateral axis from the body's symmetry, "
@@ -105,16 +127,8 @@ def assign_sides(xyz: np.ndarray, label: np.ndarray, frame: Frame, schema: Label
         if keep < 0:
             for i in insts:
                 i["margin"] = -i["margin"]
-            signed = -signed
         logger.warning("sides: %s", report["fallback"])
-    for left, right in pairs:
-        mine = [i for i in insts if i["pair"] == (left, right)]
-        for side in (1, -1):
-            same = sorted((i for i in mine if np.sign(i["margin"]) == side), key=lambda i: -len(i["members"]))
-            if len(same) > 1:
-                sure = len(same[1]["members"]) < CROWD_SHARE * len(same[0]["members"])
-                for i in same[int(sure):]:
-                    i["crowded"] = True
+    _mark_crowded(insts, pairs)
     for i in insts:
         left, right = i["pair"]
         side = right if i["margin"] > 0 else left
