@@ -11,9 +11,10 @@ from ..index import IndexConfig
 
 class FuseConfig(Config, name="fuse"):
     """Options of ``heritage3d fuse`` (the fuse stage of ``run``). The index step's
-    options are the ``index`` section (``cfg.index.meshes``); on the command line and
-    in a mapping they may also stand beside fuse's own (``--no-meshes``,
-    ``{"meshes": False}``): the two sets share no name, so each key has one home."""
+    options are the ``index`` section of the object (``cfg.index.meshes``, what
+    :func:`heritage3d.index.build_model` takes); in every mapping and on the command
+    line they stand beside fuse's own (``--no-meshes``, ``{"meshes": False}``; a nested
+    ``{"index": {...}}`` is read too). The two sets share no name."""
 
     index: IndexConfig = setting(IndexConfig, "The index step: outliers, part instances, meshes.", cli="flat")
     frame: str | None = setting(
@@ -53,6 +54,8 @@ class FuseConfig(Config, name="fuse"):
     @classmethod
     def from_dict(cls, data, where: str | None = None, extra: bool = False):
         """As :meth:`Config.from_dict`; the index options given beside fuse's go to ``index``."""
+        if isinstance(data, cls):
+            data = data.to_dict()
         if isinstance(data, dict):
             data = {str(k).replace("-", "_"): v for k, v in data.items()}
             moved = {k: data.pop(k) for k in IndexConfig.option_names() if k in data}
@@ -61,6 +64,12 @@ class FuseConfig(Config, name="fuse"):
             if moved and isinstance(inner, dict):
                 data["index"] = {**inner, **moved}
         return super().from_dict(data, where, extra)
+
+    def to_dict(self) -> dict:
+        """The options as a mapping, the index section's beside fuse's own (the spelling of
+        the command line, config files and the rerun records)."""
+        out = super().to_dict()
+        return {**out.pop("index"), **out}
 
     def check(self):
         if not 0 <= self.prior_weight <= 1:

@@ -77,7 +77,7 @@ def test_fuse_rerun_reuses_refuses_or_recomputes(gt_ws, small_scene, tmp_path):
     with pytest.raises(InputError) as e:  # another option: refused, naming it
         fuse.main({**conf, "part_share": 0.4}, ws, annotations=ann)
     assert "part_share (0.3 -> 0.4)" in str(e.value) and "\n" not in str(e.value)
-    with pytest.raises(InputError, match=r"index\.sor_std \(3\.0 -> 2\.0\)"):  # an index option: named in its section
+    with pytest.raises(InputError, match=r"sor_std \(3\.0 -> 2\.0\)"):  # an index-section option
         fuse.main({**conf, "sor_std": 2.0}, ws, annotations=ann)
     fuse.main({**conf, "view_chunk": 3}, ws, annotations=ann)  # how fast, not what: reused
     assert manifest.stat().st_mtime_ns == stamp
@@ -90,5 +90,5 @@ def test_fuse_rerun_reuses_refuses_or_recomputes(gt_ws, small_scene, tmp_path):
     fuse.main({**conf, "part_share": 0.4}, ws, annotations=ann, overwrite=True)
     man = json.loads(manifest.read_text())
     assert man["parameters"]["part_share"] == 0.4 and len(man["config_sha256"]) == 64
-    assert man["config"]["part_share"] == 0.4 and man["config"]["index"]["meshes"] is False
+    assert man["config"]["part_share"] == 0.4 and man["config"]["meshes"] is False
     assert "view_chunk" not in man["config"] and man["version"] and man["stage"] == "fuse"
