@@ -13,7 +13,7 @@ Two methods:
     class probabilities, weighted by the cosine of the viewing angle. Label =
     argmax (background winners are dropped, so the room around the statue goes),
     except that a body winner takes its best part where that part has at least
-    ``part_share`` of the part + body votes (see :func:`decide`);
+    ``part_share`` of the part + body votes (see :func:`.vote.decide`);
     confidence = the winner's share of the weighted votes, supporting views =
     the views whose own votes, by the same rule, give the winner. A mirror check then finds views
     whose left/right labels agree with the consensus far better when swapped (a

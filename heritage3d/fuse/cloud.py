@@ -172,7 +172,7 @@ def fuse_cloud(cfg: FuseConfig | dict | None, workspace: Path, source: MaskSourc
         from ..anatomy.statue import find_statue
 
         t = time.perf_counter()
-        keep, statue = find_statue(cloud.xyz, cloud.normal, cloud.label, [vd.view for vd in views],
+        keep, statue = find_statue(cloud.xyz, res["normal"], cloud.label, [vd.view for vd in views],
                                    schema.part_ids, voxel)
         cloud = cloud.select(keep)
         timings["statue"] = time.perf_counter() - t
