@@ -47,35 +47,16 @@ class SidesConfig(Config, name="sides"):
     max_straddle: float = setting(0.25, "Share of points across the sagittal plane above this: low confidence.")
 
 
-default_conf = SidesConfig.defaults()  # derived, for reading only
-
-
 def _components(xyz: np.ndarray, radius: float) -> np.ndarray:
     from ..core.cloud import components  # one connectivity rule for instances and sides
     return components(xyz, radius)
 
 
-def assign_sides(xyz: np.ndarray, label: np.ndarray, frame: Frame, schema: LabelSchema,
-                 radius: float, min_points: int, conf: dict | None = None):
-    """Anatomical side of every mirror-pair instance of points xyz (N, 3) with 2D-voted
-    label ids (N,), from the sagittal plane of `frame`; `radius` links the points of an
-    instance (scene units). Returns (label (N,) with the sides decided in 3D,
-    per-point arrays {"side_margin": float (NaN off pairs), "side_low_confidence": bool,
-    "side_2d_agrees": bool}, report dict)."""
-    conf = SidesConfig.resolve(conf)
-    label = label.copy()
-    n = len(label)
-    margin = np.full(n, np.nan, np.float32)
-    low = np.zeros(n, bool)
-    agrees = np.ones(n, bool)
-    report = {"front_source": frame.front_source, "instances": [], "disagreements": 0, "low_confidence": 0}
-    pairs = mirror_pairs(schema)
-    normal = frame.right if frame.right is not None else frame.lateral
-    if normal is None or not pairs:
-        report["fallback"] = "no lateral axis: sides kept from the 2D votes" if pairs else "no mirror pairs"
-        return label, {"side_margin": margin, "side_low_confidence": low, "side_2d_agrees": agrees}, report
-    width = max(frame.body_width, 1e-9)
-    signed = ((xyz - frame.origin) @ normal) / width
+def _instances(xyz: np.ndarray, label: np.ndarray, signed: np.ndarray, pairs, radius: float, min_points: int,
+               max_straddle: float) -> list[dict]:
+    """The mirror-pair instances (3D components of each pair's points, split at the
+    sagittal plane when they straddle it) with at least ``min_points`` points: their
+    members, median signed distance ``margin``, straddle share and 2D votes."""
     insts = []
     for left, right in pairs:
         idx = np.flatnonzero(np.isin(label, (left, right)))
@@ -90,7 +71,7 @@ def assign_sides(xyz: np.ndarray, label: np.ndarray, frame: Frame, schema: Label
             straddle = float((np.sign(signed[members]) != np.sign(m)).mean())
             # one component across the plane (legs touching at the crotch, joined hands):
             # split at the plane, each half an instance
-            pieces = [members] if straddle <= conf["max_straddle"] else \
+            pieces = [members] if straddle <= max_straddle else \
                 [members[signed[members] > 0], members[signed[members] <= 0]]
             for mem in pieces:
                 if len(mem) < min_points:
@@ -101,15 +82,12 @@ def assign_sides(xyz: np.ndarray, label: np.ndarray, frame: Frame, schema: Label
                               "straddle": float((np.sign(signed[mem]) != np.sign(m)).mean()),
                               "split": len(pieces) > 1,
                               "votes_right": vote_right, "votes_left": len(mem) - vote_right})
-    if frame.right is None:  # front unknown: the sign that keeps most 2D-voted sides
-        keep = sum((i["votes_right"] - i["votes_left"]) * np.sign(i["margin"]) for i in insts)
-        report["fallback"] = ("front unknown (no face points): lateral axis from the body's symmetry, "
-                              f"its sign from the 2D votes ({'kept' if keep >= 0 else 'flipped'})")
-        if keep < 0:
-            for i in insts:
-                i["margin"] = -i["margin"]
-            signed = -signed
-        logger.warning("sides: %s", report["fallback"])
+    return insts
+
+
+def _mark_crowded(insts: list[dict], pairs) -> None:
+    """Flag (``crowded``) the instances of a pair that share a side with a larger one,
+    unless the next is under ``CROWD_SHARE`` of the largest (a fragment beside a hand)."""
     for left, right in pairs:
         mine = [i for i in insts if i["pair"] == (left, right)]
         for side in (1, -1):
@@ -118,11 +96,44 @@ def assign_sides(xyz: np.ndarray, label: np.ndarray, frame: Frame, schema: Label
                 sure = len(same[1]["members"]) < CROWD_SHARE * len(same[0]["members"])
                 for i in same[int(sure):]:
                     i["crowded"] = True
+
+
+def assign_sides(xyz: np.ndarray, label: np.ndarray, frame: Frame, schema: LabelSchema,
+                 radius: float, min_points: int, cfg: SidesConfig | dict | None = None):
+    """Anatomical side of every mirror-pair instance of points xyz (N, 3) with 2D-voted
+    label ids (N,), from the sagittal plane of `frame`; `radius` links the points of an
+    instance (scene units). Returns (label (N,) with the sides decided in 3D,
+    per-point arrays {"side_margin": float (NaN off pairs), "side_low_confidence": bool,
+    "side_2d_agrees": bool}, report dict)."""
+    cfg = SidesConfig.from_dict(cfg)
+    label = label.copy()
+    n = len(label)
+    margin = np.full(n, np.nan, np.float32)
+    low = np.zeros(n, bool)
+    agrees = np.ones(n, bool)
+    report = {"front_source": frame.front_source, "instances": [], "disagreements": 0, "low_confidence": 0}
+    pairs = mirror_pairs(schema)
+    normal = frame.right if frame.right is not None else frame.lateral
+    if normal is None or not pairs:
+        report["fallback"] = "no lateral axis: sides kept from the 2D votes" if pairs else "no mirror pairs"
+        return label, {"side_margin": margin, "side_low_confidence": low, "side_2d_agrees": agrees}, report
+    width = max(frame.body_width, 1e-9)
+    signed = ((xyz - frame.origin) @ normal) / width
+    insts = _instances(xyz, label, signed, pairs, radius, min_points, cfg.max_straddle)
+    if frame.right is None:  # front unknown: the sign that keeps most 2D-voted sides
+        keep = sum((i["votes_right"] - i["votes_left"]) * np.sign(i["margin"]) for i in insts)
+        report["fallback"] = ("front unknown (no face points): lateral axis from the body's symmetry, "
+                              f"its sign from the 2D votes ({'kept' if keep >= 0 else 'flipped'})")
+        if keep < 0:
+            for i in insts:
+                i["margin"] = -i["margin"]
+        logger.warning("sides: %s", report["fallback"])
+    _mark_crowded(insts, pairs)
     for i in insts:
         left, right = i["pair"]
         side = right if i["margin"] > 0 else left
         side_2d = right if i["votes_right"] > i["votes_left"] else left
-        flags = [f for f, bad in (("near the plane", abs(i["margin"]) < conf["low_margin"]),
+        flags = [f for f, bad in (("near the plane", abs(i["margin"]) < cfg.low_margin),
                                   ("two on one side", i.get("crowded", False))) if bad]
         label[i["members"]] = side
         margin[i["members"]] = i["margin"]
