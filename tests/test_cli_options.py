@@ -15,9 +15,9 @@ from heritage3d import logger
 from heritage3d.cli import main
 from heritage3d.cli.options import _help, cli_fields, option_name
 
-# commands whose options are not generated from a stage config: demo and synth still take
-# --config (run's options; a SynthConfig), catalogue and synth-preview have only paths
-NO_CONFIG = {"catalogue", "demo", "synth", "synth-preview", "install-models", "train-default"}
+# commands whose options are not generated from a stage config: demo takes --config (run's
+# options); catalogue, synth-preview, install-models and train-default have only paths
+NO_CONFIG = {"catalogue", "demo", "synth-preview", "install-models", "train-default"}
 
 
 def _commands():
@@ -44,6 +44,36 @@ def test_every_stage_command_has_its_config_and_one_option_per_field():
             assert opt in help_text, f"{name} --help lacks {opt}"
             checked += 1
     assert checked > 150
+
+
+SYNTH_OPTIONS = ("--mode", "--views", "--statues", "--size", "--seed", "--handheld", "--blur-fraction",
+                 "--moving-object", "--meshes", "--regions", "--scanned-fraction", "--mesh", "--exclude-mesh",
+                 "--backgrounds", "--dr-materials", "--no-dr-materials", "--dr-lighting", "--no-dr-lighting",
+                 "--dr-backgrounds", "--no-dr-backgrounds", "--dr-camera", "--no-dr-camera", "--dr-occluders",
+                 "--no-dr-occluders", "--dr-fraction", "--bust-fraction", "--labels", "--overwrite", "--config")
+
+
+def test_synth_options_are_generated_and_keep_their_names(tmp_path, monkeypatch):
+    """synth's options come from SynthConfig (one per field, --size for width and height),
+    under the names they had when they were written by hand; repeatable ones still repeat."""
+    from heritage3d import synth
+
+    opts = {o for p in main.commands["synth"].params if isinstance(p, click.Option) for o in (*p.opts, *p.secondary_opts)}
+    assert set(SYNTH_OPTIONS) <= opts
+    seen = {}
+    monkeypatch.setattr(synth, "main", lambda conf, out, overwrite=False: seen.update(conf=conf) or out)
+    r = CliRunner().invoke(main, ["synth", str(tmp_path / "o"), "--mode", "photos", "--size", "64x48",
+                                  "--meshes", "a", "--meshes", "b,c", "--mesh", "x", "--no-dr-camera"])
+    assert r.exit_code == 0, r.output
+    conf = seen["conf"]
+    assert (conf.width, conf.height, conf.views, conf.statues) == (64, 48, 4, 20)  # photos' defaults
+    assert conf.meshes == ("a", "b", "c") and conf.only_meshes == ("x",) and conf.dr_camera is False
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(yaml.safe_dump({"mode": "video", "views": 30, "seed": 4}))
+    r = CliRunner().invoke(main, ["synth", str(tmp_path / "o"), "--config", str(cfg), "--seed", "5"])
+    assert r.exit_code == 0, r.output
+    conf = seen["conf"]
+    assert (conf.mode, conf.views, conf.seed, conf.width, conf.height) == ("video", 30, 5, 800, 600)
 
 
 def test_every_command_with_options_takes_config():
@@ -93,7 +123,7 @@ def test_run_config_sections_and_command_line_precedence(tmp_path, monkeypatch):
     from heritage3d import pipeline
 
     seen = {}
-    monkeypatch.setattr(pipeline, "run", lambda images, ws, conf=None, **kw: seen.update(conf) or _Stop())
+    monkeypatch.setattr(pipeline, "run", lambda images, ws, conf=None, **kw: seen.update(conf.to_dict()) or _Stop())
     cfg = tmp_path / "c.yaml"
     cfg.write_text(yaml.safe_dump({"formats": ["ply"], "fuse": {"part_share": 0.2, "sides": "2d"},
                                    "reconstruct": {"num_neighbors": 5}}))

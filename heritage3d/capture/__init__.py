@@ -28,6 +28,7 @@ from .. import logger
 from ..core.config import Config, setting
 from ..core.errors import InputError
 from ..core.io import atomic_dir, write_json
+from ..core.reruns import Rerun, file_record, files_record
 from .masks import MaskSource, statue_masks
 from .select import (FrameScore, score_frame, select_best_of_n, select_diverse,
                      select_nth, usable)
@@ -65,14 +66,6 @@ class CaptureConfig(Config, name="frames"):
             raise InputError(f"dims must be 2 or 3, got {self.dims}")
 
 
-default_conf = CaptureConfig.defaults()  # derived, for reading only
-
-
-def check_conf(conf: dict | None) -> dict:
-    """The full, checked configuration (see :class:`CaptureConfig`)."""
-    return CaptureConfig.resolve(conf)
-
-
 def score_frames(source: FrameSource, masks: MaskSource | None) -> list[FrameScore]:
     """One pass over the source: a FrameScore per readable frame, in order."""
     scores, missing = [], 0
@@ -87,56 +80,77 @@ def score_frames(source: FrameSource, masks: MaskSource | None) -> list[FrameSco
     return scores
 
 
-def choose(scores: list[FrameScore], conf: dict) -> tuple[list[int], dict]:
+def choose(scores: list[FrameScore], cfg: CaptureConfig | dict | None) -> tuple[list[int], dict]:
     """Positions (into ``scores``) of the selected frames and facts about the choice."""
-    conf = check_conf(conf)
-    n, count = len(scores), int(conf["count"])
-    ok = usable(scores, conf["max_border_contact"], conf["min_area_ratio"])
+    cfg = CaptureConfig.from_dict(cfg)
+    n = len(scores)
+    ok = usable(scores, cfg.max_border_contact, cfg.min_area_ratio)
     info = {"frames": n, "rejected_out_of_frame": int((~ok).sum())}
-    if conf["strategy"] == "nth":
-        chosen = select_nth(n, count)
-    elif conf["strategy"] == "best-of-n":
-        chosen = select_best_of_n(scores, count, ok, conf["duplicate_ratio"])
+    if cfg.strategy == "nth":
+        chosen = select_nth(n, cfg.count)
+    elif cfg.strategy == "best-of-n":
+        chosen = select_best_of_n(scores, cfg.count, ok, cfg.duplicate_ratio)
     else:
-        chosen, Y = select_diverse(scores, count, ok, conf["embedding"], conf["dims"],
-                                   conf["min_relative_sharpness"], conf["cell_sharpness_ratio"])
+        chosen, Y = select_diverse(scores, cfg.count, ok, cfg.embedding, cfg.dims, cfg.min_relative_sharpness,
+                                   cfg.cell_sharpness_ratio)
         info["embedding"] = np.round(Y, 4).tolist()
     return chosen, info
 
 
-def main(conf: dict | None, source: Path, out: Path, masks: Path | None = None,
+RECORD = ".frames.json"  # hidden, so the frames folder stays a plain photo folder for reconstruct
+
+
+def main(cfg: CaptureConfig | dict | None, source: Path, out: Path, masks: Path | None = None,
          overwrite: bool = False, report: Path | None = None) -> Path:
-    """Select frames of ``source`` (video file or image folder) into ``out``; returns ``out``."""
-    conf = check_conf(conf)
-    logger.info("capture %s -> %s masks=%s conf=%s", source, out, masks, conf)
+    """Select frames of ``source`` (video file or image folder) into ``out``; returns ``out``.
+    ``out/.frames.json`` is the rerun record (options, the source's and masks' sha256,
+    version): the same rerun skips, a changed one is refused naming what changed."""
+    cfg = CaptureConfig.from_dict(cfg)
+    logger.info("capture %s -> %s masks=%s conf=%s", source, out, masks, cfg)
     t0 = time.perf_counter()
     src = FrameSource(source)
-    mask_src = MaskSource(masks, conf["mask_kind"]) if masks is not None else None
+    mask_src = MaskSource(masks, cfg.mask_kind) if masks is not None else None
     if mask_src is None:
         logger.info("capture: no statue masks: sharpness on the whole frame, out-of-frame frames not detected")
     out = Path(out)
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        raise InputError(f"{out}: exists and is not empty (use --overwrite)")
+    rerun = Rerun.of("frames", out / RECORD, out, cfg, _inputs(src, masks))
+    if rerun.plan(overwrite) == "same":
+        logger.info("capture: %s was made with these options and inputs; nothing to do", out)
+        return out
     scores = score_frames(src, mask_src)
-    chosen, info = choose(scores, conf)
+    chosen, info = choose(scores, cfg)
     wanted = {scores[k].index for k in chosen}
-    with atomic_dir(out, overwrite) as tmp:
+    with atomic_dir(out, overwrite=True) as tmp:  # plan: out is absent, empty, or to be redone
         if src.is_video:
             for _, name, frame in tqdm(src.frames(wanted), desc="write frames", total=len(wanted), leave=False):
-                cv2.imwrite(str(tmp / name), frame, [cv2.IMWRITE_JPEG_QUALITY, int(conf["jpeg_quality"])])
+                cv2.imwrite(str(tmp / name), frame, [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
         else:
             for k in chosen:
                 shutil.copy2(src.path / scores[k].name, tmp / scores[k].name)
-    names = [scores[k].name for k in chosen]
+        names = [scores[k].name for k in chosen]
+        Rerun(rerun.stage, tmp / RECORD, tmp, rerun.config, rerun.inputs).save(selected=names)
     logger.info("capture: %d of %d frames selected (%s), %d rejected out of frame, %.1f s",
-                len(names), len(scores), conf["strategy"], info["rejected_out_of_frame"],
+                len(names), len(scores), cfg.strategy, info["rejected_out_of_frame"],
                 time.perf_counter() - t0)
     if report is not None:
         write_json(Path(report), {"source": str(source), "masks": None if masks is None else str(masks),
-                                  "conf": conf, "selected": names, **info,
+                                  "conf": cfg.to_dict(), "selected": names, **info,
                                   "scores": [s.to_dict() for s in scores]})
     return out
 
 
-__all__ = ["CaptureConfig", "default_conf", "main", "score_frames", "choose", "sharpness", "statue_masks",
+def _inputs(src: FrameSource, masks: Path | None) -> dict:
+    """The rerun inputs: the video's (or the photos') sha256, and the masks' when given."""
+    if src.is_video:
+        inputs = {"source": file_record(src.path)}
+    else:
+        inputs = {"source": files_record(src.path, [src.path / n for n in src.names])}
+    if masks is not None:
+        masks = Path(masks)
+        files = [p for p in masks.rglob("*") if p.is_file()] if masks.is_dir() else []
+        inputs["masks"] = files_record(masks, files)
+    return inputs
+
+
+__all__ = ["CaptureConfig", "main", "score_frames", "choose", "sharpness", "statue_masks",
            "FrameSource", "MaskSource"]

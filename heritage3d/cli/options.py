@@ -5,7 +5,7 @@ files, and the shared ``-w/--workspace`` option.
 for ``part_share``; booleans as ``--views/--no-views``; a section field of a nested
 config, as in ``run``, as ``--fuse.part-share``), the field's doc as the help text,
 and ``--config FILE.yaml``. The command receives ``conf``: the file's values, then the
-options given on the command line over them, checked by the config class (a dict).
+options given on the command line over them, checked by the config class (an instance of it).
 """
 from __future__ import annotations
 
@@ -52,12 +52,24 @@ def _click_type(tp):
     return None, False  # dict, Any: only in --config files
 
 
+def _is_list(tp) -> bool:
+    """Whether the CLI gives ``tp`` as a list (list or tuple, also inside a union with None)."""
+    members = [a for a in typing.get_args(tp) if a is not type(None)] if _is_union(tp) else [tp]
+    return len(members) == 1 and typing.get_origin(members[0]) in (list, tuple)
+
+
+def _joined(values: tuple[str, ...]) -> list[str] | None:
+    """A repeatable option's values, each also split at commas; None when not given."""
+    out = [v.strip() for value in values for v in str(value).split(",") if v.strip()]
+    return out if values else None
+
+
 def _help(f: dataclasses.Field) -> str:
     """The field's doc, and its default unless None (the doc then says what happens)."""
     default = default_of(f)
-    if default is None or f.metadata.get("cli") == "flag":
+    if default is None or default in ((), []) or f.metadata.get("cli") == "flag":
         return doc_of(f)
-    shown = ",".join(map(str, default)) if isinstance(default, list) else default
+    shown = ",".join(map(str, default)) if isinstance(default, (list, tuple)) else default
     return f"{doc_of(f)} [default: {shown}]"
 
 
@@ -103,6 +115,8 @@ def _options(cls: type[Config], exclude: tuple[str, ...]):
         elif is_bool:
             negated = "--" + prefix + "no-" + name[2 + len(prefix):]
             params.append(click.option(f"{name}/{negated}", dest, default=None, help=_help(f)))
+        elif _is_list(tp):  # repeatable and comma-separated: --format ply,las or --format ply --format las
+            params.append(click.option(name, dest, type=ctype, multiple=True, default=None, help=_help(f)))
         else:
             params.append(click.option(name, dest, type=ctype, default=None, help=_help(f), metavar=_metavar(tp)))
         for i, alias in enumerate(f.metadata.get("aliases", ())):
@@ -130,7 +144,7 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-def load_conf(cls: type[Config], config_file: Path | None, given: dict) -> dict:
+def load_conf(cls: type[Config], config_file: Path | None, given: dict) -> Config:
     """The effective config of a command: ``config_file``'s mapping (checked alone first,
     so that a misspelt key there is an error naming the file), then ``given`` (the
     options on the command line, nested for sections) over it."""
@@ -138,12 +152,12 @@ def load_conf(cls: type[Config], config_file: Path | None, given: dict) -> dict:
     if config_file is not None:
         data = read_config_file(config_file)
         cls.from_dict(data, where=str(config_file))
-    return cls.resolve(_merge(data, given))
+    return cls.from_dict(_merge(data, given))
 
 
 def configured(cls: type[Config], exclude: tuple[str, ...] = ()):
     """Decorator: ``--config`` and the generated options of ``cls`` (minus ``exclude``,
-    the fields a command sets itself); the command gets ``conf`` (a checked dict)."""
+    the fields a command sets itself); the command gets ``conf`` (a checked ``cls`` instance)."""
     def decorate(fn):
         @functools.wraps(fn)
         def wrapper(*args, **kwargs):
@@ -153,6 +167,8 @@ def configured(cls: type[Config], exclude: tuple[str, ...] = ()):
                 if dest not in kwargs:
                     continue
                 value = kwargs.pop(dest)
+                if isinstance(value, tuple):  # a repeatable (list) option
+                    value = _joined(value)
                 for i in range(len(f.metadata.get("aliases", ()))):
                     alias = kwargs.pop(f"{dest}__alias{i}", None)
                     value = alias if value is None else value

@@ -32,12 +32,12 @@ def train(conf):
     from ..segment import train as stage
     from ..segment.default import fine_tune_conf
 
-    paths = {k: conf.pop(k) for k in ("images", "annotations", "val_annotations", "out")}
     for k in ("images", "annotations", "out"):
-        if not paths[k]:
+        if not getattr(conf, k):
             raise InputError(f"train: --{k} is required (on the command line or in --config)")
-    model = stage.main(fine_tune_conf(conf), Path(paths["images"]), Path(paths["annotations"]), Path(paths["out"]),
-                       Path(paths["val_annotations"]) if paths["val_annotations"] else None)
+    cfg = TrainConfig.from_dict({k: v for k, v in conf.to_dict().items() if k in TrainConfig.option_names()})
+    model = stage.main(fine_tune_conf(cfg), Path(conf.images), Path(conf.annotations), Path(conf.out),
+                       Path(conf.val_annotations) if conf.val_annotations else None)
     click.echo(f"wrote {model}")
 
 

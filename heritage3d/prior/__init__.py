@@ -21,11 +21,12 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from .. import __version__, logger
-from ..core.config import Config, setting
+from .. import logger
+from ..core.config import Config, digest, setting
 from ..core.errors import InputError
-from ..core.io import atomic_dir, write_json
+from ..core.io import atomic_dir
 from ..core.labels import LabelSchema, load_schema
+from ..core.reruns import Rerun, files_record
 from .blaze import Roi
 
 
@@ -48,7 +49,7 @@ class PriorConfig(Config, name="prior"):
             raise InputError(f"levels must be 0..4, got {self.levels}")
 
 
-def label_photo(rgb: np.ndarray, conf: PriorConfig, schema: LabelSchema,
+def label_photo(rgb: np.ndarray, cfg: PriorConfig, schema: LabelSchema,
                 hints: list[Roi] | None = None, faces: bool = True):
     """One (H, W, 3) uint8 photo -> probabilities (K, H, W) float32 over
     ``[background, body, *parts]``, the prior's weight (H, W) float32, what was found
@@ -57,7 +58,7 @@ def label_photo(rgb: np.ndarray, conf: PriorConfig, schema: LabelSchema,
     from .figure import find_face, find_figure
     from .parts import face_probs, part_probs
 
-    fig = find_figure(rgb, hints, conf.levels, conf.threads, conf.min_score, conf.hands)
+    fig = find_figure(rgb, hints, cfg.levels, cfg.threads, cfg.min_score, cfg.hands)
     if fig is not None:
         rec = {"found": "figure", "score": round(fig.pose.score, 3),
                "rotation_deg": round(float(np.degrees(fig.rotation)), 1),
@@ -66,8 +67,8 @@ def label_photo(rgb: np.ndarray, conf: PriorConfig, schema: LabelSchema,
         probs = part_probs(fig, rgb.shape[:2], schema)
         fig.pose.mask = None
         return probs, np.ones(rgb.shape[:2], np.float32), rec, fig.pose
-    face = find_face(rgb, None, conf.threads) if conf.faces_alone and faces else None
-    if face is not None and face.score >= conf.min_face_score:
+    face = find_face(rgb, None, cfg.threads) if cfg.faces_alone and faces else None
+    if face is not None and face.score >= cfg.min_face_score:
         p, w = face_probs(face, rgb.shape[:2], schema)
         return p, w, {"found": "face", "score": round(face.score, 3),
                       "rotation_deg": round(float(np.degrees(face.roi.rotation)), 1)}, None
@@ -90,7 +91,7 @@ def _write(tmp: Path, name: str, rgb, probs, weight, ids, schema) -> dict:
     return {"probs": f"probs/{stem}.npz"}
 
 
-def _second_pass(tmp, images, names, records, poses, views, conf, schema, ids) -> int:
+def _second_pass(tmp, images, names, records, poses, views, cfg, schema, ids) -> int:
     """Search again, inside the crop SfM predicts, the views whose figure is missing or
     disagrees with the others; returns how many views were searched again."""
     from ..segment.data import read_image
@@ -106,7 +107,7 @@ def _second_pass(tmp, images, names, records, poses, views, conf, schema, ids) -
             continue
         rgb = read_image(images / name)
         crops = [roi, Roi(roi.cx, roi.cy, 0.75 * roi.size, roi.rotation)]  # the frame's height is rough
-        probs, weight, found, _ = label_photo(rgb, conf, schema, crops, faces=False)
+        probs, weight, found, _ = label_photo(rgb, cfg, schema, crops, faces=False)
         if probs is None:
             continue
         redo += 1
@@ -116,44 +117,63 @@ def _second_pass(tmp, images, names, records, poses, views, conf, schema, ids) -
     return redo
 
 
-def main(conf: PriorConfig | dict | None, images: Path, out: Path, image_names: list[str] | None = None,
+def main(cfg: PriorConfig | dict | None, images: Path, out: Path, image_names: list[str] | None = None,
          views: dict | None = None, overwrite: bool = False) -> Path:
     """Run the prior on every photo of ``images`` (or ``image_names`` in it) into ``out``.
     With ``views`` (the SfM cameras by image name, :func:`heritage3d.core.colmap_io.read_views`
     of the undistorted model) the views where the figure is missing or disagrees are
-    searched again where SfM puts it (:mod:`.hints`). Returns ``out``."""
+    searched again where SfM puts it (:mod:`.hints`). ``out/segments.json`` is also the
+    rerun record: the same rerun skips, a changed one is refused naming what changed.
+    Returns ``out``."""
     from ..segment.data import list_images, read_image
     from .parts import label_ids
 
-    conf = conf if isinstance(conf, PriorConfig) else PriorConfig.from_dict(conf or {})
-    schema = load_schema(conf.labels)
+    cfg = PriorConfig.from_dict(cfg)
+    schema = load_schema(cfg.labels)
     ids = label_ids(schema)
     images, out = Path(images), Path(out)
     names = list_images(images, image_names)
+    rerun = Rerun.of("prior", out / "segments.json", out, cfg, _inputs(images, names, views))
+    if rerun.plan(overwrite) == "same":
+        logger.info("prior: %s was made with these options and inputs; nothing to do", out)
+        return out
     t0 = time.perf_counter()
     records, poses = [], {}
-    with atomic_dir(out, overwrite) as tmp:
+    with atomic_dir(out, overwrite=True) as tmp:  # plan: out is absent, empty, or to be redone
         (tmp / "probs").mkdir()
         (tmp / "preview").mkdir()
         for i, name in enumerate(tqdm(names, desc="prior", unit="photo")):
             rgb = read_image(images / name)
-            probs, weight, rec, pose = label_photo(rgb, conf, schema)
+            probs, weight, rec, pose = label_photo(rgb, cfg, schema)
             if pose is not None:
                 poses[name] = pose
             h, w = rgb.shape[:2]
             records.append({"id": i + 1, "file_name": name, "width": w, "height": h, **rec,
                             **_write(tmp, name, rgb, probs, weight, ids, schema)})
-        redo = _second_pass(tmp, images, names, records, poses, views, conf, schema, ids) if views else 0
+        redo = _second_pass(tmp, images, names, records, poses, views, cfg, schema, ids) if views else 0
         found = sum(r["found"] is not None for r in records)
         elapsed = time.perf_counter() - t0
-        write_json(tmp / "segments.json", {
-            "version": __version__, "model": "heritage3d pose prior (MediaPipe BlazePose GHUM, BlazeFace, hand "
-                                             "landmarks; mediapipe 0.10.21)",
-            "config": conf.to_dict(), "schema": schema.to_dict(), "label_ids": ids.tolist(), "images": records,
-            "found": found, "searched_again": redo, "seconds": round(elapsed, 2)})
+        Rerun(rerun.stage, tmp / "segments.json", tmp, rerun.config, rerun.inputs).save(
+            model=MODEL, schema=schema.to_dict(), label_ids=ids.tolist(), images=records,
+            found=found, searched_again=redo, seconds=round(elapsed, 2))
     logger.info("prior: a figure or face in %d of %d photos (%d searched again where SfM puts the figure) "
                 "in %.1f s", found, len(names), redo, elapsed)
     if found == 0:
         logger.warning("prior: no human figure or face in any of the %d photos of %s (it knows human "
                        "figures only; the segmenter's masks are used alone)", len(names), images)
     return out
+
+
+MODEL = "heritage3d pose prior (MediaPipe BlazePose GHUM, BlazeFace, hand landmarks; mediapipe 0.10.21)"
+
+
+def _inputs(images: Path, names: list[str], views: dict | None) -> dict:
+    """The prior's rerun inputs: the photos' and model files' sha256, and the SfM views' digest."""
+    from .models import MODELS
+
+    inputs = {"photos": files_record(images, [images / n for n in names]),
+              "models": {name: sha for name, (_, sha) in MODELS.items()}}
+    if views:
+        inputs["views"] = digest({n: [np.asarray(v.K).tolist(), np.asarray(v.R).tolist(), np.asarray(v.t).tolist()]
+                                  for n, v in sorted(views.items())})
+    return inputs

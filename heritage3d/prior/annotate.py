@@ -40,16 +40,16 @@ def annotations_of(labels: np.ndarray, image_id: int, schema, first_id: int) -> 
     return anns
 
 
-def main(conf, images: Path, out: Path) -> int:
+def main(cfg, images: Path, out: Path) -> int:
     """Run the prior over ``images`` and write COCO ``out``; returns the number of annotations.
     Photos where it finds nothing are listed with no annotations."""
     from . import PriorConfig
     from . import main as prior
 
-    conf = conf if isinstance(conf, PriorConfig) else PriorConfig.from_dict(conf or {})
-    schema = load_schema(conf.labels)
+    cfg = PriorConfig.from_dict(cfg)
+    schema = load_schema(cfg.labels)
     with tempfile.TemporaryDirectory() as tmp:
-        seg = prior(conf, images, Path(tmp) / "prior")
+        seg = prior(cfg, images, Path(tmp) / "prior")
         records = read_json(seg / "segments.json")["images"]
         anns = []
         for r in records:

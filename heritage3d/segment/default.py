@@ -20,6 +20,7 @@ import yaml
 
 from .. import __version__, logger
 from ..core.labels import load_schema
+from .config import TrainConfig
 
 RECIPE = Path(__file__).with_name("recipes") / "cpu_demo.yaml"
 
@@ -64,18 +65,22 @@ def synth_once(conf, out: Path) -> Path:
     return synth(conf, out, overwrite=True)
 
 
-def fine_tune_conf(conf: dict, cache: Path | None = None) -> dict:
-    """A train conf with ``weights: default`` -> the same with the default segmenter's
+def fine_tune_conf(cfg: TrainConfig | dict | None, cache: Path | None = None) -> TrainConfig:
+    """A train config with ``weights: default`` -> the same with the default segmenter's
     checkpoint (trained first if needed) and its recipe's architecture, which a fine-tune
-    must keep; other confs unchanged. Resolved here, not in train.main, because the
-    default segmenter is itself trained by train.main (imports run one way)."""
-    from .model import default_arch
+    must keep (options the model's weights do not fix, such as ``image_size``, stay the
+    caller's where they differ from train's defaults); other configs unchanged. Resolved
+    here, not in train.main, because the default segmenter is itself trained by train.main
+    (imports run one way)."""
+    from .model import ARCH_OF_WEIGHTS, default_arch
 
-    if conf.get("weights") != "default":
-        return conf
-    recipe = yaml.safe_load(RECIPE.read_text())
-    arch_keys = {*default_arch, "image_size", "max_size"}
-    return {**{k: v for k, v in recipe.items() if k in arch_keys}, **conf, "weights": str(segmenter(cache))}
+    cfg = TrainConfig.from_dict(cfg)
+    if cfg.weights != "default":
+        return cfg
+    recipe, defaults = yaml.safe_load(RECIPE.read_text()), TrainConfig()
+    arch = {k: v for k, v in recipe.items() if k in {*default_arch, "image_size", "max_size"}
+            and (k in ARCH_OF_WEIGHTS or getattr(cfg, k) == getattr(defaults, k))}
+    return TrainConfig.from_dict({**cfg.to_dict(), **arch, "weights": str(segmenter(cache))})
 
 
 def _unreadable(model: Path) -> str | None:

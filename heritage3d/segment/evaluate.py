@@ -19,8 +19,6 @@ from .data import CocoSegmentation, coco_api, read_coco, read_image
 from .model import class_names, load_model, resolve_device, zoom_labels
 from .predict import full_mask, infer, label_map, probability_maps
 
-default_conf = EvaluateSegConfig.defaults()  # derived, for reading only
-
 SUMMARY = ("AP", "AP50", "AP75", "APs", "APm", "APl")
 
 
@@ -102,21 +100,21 @@ def format_table(metrics: dict, schema: LabelSchema) -> str:
     return "\n".join(lines)
 
 
-def main(conf: dict | None, model: Path, images: Path, annotations: Path) -> dict:
+def main(cfg: EvaluateSegConfig | dict | None, model: Path, images: Path, annotations: Path) -> dict:
     """COCO mAP of ``model`` on the images of ``annotations`` (found in ``images``)."""
-    conf = EvaluateSegConfig.resolve(conf)
-    logger.info("evaluate-seg %s on %s / %s, conf %s", model, images, annotations, conf)
-    if conf["threads"]:
-        torch.set_num_threads(int(conf["threads"]))
-    device = resolve_device(conf["device"])
-    schema = load_schema(conf["labels"]) if conf["labels"] else None
+    cfg = EvaluateSegConfig.from_dict(cfg)
+    logger.info("evaluate-seg %s on %s / %s, conf %s", model, images, annotations, cfg)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = resolve_device(cfg.device)
+    schema = load_schema(cfg.labels) if cfg.labels else None
     net, schema, arch = load_model(Path(model), schema, device)
     data = read_coco(Path(annotations))
     ds = CocoSegmentation(Path(images), data, schema, source=str(annotations))
     if not data["annotations"]:
         raise InputError(f"{annotations}: no annotations to evaluate against")
-    metrics = evaluate_model(net, arch, ds, device, int(conf["batch_size"]), float(conf["mask_threshold"]),
-                             zoom=zoom_labels(net.train_args, schema, conf["zoom"], conf["head_zoom"]))
+    metrics = evaluate_model(net, arch, ds, device, cfg.batch_size, cfg.mask_threshold,
+                             zoom=zoom_labels(net.train_args, schema, cfg.zoom, cfg.head_zoom))
     metrics["images"] = len(ds)
     return {k: (round(v, 4) if isinstance(v, float) and np.isfinite(v) else v) for k, v in metrics.items()}
 
@@ -133,13 +131,13 @@ def predicted_statue(det: dict, schema: LabelSchema, prob_threshold: float = 0.0
     return cv2.resize(mask, (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
 
 
-def statue_iou(conf: dict | None, model: Path, images: Path, masks: Path) -> dict:
+def statue_iou(cfg: EvaluateSegConfig | dict | None, model: Path, images: Path, masks: Path) -> dict:
     """Statue IoU of ``model`` against binary statue masks (``masks/<image stem>.<ext>``,
     non-zero = statue; the plinth is not statue): a check of real photos that needs no
     part labels. -> {"images": n, "statue_IoU": mean over images, "per_image": {name: IoU}}."""
     from ..core.io import image_names
 
-    conf = EvaluateSegConfig.resolve(conf)
+    cfg = EvaluateSegConfig.from_dict(cfg)
     images, masks = Path(images), Path(masks)
     if not masks.is_dir():
         raise InputError(f"{masks}: masks folder not found")
@@ -147,11 +145,11 @@ def statue_iou(conf: dict | None, model: Path, images: Path, masks: Path) -> dic
     names = [n for n in image_names(images) if Path(n).stem in by_stem] if images.is_dir() else []
     if not names:
         raise InputError(f"{masks}: no mask named like an image of {images}")
-    if conf["threads"]:
-        torch.set_num_threads(int(conf["threads"]))
-    device = resolve_device(conf["device"])
-    net, schema, arch = load_model(Path(model), load_schema(conf["labels"]) if conf["labels"] else None, device)
-    zoom = zoom_labels(net.train_args, schema, conf["zoom"], conf["head_zoom"])
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = resolve_device(cfg.device)
+    net, schema, arch = load_model(Path(model), load_schema(cfg.labels) if cfg.labels else None, device)
+    zoom = zoom_labels(net.train_args, schema, cfg.zoom, cfg.head_zoom)
     per_image = {}
     for name in tqdm(names, desc="statue IoU", unit="image"):
         gt_path = masks / by_stem[Path(name).stem]

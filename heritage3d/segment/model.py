@@ -246,9 +246,13 @@ def check_schema(ckpt_schema: LabelSchema, schema: LabelSchema, path: Path) -> N
                          f"but this run uses {class_names(schema)[1:]}")
 
 
+# the architecture options a checkpoint's weights fix (a model that differs in one cannot load them)
+ARCH_OF_WEIGHTS = ("backbone", "norm", "head_norm", "fpn_channels", "box_head_dim", "mask_head_channels",
+                   "anchor_sizes", "box_context")
+
+
 def check_same_arch(ckpt_arch: dict, arch: dict, path: Path) -> None:
-    keys = ("backbone", "norm", "head_norm", "fpn_channels", "box_head_dim", "mask_head_channels", "anchor_sizes",
-            "box_context")
+    keys = ARCH_OF_WEIGHTS
     ckpt_arch, arch = {**default_arch, **ckpt_arch}, {**default_arch, **arch}
     diff = [k for k in keys if ckpt_arch.get(k) != arch.get(k)]
     if diff:

@@ -22,17 +22,15 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .. import __version__, logger
+from .. import logger
 from ..core.coco import encode_mask
 from ..core.errors import InputError
 from ..core.io import atomic_dir, write_json
 from ..core.labels import BACKGROUND, BODY, LabelSchema, load_schema
+from ..core.reruns import Rerun, file_record, files_record
 from .config import PredictConfig
 from .data import list_images, read_image
 from .model import class_ids, load_model, resolve_device, zoom_labels
-
-default_conf = PredictConfig.defaults()  # derived, for reading only
-
 
 SHEET_THUMB = 320  # contact-sheet cell size, px
 
@@ -276,50 +274,31 @@ def _readable(images: Path, batch: list[str], skipped: list[dict]) -> tuple[list
     return names, rgbs
 
 
-def main(conf: dict | None, model: Path, images: Path, out: Path, image_names: list[str] | None = None) -> Path:
-    """Segment every image of ``images`` (or ``image_names`` in it) into ``out``; returns ``out``."""
-    conf = PredictConfig.resolve(conf)
+def main(cfg: PredictConfig | dict | None, model: Path, images: Path, out: Path,
+         image_names: list[str] | None = None) -> Path:
+    """Segment every image of ``images`` (or ``image_names`` in it) into ``out``; returns ``out``.
+    ``out/segments.json`` is also the rerun record (options, photos' and model's sha256,
+    version): the same rerun skips, a changed one is refused naming what changed."""
+    cfg = PredictConfig.from_dict(cfg)
     images, out, model_path = Path(images), Path(out), Path(model)
-    logger.info("segment %s with %s -> %s, conf %s", images, model_path, out, conf)
+    logger.info("segment %s with %s -> %s, conf %s", images, model_path, out, cfg)
     names = list_images(images, image_names)
-    if conf["threads"]:
-        torch.set_num_threads(int(conf["threads"]))
-    device = resolve_device(conf["device"])
-    schema = load_schema(conf["labels"]) if conf["labels"] else None
-    net, schema, arch = load_model(model_path, schema, device)
-    ids = class_ids(schema)
-    n_parts = len(schema.parts)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = resolve_device(cfg.device)
+    net, schema, arch = load_model(model_path, load_schema(cfg.labels) if cfg.labels else None, device)
+    rerun = Rerun.of("segment", out / "segments.json", out, cfg,
+                     {"photos": files_record(images, [images / n for n in names]), "model": file_record(model_path)})
+    if rerun.plan(cfg.overwrite) == "same":
+        logger.info("segment: %s was made with these options and inputs; nothing to do", out)
+        return out
+    zoom = zoom_labels(net.train_args, schema, cfg.zoom, cfg.head_zoom)
     label_ids = np.array([BACKGROUND, BODY, *schema.part_ids], np.int32)
-    zoom = zoom_labels(net.train_args, schema, conf["zoom"], conf["head_zoom"])
     t0 = time.perf_counter()
-    with atomic_dir(out, conf["overwrite"]) as tmp:
+    with atomic_dir(out, overwrite=True) as tmp:  # plan: out is absent, empty, or to be redone
         (tmp / "probs").mkdir()
         (tmp / "preview").mkdir()
-        results, records, thumbs, skipped = [], [], [], []
-        bs = max(1, int(conf["batch_size"]))
-        for start in tqdm(range(0, len(names), bs), desc="segment", unit="batch"):
-            batch, rgbs = _readable(images, names[start:start + bs], skipped)
-            if not batch:
-                continue
-            for k, (name, rgb, det) in enumerate(zip(batch, rgbs, infer(net, rgbs, device, arch, *zoom))):
-                image_id = start + k + 1
-                h, w = det["size"]
-                stem = Path(name).stem
-                for m, lab, s, b in zip(det["masks"], det["labels"], det["scores"], det["boxes"]):
-                    if s < conf["score_threshold"]:
-                        continue
-                    mask = full_mask(m, (h, w)) >= conf["mask_threshold"]
-                    results.append({"file_name": name, "image_id": image_id, "category_id": ids[int(lab)],
-                                    "segmentation": encode_mask(mask), "score": round(float(s), 5),
-                                    "bbox": [round(float(b[0]), 2), round(float(b[1]), 2),
-                                             round(float(b[2] - b[0]), 2), round(float(b[3] - b[1]), 2)]})
-                probs = quantize_probs(probability_maps(det, n_parts, n_parts + 1, conf["prob_threshold"]), (h, w))
-                np.savez_compressed(tmp / "probs" / f"{stem}.npz", probs=probs, label_ids=label_ids)
-                pv = preview(rgb, label_map(probs, label_ids), schema)
-                cv2.imwrite(str(tmp / "preview" / f"{stem}.png"), pv[..., ::-1])
-                if conf["sheet"]:  # thumbnails now, so the full-size previews are not kept
-                    thumbs.append((name, thumbnail(pv, SHEET_THUMB)))
-                records.append({"id": image_id, "file_name": name, "width": w, "height": h})
+        results, records, thumbs, skipped = _segment_all(cfg, net, schema, arch, device, zoom, images, names, tmp)
         elapsed = time.perf_counter() - t0
         if len(skipped) == len(names):
             raise InputError(f"{images}: none of the {len(names)} images can be decoded (e.g. "
@@ -328,15 +307,47 @@ def main(conf: dict | None, model: Path, images: Path, out: Path, image_names: l
             cv2.imwrite(str(tmp / "contact_sheet.png"), contact_sheet(thumbs)[..., ::-1])
         write_json(tmp / "instances.json", results)
         write_json(tmp / "images.json", records)
-        write_json(tmp / "segments.json", {
-            "version": __version__, "model": str(model_path.resolve()), "arch": arch,
-            "schema": schema.to_dict(), "label_ids": label_ids.tolist(),
-            "score_threshold": conf["score_threshold"], "prob_threshold": conf["prob_threshold"],
-            "mask_threshold": conf["mask_threshold"], "zoom": zoom[0] is not None,
-            "head_zoom": zoom[1] is not None, "device": str(device),
-            "images": [{**r, "probs": f"probs/{Path(r['file_name']).stem}.npz",
-                        "preview": f"preview/{Path(r['file_name']).stem}.png"} for r in records],
-            "skipped": skipped, "instances": len(results), "seconds": round(elapsed, 2)})
+        Rerun(rerun.stage, tmp / "segments.json", tmp, rerun.config, rerun.inputs).save(
+            model=str(model_path.resolve()), arch=arch, schema=schema.to_dict(), label_ids=label_ids.tolist(),
+            score_threshold=cfg.score_threshold, prob_threshold=cfg.prob_threshold,
+            mask_threshold=cfg.mask_threshold, zoom=zoom[0] is not None, head_zoom=zoom[1] is not None,
+            device=str(device), images=[{**r, "probs": f"probs/{Path(r['file_name']).stem}.npz",
+                                         "preview": f"preview/{Path(r['file_name']).stem}.png"} for r in records],
+            skipped=skipped, instances=len(results), seconds=round(elapsed, 2))
     logger.info("segment: %d images, %d instances in %.1f s (%.2f images/s)", len(names), len(results),
                 elapsed, len(names) / max(elapsed, 1e-9))
     return out
+
+
+def _segment_all(cfg: PredictConfig, net, schema: LabelSchema, arch: dict, device, zoom, images: Path,
+                 names: list[str], tmp: Path):
+    """Every photo's probabilities and preview into ``tmp``: (COCO results, image records,
+    contact-sheet thumbnails, skipped photos)."""
+    ids, n_parts = class_ids(schema), len(schema.parts)
+    label_ids = np.array([BACKGROUND, BODY, *schema.part_ids], np.int32)
+    results, records, thumbs, skipped = [], [], [], []
+    bs = cfg.batch_size
+    for start in tqdm(range(0, len(names), bs), desc="segment", unit="batch"):
+        batch, rgbs = _readable(images, names[start:start + bs], skipped)
+        if not batch:
+            continue
+        for k, (name, rgb, det) in enumerate(zip(batch, rgbs, infer(net, rgbs, device, arch, *zoom))):
+            image_id = start + k + 1
+            h, w = det["size"]
+            for m, lab, s, b in zip(det["masks"], det["labels"], det["scores"], det["boxes"]):
+                if s < cfg.score_threshold:
+                    continue
+                mask = full_mask(m, (h, w)) >= cfg.mask_threshold
+                results.append({"file_name": name, "image_id": image_id, "category_id": ids[int(lab)],
+                                "segmentation": encode_mask(mask), "score": round(float(s), 5),
+                                "bbox": [round(float(b[0]), 2), round(float(b[1]), 2),
+                                         round(float(b[2] - b[0]), 2), round(float(b[3] - b[1]), 2)]})
+            probs = quantize_probs(probability_maps(det, n_parts, n_parts + 1, cfg.prob_threshold), (h, w))
+            stem = Path(name).stem
+            np.savez_compressed(tmp / "probs" / f"{stem}.npz", probs=probs, label_ids=label_ids)
+            pv = preview(rgb, label_map(probs, label_ids), schema)
+            cv2.imwrite(str(tmp / "preview" / f"{stem}.png"), pv[..., ::-1])
+            if cfg.sheet:  # thumbnails now, so the full-size previews are not kept
+                thumbs.append((name, thumbnail(pv, SHEET_THUMB)))
+            records.append({"id": image_id, "file_name": name, "width": w, "height": h})
+    return results, records, thumbs, skipped

@@ -35,14 +35,12 @@ from .transforms import build_transforms
 
 LOSSES = ("loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "loss_rpn_box_reg")
 
-default_conf = TrainConfig.defaults()  # derived, for reading only
-
-
-def model_arch(conf: dict) -> dict:
-    arch = {k: conf[k] for k in default_arch if k in conf}
-    arch["min_size"] = int(conf["image_size"])
-    arch["max_size"] = int(conf["max_size"] or math.ceil(conf["image_size"] * 5 / 3))
-    if conf["weights"] == "coco":
+def model_arch(cfg: TrainConfig) -> dict:
+    """The model architecture of a training config (what ``model.pth`` records)."""
+    arch = {k: getattr(cfg, k) for k in default_arch if hasattr(cfg, k)}
+    arch["min_size"] = cfg.image_size
+    arch["max_size"] = cfg.max_size or math.ceil(cfg.image_size * 5 / 3)
+    if cfg.weights == "coco":
         for k, v in COCO_ARCH.items():
             if k in ("backbone",) and arch[k] != v:
                 raise InputError(f"--weights coco: torchvision has COCO Mask R-CNN weights for resnet50 only, "
@@ -51,17 +49,17 @@ def model_arch(conf: dict) -> dict:
     return check_arch(arch)
 
 
-def lr_factor(conf: dict, iters_per_epoch: int):
+def lr_factor(cfg: TrainConfig, iters_per_epoch: int):
     """Per-iteration lr multiplier: linear warm-up, then the schedule."""
-    total = max(1, conf["epochs"] * iters_per_epoch)
-    warm = min(int(conf["warmup_iters"]), total // 2)
-    steps = [int(e) * iters_per_epoch for e in conf["lr_steps"]]
+    total = max(1, cfg.epochs * iters_per_epoch)
+    warm = min(cfg.warmup_iters, total // 2)
+    steps = [e * iters_per_epoch for e in cfg.lr_steps]
 
     def f(it: int) -> float:
         w = 1.0 if it >= warm else 0.001 + 0.999 * it / max(1, warm)
-        if conf["schedule"] == "cosine":
+        if cfg.schedule == "cosine":
             return w * 0.5 * (1 + math.cos(math.pi * min(1.0, max(0, it - warm) / max(1, total - warm))))
-        if conf["schedule"] == "step":
+        if cfg.schedule == "step":
             return w * 0.1 ** sum(it >= s for s in steps)
         return w
     return f
@@ -79,23 +77,18 @@ def _worker_init(worker_id: int) -> None:
     np.random.seed(s)
 
 
-def _plain(conf: dict) -> dict:
-    """conf with paths as str so that the checkpoint loads with weights_only=True."""
-    return {k: (str(v) if isinstance(v, Path) else v) for k, v in conf.items()}
-
-
 def _unwrap(exc: InputError) -> InputError:
     """A DataLoader worker re-raises InputError with the worker's traceback in the message."""
     line = str(exc).strip().splitlines()[-1]
     return InputError(line.split("InputError: ", 1)[-1])
 
 
-def train_one_epoch(model, optimizer, scheduler, scaler, loader, device, conf, epoch) -> dict:
+def train_one_epoch(model, optimizer, scheduler, scaler, loader, device, cfg: TrainConfig, epoch: int) -> dict:
     model.train()
     sums = {k: 0.0 for k in (*LOSSES, "loss")}
     n = 0
     use_amp = scaler is not None
-    bar = tqdm(loader, desc=f"epoch {epoch}", unit="it", disable=not conf["progress"], leave=False)
+    bar = tqdm(loader, desc=f"epoch {epoch}", unit="it", disable=not cfg.progress, leave=False)
     for images, targets in bar:
         images = [im.to(device) for im in images]
         targets = [{k: (v.to(device) if torch.is_tensor(v) else v) for k, v in t.items()} for t in targets]
@@ -110,8 +103,8 @@ def train_one_epoch(model, optimizer, scheduler, scaler, loader, device, conf, e
             scaler.unscale_(optimizer)
         else:
             loss.backward()
-        if conf["clip_grad"]:
-            torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], conf["clip_grad"])
+        if cfg.clip_grad:
+            torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], cfg.clip_grad)
         if use_amp:
             scaler.step(optimizer)
             scaler.update()
@@ -205,57 +198,90 @@ def _save(obj: dict, path: Path) -> None:
         torch.save(obj, tmp)
 
 
-def main(conf: dict, images: Path, annotations: Path, out: Path, val_annotations: Path | None = None) -> Path:
+def main(cfg: TrainConfig | dict | None, images: Path, annotations: Path, out: Path,
+         val_annotations: Path | None = None) -> Path:
     """Train on the COCO file ``annotations`` (images in ``images``) into the run folder
     ``out``; returns ``out/model.pth``."""
-    conf = dict(conf or {})
-    if conf.get("weights") == "default":  # the default segmenter trains through this function
+    cfg = TrainConfig.from_dict(cfg)
+    if cfg.weights == "default":  # the default segmenter itself trains through this function
         raise InputError("train: weights 'default' must be resolved first "
                          "(heritage3d.segment.default.fine_tune_conf; the train command does it)")
-    conf = TrainConfig.resolve(conf)
     images, annotations, out = Path(images), Path(annotations), Path(out)
-    logger.info("train on %s / %s -> %s, conf %s", images, annotations, out, conf)
-    schema = load_schema(conf["labels"])
-    if conf["threads"]:
-        torch.set_num_threads(int(conf["threads"]))
-    device = resolve_device(conf["device"])
-    _seed_all(int(conf["seed"]))
-
-    # ---- data ---------------------------------------------------------
-    data = read_coco(annotations)
-    if val_annotations is not None:
-        train_ids, val_data, val_ids = None, read_coco(Path(val_annotations)), None
-        val_source = str(val_annotations)
-    elif conf["val_split"] and len(data["images"]) > 1:
-        train_ids, val_ids = split_ids(data, float(conf["val_split"]), int(conf["seed"]))
-        val_data, val_source = data, f"{annotations} (val split)"
+    logger.info("train on %s / %s -> %s, conf %s", images, annotations, out, cfg)
+    schema = load_schema(cfg.labels)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = resolve_device(cfg.device)
+    _seed_all(cfg.seed)
+    data = _Data(cfg, schema, images, annotations, val_annotations)
+    arch = model_arch(cfg)
+    model = _start_model(cfg, arch, schema).to(device)
+    params = [p for p in model.parameters() if p.requires_grad]
+    if cfg.optimizer == "sgd":
+        optimizer = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
     else:
-        train_ids, val_data, val_ids, val_source = None, None, None, None
-    # a flip turns a left hand into a right hand: the mirror map in model labels
-    label_of_id = {cid: i for i, cid in enumerate(class_ids(schema)) if i > 0}
-    mirror = {label_of_id[a]: label_of_id[b] for a, b in schema.mirror_map().items() if a in label_of_id}
-    transforms = build_transforms(conf, mirror, statue_label(schema), face_label(schema))
-    train_ds = CocoSegmentation(images, data, schema, transforms, train_ids, source=str(annotations))
-    # validated as segment will run it: zoomed when trained on statue crops
-    zoom = zoom_labels(conf, schema, None)
-    if len(train_ds) == 0:
-        raise InputError(f"{annotations}: no training images")
-    val_ds = CocoSegmentation(images, val_data, schema, None, val_ids, source=val_source) \
-        if val_data is not None else None
-    if val_ds is not None and len(val_ds) == 0:
-        val_ds = None
-    gen = torch.Generator().manual_seed(int(conf["seed"]))
-    sampler = AspectRatioBatchSampler(train_ds.aspect_ratios(), int(conf["batch_size"]), True, int(conf["seed"]))
-    loader = torch.utils.data.DataLoader(train_ds, batch_sampler=sampler, collate_fn=collate,
-                                         num_workers=int(conf["workers"]), worker_init_fn=_worker_init,
-                                         generator=gen)
-    val_loader = torch.utils.data.DataLoader(
-        val_ds, batch_size=int(conf["batch_size"]), shuffle=False, collate_fn=collate,
-        num_workers=int(conf["workers"])) if val_ds is not None else None
+        optimizer = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lr_factor(cfg, len(data.sampler)))
+    scaler = torch.amp.GradScaler("cuda") if cfg.amp and device.type == "cuda" else None
+    start_epoch, rows = _resume(cfg, out, arch, schema, model, optimizer, scheduler, scaler)
+    t0 = time.perf_counter()
+    for epoch in range(start_epoch, cfg.epochs + 1):
+        rows.append(_epoch(cfg, data, model, arch, device, optimizer, scheduler, scaler, epoch))
+        state = {"format": "heritage3d-maskrcnn-1", "model": model.state_dict(),
+                 "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+                 "scaler": scaler.state_dict() if scaler is not None else {},
+                 "args": cfg.to_dict(), "epoch": epoch, "arch": arch, "schema": schema.to_dict(),
+                 "class_names": class_names(schema), "rng": torch.get_rng_state()}
+        _save(state, out / f"epoch_{epoch:03d}.pth")
+        _save(state, out / "checkpoint.pth")
+        for old in sorted(out.glob("epoch_*.pth"))[:-max(1, cfg.keep_checkpoints)]:
+            old.unlink()
+        _write_metrics(out / "metrics.csv", rows)
+        plot_curves(rows, out / "curves.png")
+    model_path = out / "model.pth"
+    _save(model_file(model, arch, schema, {"args": cfg.to_dict(), "epoch": cfg.epochs}), model_path)
+    logger.info("train: %s written (%.0f s)", model_path, time.perf_counter() - t0)
+    return model_path
 
-    # ---- model ----------------------------------------------------------
-    arch = model_arch(conf)
-    weights = str(conf["weights"])
+
+class _Data:
+    """The training and validation sets and loaders of a run."""
+
+    def __init__(self, cfg: TrainConfig, schema, images: Path, annotations: Path, val_annotations: Path | None):
+        data = read_coco(annotations)
+        if val_annotations is not None:
+            train_ids, val_data, val_ids = None, read_coco(Path(val_annotations)), None
+            val_source = str(val_annotations)
+        elif cfg.val_split and len(data["images"]) > 1:
+            train_ids, val_ids = split_ids(data, cfg.val_split, cfg.seed)
+            val_data, val_source = data, f"{annotations} (val split)"
+        else:
+            train_ids, val_data, val_ids, val_source = None, None, None, None
+        # a flip turns a left hand into a right hand: the mirror map in model labels
+        label_of_id = {cid: i for i, cid in enumerate(class_ids(schema)) if i > 0}
+        mirror = {label_of_id[a]: label_of_id[b] for a, b in schema.mirror_map().items() if a in label_of_id}
+        transforms = build_transforms(cfg, mirror, statue_label(schema), face_label(schema))
+        self.train = CocoSegmentation(images, data, schema, transforms, train_ids, source=str(annotations))
+        # validated as segment will run it: zoomed when trained on statue crops
+        self.zoom = zoom_labels({"statue_crop": cfg.statue_crop}, schema, None)
+        if len(self.train) == 0:
+            raise InputError(f"{annotations}: no training images")
+        val = CocoSegmentation(images, val_data, schema, None, val_ids, source=val_source) \
+            if val_data is not None else None
+        self.val = val if val is not None and len(val) else None
+        gen = torch.Generator().manual_seed(cfg.seed)
+        self.sampler = AspectRatioBatchSampler(self.train.aspect_ratios(), cfg.batch_size, True, cfg.seed)
+        self.loader = torch.utils.data.DataLoader(self.train, batch_sampler=self.sampler, collate_fn=collate,
+                                                  num_workers=cfg.workers, worker_init_fn=_worker_init,
+                                                  generator=gen)
+        self.val_loader = torch.utils.data.DataLoader(
+            self.val, batch_size=cfg.batch_size, shuffle=False, collate_fn=collate,
+            num_workers=cfg.workers) if self.val is not None else None
+
+
+def _start_model(cfg: TrainConfig, arch: dict, schema):
+    """The model to train: ``cfg.weights``' starting point (none, imagenet, coco or a checkpoint)."""
+    weights = cfg.weights
     model = build_model(arch, len(class_names(schema)), "imagenet" if weights == "imagenet" else None)
     if weights == "coco":
         load_coco_weights(model)
@@ -264,81 +290,60 @@ def main(conf: dict, images: Path, annotations: Path, out: Path, val_annotations
         check_schema(ckpt_schema, schema, Path(weights))
         check_same_arch(ckpt["arch"], arch, Path(weights))
         load_state(model, ckpt["model"], Path(weights))
-    model.to(device)
-    params = [p for p in model.parameters() if p.requires_grad]
-    if conf["optimizer"] == "sgd":
-        optimizer = torch.optim.SGD(params, lr=float(conf["lr"]), momentum=float(conf["momentum"]),
-                                    weight_decay=float(conf["weight_decay"]))
-    else:
-        optimizer = torch.optim.AdamW(params, lr=float(conf["lr"]), weight_decay=float(conf["weight_decay"]))
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lr_factor(conf, len(sampler)))
-    scaler = torch.amp.GradScaler("cuda") if conf["amp"] and device.type == "cuda" else None
+    return model
 
-    # ---- run folder / resume -----------------------------------------------
-    start_epoch, rows = 1, []
-    ckpt_path = out / "checkpoint.pth"
-    if conf["resume"]:
-        rpath = ckpt_path if conf["resume"] is True else Path(conf["resume"])
-        if not rpath.is_file():
-            raise InputError(f"--resume: {rpath} not found")
-        ckpt, ckpt_schema = load_checkpoint(rpath)
-        check_schema(ckpt_schema, schema, rpath)
-        check_same_arch(ckpt["arch"], arch, rpath)
-        for k in ("optimizer", "scheduler", "epoch"):
-            if k not in ckpt:
-                raise InputError(f"--resume: {rpath} is a model file, not a training checkpoint")
-        load_state(model, ckpt["model"], rpath)
-        optimizer.load_state_dict(ckpt["optimizer"])
-        scheduler.load_state_dict(ckpt["scheduler"])
-        if scaler is not None and ckpt.get("scaler"):
-            scaler.load_state_dict(ckpt["scaler"])
-        start_epoch = int(ckpt["epoch"]) + 1
-        rows = [r for r in read_metrics(out / "metrics.csv") if r["epoch"] < start_epoch]
-        if "rng" in ckpt:
-            torch.set_rng_state(ckpt["rng"])
-        logger.info("resuming from %s at epoch %d", rpath, start_epoch)
-    elif out.exists() and any((out / n).exists() for n in ("checkpoint.pth", "model.pth", "metrics.csv")) \
-            and not conf["overwrite"]:
-        raise InputError(f"{out}: already holds a training run (use --resume or --overwrite)")
-    out.mkdir(parents=True, exist_ok=True)
-    if not conf["resume"]:
+
+def _resume(cfg: TrainConfig, out: Path, arch: dict, schema, model, optimizer, scheduler, scaler):
+    """(first epoch, metrics rows so far): a resumed checkpoint's state loaded, or a fresh run
+    folder (an existing run is refused without ``overwrite``)."""
+    if not cfg.resume:
+        if out.exists() and any((out / n).exists() for n in ("checkpoint.pth", "model.pth", "metrics.csv")) \
+                and not cfg.overwrite:
+            raise InputError(f"{out}: already holds a training run (use --resume or --overwrite)")
+        out.mkdir(parents=True, exist_ok=True)
         for old in (out / "model.pth", out / "metrics.csv", *out.glob("epoch_*.pth")):
             old.unlink(missing_ok=True)
+        return 1, []
+    rpath = out / "checkpoint.pth" if cfg.resume is True else Path(cfg.resume)
+    if not rpath.is_file():
+        raise InputError(f"--resume: {rpath} not found")
+    ckpt, ckpt_schema = load_checkpoint(rpath)
+    check_schema(ckpt_schema, schema, rpath)
+    check_same_arch(ckpt["arch"], arch, rpath)
+    for k in ("optimizer", "scheduler", "epoch"):
+        if k not in ckpt:
+            raise InputError(f"--resume: {rpath} is a model file, not a training checkpoint")
+    load_state(model, ckpt["model"], rpath)
+    optimizer.load_state_dict(ckpt["optimizer"])
+    scheduler.load_state_dict(ckpt["scheduler"])
+    if scaler is not None and ckpt.get("scaler"):
+        scaler.load_state_dict(ckpt["scaler"])
+    start_epoch = int(ckpt["epoch"]) + 1
+    rows = [r for r in read_metrics(out / "metrics.csv") if r["epoch"] < start_epoch]
+    if "rng" in ckpt:
+        torch.set_rng_state(ckpt["rng"])
+    logger.info("resuming from %s at epoch %d", rpath, start_epoch)
+    out.mkdir(parents=True, exist_ok=True)
+    return start_epoch, rows
 
-    # ---- loop ---------------------------------------------------------------
-    t0 = time.perf_counter()
-    for epoch in range(start_epoch, int(conf["epochs"]) + 1):
-        sampler.set_epoch(epoch)
-        te = time.perf_counter()
-        try:
-            tr = train_one_epoch(model, optimizer, scheduler, scaler, loader, device, conf, epoch)
-            row = {"epoch": epoch, "lr": optimizer.param_groups[0]["lr"],
-                   **{f"train_{k}": v for k, v in tr.items()}}
-            if val_loader is not None:
-                row.update({f"val_{k}": v for k, v in validation_losses(model, val_loader, device).items()})
-                if epoch % max(1, int(conf["eval_every"])) == 0 or epoch == int(conf["epochs"]):
-                    row.update(evaluate_model(model, arch, val_ds, device, int(conf["batch_size"]),
-                                              progress=conf["progress"], zoom=zoom))
-        except InputError as exc:
-            raise _unwrap(exc) from None
-        row["seconds"] = time.perf_counter() - te
-        rows.append(row)
-        state = {"format": "heritage3d-maskrcnn-1", "model": model.state_dict(),
-                 "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-                 "scaler": scaler.state_dict() if scaler is not None else {},
-                 "args": _plain(conf), "epoch": epoch, "arch": arch, "schema": schema.to_dict(),
-                 "class_names": class_names(schema), "rng": torch.get_rng_state()}
-        _save(state, out / f"epoch_{epoch:03d}.pth")
-        _save(state, ckpt_path)
-        for old in sorted(out.glob("epoch_*.pth"))[:-max(1, int(conf["keep_checkpoints"]))]:
-            old.unlink()
-        _write_metrics(out / "metrics.csv", rows)
-        plot_curves(rows, out / "curves.png")
-        logger.info("epoch %d: loss %.3f%s%s (%.0f s)", epoch, row["train_loss"],
-                    f", val loss {row['val_loss']:.3f}" if "val_loss" in row else "",
-                    f", segm AP50 {row['segm_AP50']:.3f}, bbox AP50 {row['bbox_AP50']:.3f}"
-                    if "segm_AP50" in row else "", row["seconds"])
-    model_path = out / "model.pth"
-    _save(model_file(model, arch, schema, {"args": _plain(conf), "epoch": int(conf["epochs"])}), model_path)
-    logger.info("train: %s written (%.0f s)", model_path, time.perf_counter() - t0)
-    return model_path
+
+def _epoch(cfg: TrainConfig, data: _Data, model, arch, device, optimizer, scheduler, scaler, epoch: int) -> dict:
+    """One epoch of training (and validation): its metrics row."""
+    data.sampler.set_epoch(epoch)
+    te = time.perf_counter()
+    try:
+        tr = train_one_epoch(model, optimizer, scheduler, scaler, data.loader, device, cfg, epoch)
+        row = {"epoch": epoch, "lr": optimizer.param_groups[0]["lr"], **{f"train_{k}": v for k, v in tr.items()}}
+        if data.val_loader is not None:
+            row.update({f"val_{k}": v for k, v in validation_losses(model, data.val_loader, device).items()})
+            if epoch % max(1, cfg.eval_every) == 0 or epoch == cfg.epochs:
+                row.update(evaluate_model(model, arch, data.val, device, cfg.batch_size,
+                                          progress=cfg.progress, zoom=data.zoom))
+    except InputError as exc:
+        raise _unwrap(exc) from None
+    row["seconds"] = time.perf_counter() - te
+    logger.info("epoch %d: loss %.3f%s%s (%.0f s)", epoch, row["train_loss"],
+                f", val loss {row['val_loss']:.3f}" if "val_loss" in row else "",
+                f", segm AP50 {row['segm_AP50']:.3f}, bbox AP50 {row['bbox_AP50']:.3f}"
+                if "segm_AP50" in row else "", row["seconds"])
+    return row

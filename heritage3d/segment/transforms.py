@@ -12,6 +12,8 @@ import random
 import torch
 import torch.nn.functional as F
 
+from .config import TrainConfig
+
 
 def boxes_from_masks(masks: torch.Tensor) -> torch.Tensor:
     """(N, H, W) masks -> (N, 4) float32 boxes x1 y1 x2 y2 (pixel edges); empty masks -> zeros."""
@@ -215,26 +217,26 @@ class ColorJitter:
         return image.clamp(0, 1), target
 
 
-def build_transforms(conf: dict, mirror: dict[int, int], statue_label: int | None = None,
+def build_transforms(cfg: TrainConfig, mirror: dict[int, int], statue_label: int | None = None,
                      face_label: int | None = None) -> Compose | None:
-    """The training augmentations from ``conf`` keys ``hflip`` (probability),
-    ``statue_crop`` and ``head_crop`` (probabilities of one window or the other; they need
-    the model labels ``statue_label`` and ``face_label``), ``scale_jitter`` ([lo, hi] or
-    null) and ``color_jitter`` (strength or 0)."""
+    """The training augmentations of ``cfg``: ``hflip`` (probability), ``statue_crop`` and
+    ``head_crop`` (probabilities of one window or the other; they need the model labels
+    ``statue_label`` and ``face_label``), ``scale_jitter`` ([lo, hi] or None) and
+    ``color_jitter`` (strength or 0)."""
     ts = []
-    if conf.get("hflip", 0.5):
-        ts.append(RandomHorizontalFlip(mirror, float(conf.get("hflip", 0.5))))
+    if cfg.hflip:
+        ts.append(RandomHorizontalFlip(mirror, cfg.hflip))
     windows = []
-    if conf.get("statue_crop") and statue_label is not None:
-        windows.append((float(conf["statue_crop"]), RandomStatueCrop(statue_label, 1.0)))
-    if conf.get("head_crop") and face_label is not None:
-        windows.append((float(conf["head_crop"]), RandomHeadCrop(face_label)))
+    if cfg.statue_crop and statue_label is not None:
+        windows.append((cfg.statue_crop, RandomStatueCrop(statue_label, 1.0)))
+    if cfg.head_crop and face_label is not None:
+        windows.append((cfg.head_crop, RandomHeadCrop(face_label)))
     if windows:
         ts.append(OneOf(windows))
-    if conf.get("scale_jitter"):
-        lo, hi = conf["scale_jitter"]
-        ts.append(RandomScale(float(lo), float(hi)))
-    if conf.get("color_jitter"):
-        v = float(conf["color_jitter"])
+    if cfg.scale_jitter:
+        lo, hi = cfg.scale_jitter
+        ts.append(RandomScale(lo, hi))
+    if cfg.color_jitter:
+        v = cfg.color_jitter
         ts.append(ColorJitter(v, v, v, v / 10))
     return Compose(ts) if ts else None

@@ -30,7 +30,7 @@ Output layout (``OUT``)::
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -44,107 +44,11 @@ from ..core.geometry import intrinsics, look_at
 from ..core.io import atomic_dir, write_json, write_ply
 from ..core.labels import LabelSchema, load_schema
 from . import randomise as dr
+from .config import SynthConfig
 from .meshes import ScannedMesh, load_meshes
 from .randomise import active
 from .statue import STATUE_VERSION
 from .scene import gt_depth_path, gt_labels_path, make_scene, render_views, visible_surface
-
-MODES = ("scene", "photos", "video")
-
-
-@dataclass
-class SynthConfig:
-    mode: str = "scene"
-    """scene: one statue, many views; photos: many statues, few views each."""
-    views: int = 36
-    """Views of the statue (scene), or views per statue (photos)."""
-    statues: int = 1
-    """Number of statues (photos mode)."""
-    width: int = 800
-    height: int = 600
-    seed: int = 0
-    """Everything random derives from this seed; the same seed gives the same output."""
-    handheld: bool = False
-    """Scene mode: add hand-held jitter (roll, pointing, distance) to the ring cameras."""
-    val_fraction: float = 0.2
-    """Photos mode: share of statues held out for validation."""
-    surface_points: int = 200_000
-    """Statue surface samples tested for visibility to build gt/points.ply."""
-    labels: str | None = None
-    """Label schema file (default: the bundled heritage3d/core/labels.yaml)."""
-    blur_fraction: float = 0.2
-    """Video mode: share of frames with motion blur."""
-    moving_object: bool = False
-    """Video mode: a visitor walking through the background."""
-    meshes: tuple[str, ...] = ()
-    """Folders of scanned meshes (PLY/OBJ) with region files; empty: procedural statues only."""
-    regions: str | None = None
-    """Folder of region files looked up after the mesh's own folder (default annotations/meshes)."""
-    scanned_fraction: float | None = None
-    """Photos mode: share of statues that are scans (default 0.5 when ``meshes`` are given)."""
-    only_meshes: tuple[str, ...] = ()
-    """Mesh names (file stems) to use, empty: all found. Scene/video mode: the one scan to render."""
-    exclude_meshes: tuple[str, ...] = ()
-    """Mesh names to leave out (leave-one-statue-out training)."""
-    # domain randomisation (synth/randomise.py); None: on in photos mode, off otherwise
-    dr_materials: bool | None = None
-    """Marble, limestone, dark/green bronze, terracotta, plaster; a stone of its own for the plinth."""
-    dr_lighting: bool | None = None
-    """Sun + sky, overcast, museum spots, on-camera flash, or the legacy key + fill."""
-    dr_backgrounds: bool | None = None
-    """Rooms of random size, streets, photo backdrops (``backgrounds``), plinth shapes."""
-    dr_camera: bool | None = None
-    """Focal 24-85 mm eq., portrait/landscape, roll up to 90 deg, exposure, white balance,
-    defocus, motion blur, noise, JPEG quality."""
-    dr_occluders: bool | None = None
-    """Posts, rope barriers and visitors between the camera and the statue (background)."""
-    backgrounds: tuple[str, ...] = ()
-    """Folders of non-statue photos used as backdrops (with ``dr_backgrounds``)."""
-    bust_fraction: float = 0.0
-    """Photos mode: share of views framed on the head and shoulders (the head fills a third to
-    a half of the photo), seen from any side, so a segmenter learns a face from the back of
-    a head at the scale of its head-sized zoom pass."""
-    dr_fraction: float = 1.0
-    """Photos mode: share of statues rendered with the randomisation factors that are on; the
-    others are plain (room, key + fill light, the default camera), so one set covers both."""
-
-
-def config_from_dict(data: dict) -> SynthConfig:
-    """SynthConfig from a mapping (e.g. a JSON/YAML recipe); unknown keys are refused."""
-    names = {f.name for f in fields(SynthConfig)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise InputError(f"unknown synth config keys {unknown} (known: {', '.join(sorted(names))})")
-    data = dict(data)
-    for key in ("meshes", "only_meshes", "exclude_meshes", "backgrounds"):
-        if key in data:
-            v = data[key]
-            data[key] = (v,) if isinstance(v, str) else tuple(str(x) for x in v)
-    return SynthConfig(**data)
-
-
-def check_config(conf: SynthConfig) -> None:
-    if conf.mode not in MODES:
-        raise InputError(f"--mode must be one of {', '.join(MODES)}, got {conf.mode!r}")
-    if conf.mode == "scene" and conf.views < 2:
-        raise InputError(f"--views must be at least 2 for a scene, got {conf.views}")
-    if conf.views < 1 or conf.statues < 1:
-        raise InputError("--views and --statues must be positive")
-    if not 0.0 <= conf.blur_fraction <= 1.0:
-        raise InputError(f"--blur-fraction must be between 0 and 1, got {conf.blur_fraction}")
-    for name in ("dr_fraction", "bust_fraction"):
-        if not 0.0 <= getattr(conf, name) <= 1.0:
-            raise InputError(f"--{name.replace('_', '-')} must be between 0 and 1, got {getattr(conf, name)}")
-    if not (16 <= conf.width <= 8192 and 16 <= conf.height <= 8192):
-        raise InputError(f"--size must be between 16x16 and 8192x8192, got {conf.width}x{conf.height}")
-    if not 0.0 <= conf.val_fraction < 1.0:
-        raise InputError(f"val_fraction must be in [0, 1), got {conf.val_fraction}")
-    if conf.scanned_fraction is not None and not 0.0 <= conf.scanned_fraction <= 1.0:
-        raise InputError(f"--scanned-fraction must be between 0 and 1, got {conf.scanned_fraction}")
-    if (conf.only_meshes or conf.exclude_meshes or conf.scanned_fraction) and not conf.meshes:
-        raise InputError("--mesh, --exclude-mesh and --scanned-fraction need --meshes DIR")
-    if conf.backgrounds and not active(conf)["backgrounds"]:
-        raise InputError("--backgrounds needs background randomisation (on in photos mode, or --dr-backgrounds)")
 
 
 def load_scans(conf: SynthConfig, schema: LabelSchema) -> list[ScannedMesh]:
@@ -221,9 +125,9 @@ def photo_views(rng, conf: SynthConfig, top: float, prefix: str, bottom: float =
     return views
 
 
-def main(conf: SynthConfig, out: Path, overwrite: bool = False) -> Path:
+def main(conf: SynthConfig | dict | None, out: Path, overwrite: bool = False) -> Path:
     """Synthesize a dataset into ``out`` (see the module doc for the layout); returns ``out``."""
-    check_config(conf)
+    conf = SynthConfig.from_dict(conf)
     schema = load_schema(conf.labels)
     out = Path(out)
     t0 = time.perf_counter()
@@ -297,4 +201,4 @@ def main(conf: SynthConfig, out: Path, overwrite: bool = False) -> Path:
     return out
 
 
-__all__ = ["STATUE_VERSION", "SynthConfig", "config_from_dict", "main", "gt_depth_path", "gt_labels_path"]
+__all__ = ["STATUE_VERSION", "SynthConfig", "main", "gt_depth_path", "gt_labels_path"]

@@ -9,20 +9,16 @@ import pytest
 from heritage3d.core.errors import InputError
 from heritage3d.core.io import read_yaml
 from heritage3d.segment import train
+from heritage3d.segment.config import TrainConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 RECIPES = sorted((ROOT / "training" / "configs").glob("*.yaml")) + sorted(
     (ROOT / "heritage3d" / "segment" / "recipes").glob("*.yaml"))
 
 
-def _validate(conf: dict) -> dict:
-    """The train stage's own check of a conf (typed config when the stage has one)."""
-    try:
-        from heritage3d.segment.config import TrainConfig
-    except ImportError:  # before the typed configs: the stage's key check
-        train._check_conf({**train.default_conf, **conf})
-        return {**train.default_conf, **conf}
-    return TrainConfig.resolve(conf)
+def _validate(conf: dict) -> TrainConfig:
+    """The train stage's own check of a recipe: its typed config."""
+    return TrainConfig.from_dict(conf)
 
 
 def test_there_are_recipes():
@@ -36,9 +32,9 @@ def test_recipe_loads_and_validates(path):
     assert isinstance(conf, dict) and conf, path
     resolved = _validate(conf)
     for key, value in conf.items():  # nothing is dropped or silently replaced
-        assert resolved[key] == value or list(resolved[key]) == list(value), key
+        assert getattr(resolved, key) == value or list(getattr(resolved, key)) == list(value), key
     arch = train.model_arch(resolved)
-    assert arch["backbone"] == conf.get("backbone", train.default_conf["backbone"])
+    assert arch["backbone"] == conf.get("backbone", TrainConfig().backbone)
 
 
 def test_a_misspelt_recipe_key_is_refused(tmp_path):

@@ -3,6 +3,7 @@ import torch
 from numpy.testing import assert_allclose
 
 from heritage3d.core.labels import load_schema
+from heritage3d.segment.config import TrainConfig
 from heritage3d.segment.model import class_ids, class_names
 from heritage3d.segment.transforms import ColorJitter, RandomScale, boxes_from_masks, build_transforms, hflip
 
@@ -83,7 +84,7 @@ def test_color_jitter_changes_the_colours_within_its_range_and_only_the_image():
 
 
 def test_build_transforms_off():
-    assert build_transforms({"hflip": 0, "scale_jitter": None, "color_jitter": 0}, {}) is None
+    assert build_transforms(TrainConfig(hflip=0, scale_jitter=None, color_jitter=0), {}) is None
 
 
 def test_statue_crop_keeps_the_statue():
@@ -151,12 +152,12 @@ def test_statue_and_head_crops_are_alternatives(monkeypatch):
     calls = []
     monkeypatch.setattr(transforms.RandomStatueCrop, "__call__", lambda self, im, t: (calls.append("statue"), t))
     monkeypatch.setattr(transforms.RandomHeadCrop, "__call__", lambda self, im, t: (calls.append("head"), t))
-    pipeline = build_transforms({"hflip": 0, "scale_jitter": None, "color_jitter": 0, "statue_crop": 0.5,
-                                 "head_crop": 0.25}, {}, statue_label=7, face_label=1)
+    pipeline = build_transforms(TrainConfig(hflip=0, scale_jitter=None, color_jitter=0, statue_crop=0.5, head_crop=0.25),
+                                {}, statue_label=7, face_label=1)
     for u in (0.1, 0.6, 0.9):
         monkeypatch.setattr(transforms.random, "random", lambda u=u: u)
         pipeline(None, {})
     assert calls == ["statue", "head"]  # u 0.9: neither window
     # without a face class there is no head crop
-    only = build_transforms({"hflip": 0, "scale_jitter": None, "color_jitter": 0, "head_crop": 0.5}, {})
+    only = build_transforms(TrainConfig(hflip=0, scale_jitter=None, color_jitter=0, head_crop=0.5), {})
     assert only is None

@@ -43,5 +43,5 @@ def test_busts_are_framed_on_the_head_and_the_other_views_stay(tmp_path):
 
 
 def test_bust_fraction_out_of_range_is_refused(tmp_path):
-    with pytest.raises(InputError, match="--bust-fraction must be between 0 and 1"):
+    with pytest.raises(InputError, match="bust_fraction must be between 0 and 1"):
         synth(SynthConfig(**{**BASE, "bust_fraction": -0.1}), tmp_path / "x")

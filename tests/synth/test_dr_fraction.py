@@ -28,5 +28,5 @@ def test_dr_fraction_zero_is_plain_and_one_is_randomised(tmp_path):
 
 
 def test_dr_fraction_out_of_range_is_refused(tmp_path):
-    with pytest.raises(InputError, match="--dr-fraction must be between 0 and 1"):
+    with pytest.raises(InputError, match="dr_fraction must be between 0 and 1"):
         synth(SynthConfig(mode="photos", statues=1, views=1, width=32, height=24, dr_fraction=1.5), tmp_path / "x")

@@ -16,7 +16,7 @@ from heritage3d.core.colmap_io import View
 from heritage3d.core.errors import InputError
 from heritage3d.core.geometry import intrinsics, look_at, project
 from heritage3d.core.labels import load_schema
-from heritage3d.synth import SynthConfig, config_from_dict, gt_labels_path, main
+from heritage3d.synth import SynthConfig, gt_labels_path, main
 from heritage3d.synth.meshes import (DEFAULT_REGIONS, ScannedMesh, build_scanned, find_region_file,
                                      load_meshes, load_region_file, read_mesh)
 from heritage3d.synth.preview import write_preview
@@ -200,9 +200,9 @@ def test_scanned_photos_write_consistent_coco_and_leave_one_out(figure_dir, tmp_
 
 
 def test_config_from_dict_refuses_unknown_keys():
-    assert config_from_dict({"mode": "photos", "meshes": "training/meshes"}).meshes == ("training/meshes",)
-    with pytest.raises(InputError, match=r"unknown synth config keys \['scaned_fraction'\]"):
-        config_from_dict({"scaned_fraction": 0.5})
+    assert SynthConfig.from_dict({"mode": "photos", "meshes": "training/meshes"}).meshes == ("training/meshes",)
+    with pytest.raises(InputError, match=r"synth: unknown option\(s\) scaned_fraction \(known: "):
+        SynthConfig.from_dict({"scaned_fraction": 0.5})
 
 
 def test_committed_region_files_load_and_label():

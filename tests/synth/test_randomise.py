@@ -148,7 +148,7 @@ def test_backgrounds_errors(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(InputError, match=r"empty: no background photos"):
         main(SynthConfig(mode="photos", backgrounds=(str(tmp_path / "empty"),)), tmp_path / "o")
-    with pytest.raises(InputError, match="--backgrounds needs background randomisation"):
+    with pytest.raises(InputError, match="backgrounds needs background randomisation"):
         main(SynthConfig(mode="photos", dr_backgrounds=False, backgrounds=(str(tmp_path),)), tmp_path / "o")
     assert not (tmp_path / "o").exists()
 

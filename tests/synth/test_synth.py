@@ -158,8 +158,9 @@ def test_photos_mode_split_and_distinct_statues(tmp_path):
     assert len(keys) == len(statues), "different seeds and indices must give different statues"
 
 
-@pytest.mark.parametrize("kwargs, msg", [({"views": 1}, "--views"), ({"width": 0, "height": 0}, "--size"),
-                                         ({"mode": "nope"}, "--mode")])
+@pytest.mark.parametrize("kwargs, msg", [({"views": 1}, "synth: views must be at least 2"),
+                                         ({"width": 0, "height": 0}, "synth: size must be between"),
+                                         ({"mode": "nope"}, "synth: mode: expected one of scene, photos, video")])
 def test_bad_arguments_write_nothing(tmp_path, kwargs, msg):
     with pytest.raises(InputError, match=msg):
         main(SynthConfig(**kwargs), tmp_path / "out")
