@@ -24,10 +24,10 @@ def frames(source, out, masks, report, overwrite, conf):
     """Select frames of SOURCE (a video file or a folder of photos) into the --out folder,
     scoring sharpness as the variance of a Laplacian of Gaussian on the statue's region."""
     from ..capture import main
+    from ..core.io import image_names
 
     path = main(conf, source, out, masks=masks, overwrite=overwrite, report=report)
-    n = sum(1 for p in path.iterdir() if p.is_file())
-    click.echo(f"wrote {n} frames to {path}")
+    click.echo(f"wrote {len(image_names(path))} frames to {path}")
 
 
 COMMANDS = [frames]

@@ -5,6 +5,7 @@ import numpy as np
 from click.testing import CliRunner
 
 from heritage3d.cli import main
+from heritage3d.core.io import image_names
 
 
 def _run(*args):
@@ -16,7 +17,7 @@ def test_frames_end_to_end_on_the_video(small_video, tmp_path):
     r = _run(small_video / "video.mp4", "-o", out, "--count", "10", "--strategy", "best-of-n",
              "--masks", small_video / "gt" / "labels", "--report", report)
     assert r.exit_code == 0, r.output
-    names = sorted(p.name for p in out.iterdir())
+    names = image_names(out)  # the frames (the hidden rerun record aside)
     assert 8 <= len(names) <= 10
     assert all((small_video / "images" / n).exists() for n in names)  # frame names match the GT
     rep = json.loads(report.read_text())
@@ -31,7 +32,7 @@ def test_frames_from_a_photo_folder_copies_files(small_video, tmp_path):
     r = _run(small_video / "images", "-o", tmp_path / "sel", "--count", "6", "--strategy", "diverse",
              "--embedding", "pca")
     assert r.exit_code == 0, r.output
-    assert len(list((tmp_path / "sel").iterdir())) == 6
+    assert len(image_names(tmp_path / "sel")) == 6
 
 
 def test_corrupt_or_empty_video_is_a_one_line_error(tmp_path):

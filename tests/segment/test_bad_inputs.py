@@ -76,7 +76,7 @@ def test_existing_output_is_refused(photos, tiny_run, tmp_path, one_line_error):
     (tmp_path / "seg").mkdir()
     (tmp_path / "seg" / "mine.txt").write_text("x")
     one_line_error(["segment", photos / "images", "--model", tiny_run[1], "--out", tmp_path / "seg"],
-                   "exists and is not empty (use --overwrite)")
+                   "exists and no record says how it was made; use --overwrite")
     assert [p.name for p in (tmp_path / "seg").iterdir()] == ["mine.txt"]
 
 
