@@ -41,7 +41,7 @@ def photo_config():
     statue IoU (Buddha 0.03 -> 0.25) but cost the plain demo scene nearly all its parts
     (3D parts mIoU 0.30 -> 0.01), and half randomised lost both; train your own with
     ``synth --meshes ... --dr-fraction`` and ``train --weights default`` when you need them."""
-    from ..synth import SynthConfig
+    from ..synth.config import SynthConfig
 
     return SynthConfig(mode="photos", statues=40, views=4, width=320, height=240, seed=1000, dr_fraction=0.0,
                        bust_fraction=0.25)

@@ -11,6 +11,11 @@ MODE_DEFAULTS = {  # mode -> (views, statues, width, height) where the config le
     "scene": (36, 1, 800, 600), "photos": (4, 20, 640, 480), "video": (300, 1, 800, 600)}
 
 
+def _randomised(doc: str):
+    """A domain-randomisation switch (synth/randomise.py): None is on in photos mode only."""
+    return setting(None, f"{doc} Default: on in photos mode.")
+
+
 class SynthConfig(Config, name="synth"):
     """Options of ``heritage3d synth`` (the rendered set is a function of them and the seed)."""
 
@@ -40,16 +45,12 @@ class SynthConfig(Config, name="synth"):
                                                "the statue to render.", option="mesh")
     exclude_meshes: tuple[str, ...] = setting((), "Leave this scan out (repeatable): leave-one-statue-out training.",
                                               option="exclude_mesh")
-    dr_materials: bool | None = setting(None, "Randomise materials (marble, limestone, bronzes, terracotta, "
-                                              "plaster). Default: on in photos mode.")
-    dr_lighting: bool | None = setting(None, "Randomise lighting (sun + sky, overcast, museum spots, flash). "
-                                             "Default: on in photos mode.")
-    dr_backgrounds: bool | None = setting(None, "Randomise surroundings (rooms, streets, photo backdrops, plinths). "
-                                                "Default: on in photos mode.")
-    dr_camera: bool | None = setting(None, "Randomise the camera (24-85 mm eq., portrait, roll, exposure, white "
-                                           "balance, blur, noise, JPEG). Default: on in photos mode.")
-    dr_occluders: bool | None = setting(None, "Posts, barriers and visitors in front of the statue. Default: on in "
-                                              "photos mode.")
+    dr_materials: bool | None = _randomised("Randomise materials (marble, limestone, bronzes, terracotta, plaster).")
+    dr_lighting: bool | None = _randomised("Randomise lighting (sun + sky, overcast, museum spots, flash).")
+    dr_backgrounds: bool | None = _randomised("Randomise surroundings (rooms, streets, photo backdrops, plinths).")
+    dr_camera: bool | None = _randomised("Randomise the camera (24-85 mm eq., portrait, roll, exposure, white "
+                                         "balance, blur, noise, JPEG).")
+    dr_occluders: bool | None = _randomised("Posts, barriers and visitors in front of the statue.")
     backgrounds: tuple[str, ...] = setting((), "Folder of non-statue photos used as backdrops (repeatable; needs "
                                                "background randomisation).")
     bust_fraction: float = setting(0.0, "Photos mode: share of views framed on the head and shoulders, from any "
