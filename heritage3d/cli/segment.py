@@ -64,8 +64,8 @@ def segment(images, model, out, prior, conf):
 
 @click.command("train-default", short_help="Train the default segmenter once (cached), for run and segment.")
 def train_default():
-    """Train the default segmenter on synthetic statue photos (about 6 min on 2 CPU cores),
-    cached under ~/.cache/heritage3d; `run` uses it with the pose prior from then on."""
+    """Train the default segmenter on synthetic statue photos (minutes on a CPU), cached
+    under ~/.cache/heritage3d; `run` uses it with the pose prior from then on."""
     from ..segment.default import segmenter
 
     click.echo(f"default segmenter: {segmenter()}")

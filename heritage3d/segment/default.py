@@ -36,11 +36,10 @@ def _key(*parts) -> str:
 def photo_config():
     """The synthetic photo set the default segmenter trains on (``SynthConfig``): plain
     procedural statues in rooms, a quarter of the photos busts (so that its head pass
-    tells a face from the back of a head). Measured within an 8-epoch CPU budget (docs/segment.md):
-    adding the scans of ``training/meshes`` with domain randomisation raised the real-photo
-    statue IoU (Buddha 0.03 -> 0.25) but cost the plain demo scene nearly all its parts
-    (3D parts mIoU 0.30 -> 0.01), and half randomised lost both; train your own with
-    ``synth --meshes ... --dr-fraction`` and ``train --weights default`` when you need them."""
+    tells a face from the back of a head). Scans and domain randomisation are left out:
+    within the CPU budget they cost the plain scenes their parts (docs/notes/segment.md);
+    train your own with ``synth --meshes ... --dr-fraction`` and ``train --weights default``
+    when you need them."""
     from ..synth.config import SynthConfig
 
     return SynthConfig(mode="photos", statues=40, views=4, width=320, height=240, seed=1000, dr_fraction=0.0,
@@ -130,7 +129,7 @@ def segmenter(cache: Path | None = None) -> Path:
         logger.warning("default segmenter: the cached %s is unreadable (%s); training it again", run / "model.pth",
                        broken)
         shutil.rmtree(run)
-    logger.warning("default segmenter: training it once (about 10 min on 2 CPU cores) into %s", run)
+    logger.warning("default segmenter: training it once (minutes on a CPU) into %s", run)
     photos = synth_once(photos_conf, cache / f"photos-{_key(asdict(photos_conf), schema, *made_by)}")
     tmp = cache / f".{run.name}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)

@@ -132,8 +132,8 @@ class RandomStatueCrop:
     """With probability ``p``, crop the photo to a window around the statue: its box grown
     by a random share in [lo, hi] of its size on each side (clipped to the photo). This is
     the view of ``segment``'s zoomed second pass, on which the parts are several times
-    larger than in the whole photo. (That pass's window also takes in the plinth; the
-    one variant whose training crops did so measured worse, once: docs/segment.md.)"""
+    larger than in the whole photo. (That pass's window also takes in the plinth; these
+    crops leave it out, which trained better: docs/notes/segment.md.)"""
 
     def __init__(self, statue_label: int, p: float = 0.5, lo: float = 0.05, hi: float = 0.35,
                  min_pixels: int = 4):

@@ -125,9 +125,9 @@ def photo_views(rng, conf: SynthConfig, top: float, prefix: str, bottom: float =
     return views
 
 
-def main(conf: SynthConfig | dict | None, out: Path, overwrite: bool = False) -> Path:
+def main(cfg: SynthConfig | dict | None, out: Path, overwrite: bool = False) -> Path:
     """Synthesize a dataset into ``out`` (see the module doc for the layout); returns ``out``."""
-    conf = SynthConfig.from_dict(conf)
+    conf = SynthConfig.from_dict(cfg)
     schema = load_schema(conf.labels)
     out = Path(out)
     t0 = time.perf_counter()

@@ -4,7 +4,7 @@
 # 240 px working size (427 px long side), trained on 40 synthetic statues x 4 views (plain
 # procedural photos, a quarter of them busts: segment/default.py photo_config), half of
 # the photos cropped to the statue (so segment takes its zoomed and head passes).
-# Figures: docs/segment.md.
+# Figures: docs/benchmarks.md#segmenter.
 backbone: efficientnet_lite0
 weights: imagenet
 norm: frozen_bn
