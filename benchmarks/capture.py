@@ -130,10 +130,9 @@ def masking(data: Path, names: list[str], work: Path, off: float, dilate: list[i
                                "annotations": anns})
         # the frames are exact pinhole images: a distortion model fitted to keypoints on
         # the statue alone would change the undistorted size, which the GT masks must match
-        conf = {"camera_model": "SIMPLE_PINHOLE"}
-        if masked:
-            conf["mask_dir"] = str(statue_masks(data / "gt" / "labels", work / f"keypoint_masks{margin}",
-                                                dilate_px=margin, images=images, overwrite=True))
+        mask_dir = str(statue_masks(data / "gt" / "labels", work / f"keypoint_masks{margin}",
+                                    dilate_px=margin, images=images, overwrite=True)) if masked else None
+        conf = {"camera_model": "SIMPLE_PINHOLE", "mask_dir": mask_dir}
         t0 = time.perf_counter()
         reconstruct.main(conf, images, ws, overwrite=True)
         t_rec = time.perf_counter() - t0

@@ -11,14 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import types
 import typing
 from pathlib import Path
 from typing import Literal
 
 import click
 
-from ..core.config import Config, default_of, doc_of, read_config_file
+from ..core.config import Config, _is_union, default_of, doc_of, read_config_file
 from ..core.errors import InputError
 from ..core.lock import workspace_lock
 
@@ -27,10 +26,6 @@ COMMANDS: list = []  # this module adds no command
 
 def _param(prefix: str, name: str) -> str:
     return f"{prefix.replace('.', '__')}__{name}" if prefix else f"opt__{name}"
-
-
-def _is_union(tp) -> bool:
-    return typing.get_origin(tp) in (typing.Union, types.UnionType)
 
 
 def _click_type(tp):

@@ -159,46 +159,54 @@ def main(cfg: SynthConfig | dict | None, out: Path, overwrite: bool = False) -> 
             from .video import render_video  # hand-held trajectory with blur, see synth/video.py
             records = [render_video(conf, tmp, schema, images, anns, scan)]
         else:
-            records, split, all_views = [], {"train": [], "val": []}, []
-            # at least one validation statue when any is asked for; val_fraction 0: none
-            some_val = conf.statues > 1 and conf.val_fraction > 0
-            n_val = max(1, round(conf.statues * conf.val_fraction)) if some_val else 0
-            fraction = 0.5 if conf.scanned_fraction is None else conf.scanned_fraction
-            for s in tqdm(range(conf.statues), desc="statues", unit="statue"):
-                rng = np.random.default_rng([conf.seed, s])
-                # its own stream, so procedural statues stay those of runs without scans
-                pick = np.random.default_rng([conf.seed, s, 1])
-                scan = scans[int(pick.integers(len(scans)))] if scans and pick.random() < fraction else None
-                # its own stream too, so the statues and views of a dr_fraction run are the same
-                randomised = np.random.default_rng([conf.seed, s, 2]).random() < conf.dr_fraction
-                factors_s = factors if randomised else dict.fromkeys(factors, False)
-                scene, record = make_scene(rng, schema, scan, factors_s, (conf.seed, s), backdrops)
-                first = len(images)
-                prefix = f"statue{s:04d}"
-                busts = (np.random.default_rng([conf.seed, s, 3]), record.get("head"))
-                if factors_s["camera"]:
-                    views = dr.photo_views(dr.factor_rng(conf.seed, s, "camera"), conf, record["top"],
-                                           record["bottom"], prefix, record["max_dist"], *busts)
-                else:
-                    views = photo_views(rng, conf, record["top"], prefix, record["bottom"], busts[1], busts[0])
-                record["views"] = render_views(scene, views, tmp, schema, images, anns, f"statue {s}",
-                                                factors_s, (conf.seed, s), record, backdrops)
-                all_views += views
-                # the last statues are validation, so the split is fixed for a seed
-                split["val" if s >= conf.statues - n_val else "train"] += [im["id"] for im in images[first:]]
-                records.append(record)
-            write_model(tmp / "gt" / "sparse", all_views)  # the exact camera of every photo
-            for name, ids in split.items():
-                keep = set(ids)
-                write_json(tmp / f"{name}.json", coco_dataset(
-                    [im for im in images if im["id"] in keep],
-                    [a for a in anns if a["image_id"] in keep], schema))
+            records = _render_photos(conf, tmp, schema, scans, factors, backdrops, images, anns)
         write_json(tmp / "gt" / "annotations.json", coco_dataset(images, anns, schema))
         write_json(tmp / "gt" / "scene.json", {"config": asdict(conf), "scenes": records,
                                                "labels": schema.to_dict(),
                                                "statue_version": STATUE_VERSION})
     logger.info("synth: %d images in %.1f s", len(images), time.perf_counter() - t0)
     return out
+
+
+def _render_photos(conf: SynthConfig, tmp: Path, schema: LabelSchema, scans: list[ScannedMesh], factors: dict,
+                   backdrops, images: list, anns: list) -> list[dict]:
+    """Photos mode: every statue's few views into ``tmp``, the exact cameras and the COCO
+    train/val split by statue; returns the statues' records."""
+    records, split, all_views = [], {"train": [], "val": []}, []
+    # at least one validation statue when any is asked for; val_fraction 0: none
+    some_val = conf.statues > 1 and conf.val_fraction > 0
+    n_val = max(1, round(conf.statues * conf.val_fraction)) if some_val else 0
+    fraction = 0.5 if conf.scanned_fraction is None else conf.scanned_fraction
+    for s in tqdm(range(conf.statues), desc="statues", unit="statue"):
+        rng = np.random.default_rng([conf.seed, s])
+        # its own stream, so procedural statues stay those of runs without scans
+        pick = np.random.default_rng([conf.seed, s, 1])
+        scan = scans[int(pick.integers(len(scans)))] if scans and pick.random() < fraction else None
+        # its own stream too, so the statues and views of a dr_fraction run are the same
+        randomised = np.random.default_rng([conf.seed, s, 2]).random() < conf.dr_fraction
+        factors_s = factors if randomised else dict.fromkeys(factors, False)
+        scene, record = make_scene(rng, schema, scan, factors_s, (conf.seed, s), backdrops)
+        first = len(images)
+        prefix = f"statue{s:04d}"
+        busts = (np.random.default_rng([conf.seed, s, 3]), record.get("head"))
+        if factors_s["camera"]:
+            views = dr.photo_views(dr.factor_rng(conf.seed, s, "camera"), conf, record["top"],
+                                   record["bottom"], prefix, record["max_dist"], *busts)
+        else:
+            views = photo_views(rng, conf, record["top"], prefix, record["bottom"], busts[1], busts[0])
+        record["views"] = render_views(scene, views, tmp, schema, images, anns, f"statue {s}",
+                                        factors_s, (conf.seed, s), record, backdrops)
+        all_views += views
+        # the last statues are validation, so the split is fixed for a seed
+        split["val" if s >= conf.statues - n_val else "train"] += [im["id"] for im in images[first:]]
+        records.append(record)
+    write_model(tmp / "gt" / "sparse", all_views)  # the exact camera of every photo
+    for name, ids in split.items():
+        keep = set(ids)
+        write_json(tmp / f"{name}.json", coco_dataset(
+            [im for im in images if im["id"] in keep],
+            [a for a in anns if a["image_id"] in keep], schema))
+    return records
 
 
 __all__ = ["STATUE_VERSION", "SynthConfig", "main", "gt_depth_path", "gt_labels_path"]
