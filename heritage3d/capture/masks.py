@@ -137,9 +137,8 @@ def statue_masks(source: Path, out_dir: Path, dilate_px: int | None = None, imag
     """Write COLMAP keypoint masks ``out_dir/<image name>.png`` (255 keep, 0 ignore) of the
     statue, dilated by ``dilate_px`` pixels, from a seg / labels / binary ``source``
     (``shape="box"``: the statue's bounding box grown by ``dilate_px`` instead).
-    ``dilate_px=None`` takes 20 % of each image's longer side: on the capture
-    benchmark a 16 px margin at 480x360 left too few keypoints (poses 1.0 deg off, the
-    statue's F-score fell from 0.89 to 0.78) while 96 px kept enough (0.4 deg, F 0.91).
+    ``dilate_px=None`` takes 20 % of each image's longer side: a tight margin leaves SfM
+    too few keypoints and the poses suffer (docs/notes/segment.md).
 
     With ``images`` (the folder SfM will read) there is one mask per image there, named
     after it and sized like it; images without a statue mask get none (all keypoints

@@ -324,9 +324,8 @@ def select_diverse(scores: list[FrameScore], count: int, ok: np.ndarray, method:
     """Diverse sharp frames (see the module doc) -> (chosen positions, embedding (n, dims)).
     In each cell the frame nearest the cell's centroid among those at least
     ``cell_sharpness_ratio`` x as sharp as the cell's sharpest is kept (1.0: the
-    sharpest, paper 002's rule, the default; lower values space the frames more
-    evenly but, on the capture benchmark, gave less accurate poses: sharpness
-    mattered more than even spacing)."""
+    sharpest, paper 002's rule, the default: sharpness matters more to the poses than
+    even spacing; lower values space the frames more evenly)."""
     sharp = np.array([s.sharpness for s in scores])
     eligible = ok & (relative_sharpness(scores) >= min_relative_sharpness)
     if not eligible.any():
