@@ -5,7 +5,7 @@
   plinth gets a stone of its own.
 - ``lighting``: sun + sky (hard shadows, bluish ambient), overcast (soft, high ambient
   from the sky), museum spots (1-3 spot lights with inverse-square falloff), on-camera
-  flash, or the legacy museum key + fill.
+  flash, or the plain museum key + fill.
 - ``backgrounds``: procedural rooms of random size, streets (paved ground and facades
   with windows under a sky), photographs as backdrops (``backgrounds`` folders, shown
   where the rays miss: behind a floor, or instead of the street's sky), and plinths of
@@ -67,7 +67,7 @@ def _unit(az, el):
 
 def random_rig(rng, env: str, top: float) -> LightRig:
     """A random light rig; outdoor environments (street, photo) get sun, overcast or flash,
-    rooms museum spots, flash, overcast skylight or the legacy key + fill."""
+    rooms museum spots, flash, overcast skylight or the plain key + fill."""
     kinds = ("sun", "overcast", "flash") if env != "room" else ("museum", "spots", "flash", "overcast")
     p = (0.5, 0.35, 0.15) if env != "room" else (0.3, 0.4, 0.15, 0.15)
     kind = str(rng.choice(kinds, p=p))
@@ -96,7 +96,7 @@ def random_rig(rng, env: str, top: float) -> LightRig:
     if kind == "flash":  # camera-mounted: frontal light, shadows just behind the statue's edges
         flash = Light(np.array([1.0, 0.98, 0.95]) * rng.uniform(0.7, 1.2), on_camera=True)
         return LightRig(kind, [flash], np.ones(3) * rng.uniform(0.03, 0.12), np.zeros(3))
-    # museum: the legacy key + fill, with a warm or cool tint
+    # museum: the plain key + fill, with a warm or cool tint
     key = _unit(rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(30, 70)))
     fill = _unit(rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(5, 30)))
     tint = np.exp(rng.normal(0, 0.06, 3))

@@ -27,7 +27,7 @@ _MISS = np.iinfo(np.uint32).max   # open3d's geometry id of a ray that hit nothi
 
 @dataclass
 class Lighting:
-    """The legacy museum lighting: a key light with shadows, a fill light, uniform ambient."""
+    """The plain museum lighting: a key light with shadows, a fill light, uniform ambient."""
     key_dir: np.ndarray      # (3,) unit vector towards the key light
     fill_dir: np.ndarray
     key: float

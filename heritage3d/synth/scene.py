@@ -57,7 +57,7 @@ def make_scene(rng: np.random.Generator, schema: LabelSchema, scan: ScannedMesh 
         record = {"scanned": {**placed, "material": material, "texture_seed": texture_seed}}
         # frame the figure and the top of its plinth (a bust's column is no subject)
         bottom = max(0.0, placed["plinth_height"] - 0.3 * placed["height"])
-    # the legacy draws always happen, so the statue's stream is the same with or without factors
+    # the plain scene's draws always happen, so the statue's stream is the same with or without factors
     room_mesh, kind = room(rng)
     lighting = random_lighting(rng)
     palette = _room_palette(rng)

@@ -65,7 +65,7 @@ def _mix(a, b, t):
     return a + (b - a) * t[:, None]
 
 
-# Materials of the domain randomisation (photos mode); the first four are the legacy look.
+# Materials of the domain randomisation (photos mode); the first four are the plain look.
 DR_MATERIALS = ("white_marble", "limestone", "dark_bronze", "green_bronze", "terracotta", "plaster")
 # specular strength and Blinn-Phong exponent: polished marble and bronze shine, stone does not
 SPECULAR = {"white_marble": (0.12, 40.0), "dark_bronze": (0.45, 28.0), "green_bronze": (0.12, 12.0),
