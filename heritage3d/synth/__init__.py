@@ -24,13 +24,12 @@ Output layout (``OUT``)::
     gt/labels/<stem>.png       uint8 label map: part id, 0 body, 255 not statue
     gt/annotations.json        COCO instances (RLE), one per visible part per image + statue
     gt/points.ply              visible statue surface: x y z, red green blue, scalar_label
-    gt/scene.json              the random parameters, for the record
+    gt/scene.json              the random parameters, and the rerun record (options, inputs, version)
     train.json, val.json       (photos mode) COCO split by statue
 """
 from __future__ import annotations
 
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +42,7 @@ from ..core.errors import InputError
 from ..core.geometry import intrinsics, look_at
 from ..core.io import atomic_dir, write_json, write_ply
 from ..core.labels import LabelSchema, load_schema
+from ..core.reruns import Rerun, file_record, file_sha256
 from . import randomise as dr
 from .config import SynthConfig
 from .meshes import ScannedMesh, load_meshes
@@ -136,10 +136,14 @@ def main(cfg: SynthConfig | dict | None, out: Path, overwrite: bool = False) -> 
     scan = single_scan(conf, scans) if conf.mode != "photos" else None
     factors = active(conf)
     backdrops = dr.Backdrops(dr.list_backgrounds(conf.backgrounds)) if conf.backgrounds else None
+    rerun = Rerun.of("synth", out / "gt" / "scene.json", out, conf, _inputs(conf, scans, backdrops))
+    if rerun.plan(overwrite) == "same":
+        logger.info("synth: %s was rendered with these options and inputs; nothing to do", out)
+        return out
     logger.info("synth %s -> %s", conf, out)
     if scans:
         logger.info("synth: scanned meshes %s", ", ".join(f"{s.name} ({len(s.triangles)} triangles)" for s in scans))
-    with atomic_dir(out, overwrite) as tmp:
+    with atomic_dir(out, overwrite=True) as tmp:  # plan: out is absent, empty, or to be redone
         for d in ("images", "gt/depth", "gt/labels"):
             (tmp / d).mkdir(parents=True)
         images, anns = [], []
@@ -161,11 +165,24 @@ def main(cfg: SynthConfig | dict | None, out: Path, overwrite: bool = False) -> 
         else:
             records = _render_photos(conf, tmp, schema, scans, factors, backdrops, images, anns)
         write_json(tmp / "gt" / "annotations.json", coco_dataset(images, anns, schema))
-        write_json(tmp / "gt" / "scene.json", {"config": asdict(conf), "scenes": records,
-                                               "labels": schema.to_dict(),
-                                               "statue_version": STATUE_VERSION})
+        Rerun(rerun.stage, tmp / "gt" / "scene.json", tmp, rerun.config, rerun.inputs).save(
+            scenes=records, labels=schema.to_dict(), statue_version=STATUE_VERSION)
     logger.info("synth: %d images in %.1f s", len(images), time.perf_counter() - t0)
     return out
+
+
+def _inputs(conf: SynthConfig, scans: list[ScannedMesh], backdrops) -> dict:
+    """The rerun inputs: the procedural statues' version, and the sha256 of the label schema,
+    the scans and their region files, and the background photos that are used."""
+    inputs: dict = {"statues": STATUE_VERSION}
+    if conf.labels:
+        inputs["labels"] = file_record(Path(conf.labels))
+    if scans:
+        inputs["meshes"] = {s.name: {"mesh": file_sha256(s.path), "regions": file_sha256(s.regions.path)}
+                            for s in scans}
+    if backdrops is not None:
+        inputs["backgrounds"] = {str(p): file_sha256(p) for p in backdrops.paths}
+    return inputs
 
 
 def _render_photos(conf: SynthConfig, tmp: Path, schema: LabelSchema, scans: list[ScannedMesh], factors: dict,

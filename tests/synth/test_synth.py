@@ -172,8 +172,25 @@ def test_non_empty_out_needs_overwrite(tmp_path):
     out.mkdir()
     (out / "keep.txt").write_text("x")
     conf = SynthConfig(views=2, width=32, height=24, surface_points=500)
-    with pytest.raises(InputError, match="not empty"):
+    with pytest.raises(InputError, match="exists and no record says how it was made"):
         main(conf, out)
     assert [p.name for p in tmp_path.iterdir()] == ["out"] and (out / "keep.txt").exists()
     main(conf, out, overwrite=True)
     assert not (out / "keep.txt").exists() and (out / "gt" / "sparse").is_dir()
+
+
+def test_reruns_skip_refuse_or_redo(tmp_path):
+    """gt/scene.json is the rerun record: the same render again does nothing, another
+    option is refused naming it, overwrite renders again."""
+    from heritage3d.core.errors import ChangedOptions
+
+    conf = SynthConfig(views=2, width=32, height=24, surface_points=500)
+    out = main(conf, tmp_path / "out")
+    record = json.loads((out / "gt" / "scene.json").read_text())
+    assert record["stage"] == "synth" and record["config"]["views"] == 2 and record["inputs"]["statues"]
+    stamp = (out / "gt" / "scene.json").stat().st_mtime_ns
+    assert main(conf, out) == out and (out / "gt" / "scene.json").stat().st_mtime_ns == stamp
+    with pytest.raises(ChangedOptions, match=r"^synth: .*out was made with other options or inputs \(seed \(0 -> 1\)\)"):
+        main(SynthConfig(views=2, width=32, height=24, surface_points=500, seed=1), out)
+    main(SynthConfig(views=2, width=32, height=24, surface_points=500, seed=1), out, overwrite=True)
+    assert json.loads((out / "gt" / "scene.json").read_text())["config"]["seed"] == 1
