@@ -41,3 +41,18 @@ def test_a_misspelt_recipe_key_is_refused(tmp_path):
     conf = read_yaml(RECIPES[0], "a train recipe")
     with pytest.raises(InputError, match="learning_rate"):
         _validate({**conf, "learning_rate": 0.1})
+
+
+def test_fine_tune_keeps_the_default_segmenters_architecture(monkeypatch, tmp_path):
+    """weights: default -> the cached checkpoint and the recipe's architecture (what the
+    weights fix wins over the caller's); options the weights do not fix stay the caller's."""
+    from heritage3d.segment import default
+
+    monkeypatch.setattr(default, "segmenter", lambda cache=None: tmp_path / "model.pth")
+    recipe = read_yaml(default.RECIPE, "a train recipe")
+    cfg = default.fine_tune_conf({"weights": "default", "epochs": 2, "backbone": "resnet18", "image_size": 320})
+    assert cfg.weights == str(tmp_path / "model.pth") and cfg.epochs == 2
+    assert cfg.backbone == recipe["backbone"] and cfg.fpn_channels == recipe["fpn_channels"]
+    assert cfg.image_size == 320
+    assert default.fine_tune_conf({"weights": "default"}).image_size == recipe["image_size"]
+    assert default.fine_tune_conf({"epochs": 3}) == TrainConfig(epochs=3)
