@@ -2,6 +2,8 @@
 same rerun skips, a changed option or source is refused naming it, overwrite redoes."""
 from __future__ import annotations
 
+import shutil
+
 import cv2
 import numpy as np
 import pytest
@@ -12,13 +14,9 @@ from heritage3d.core.io import image_names, read_json
 
 
 @pytest.fixture
-def photos(tmp_path):
-    folder = tmp_path / "photos"
-    folder.mkdir()
-    rng = np.random.default_rng(0)
-    for i in range(5):
-        cv2.imwrite(str(folder / f"p{i}.png"), rng.integers(0, 255, (40, 60, 3), dtype=np.uint8))
-    return folder
+def photos(small_video, tmp_path):
+    """A copy of the synthetic video's frames (the test changes one)."""
+    return shutil.copytree(small_video / "images", tmp_path / "photos")
 
 
 def test_frames_reruns_skip_refuse_or_redo(photos, tmp_path):
@@ -34,7 +32,7 @@ def test_frames_reruns_skip_refuse_or_redo(photos, tmp_path):
         main({"count": 3, "strategy": "nth"}, photos, out)
     main({"count": 3, "strategy": "nth"}, photos, out, overwrite=True)
     assert len(image_names(out)) == 3 and read_json(out / ".frames.json")["config"]["count"] == 3
-    cv2.imwrite(str(photos / "p0.png"), np.zeros((40, 60, 3), np.uint8))
+    cv2.imwrite(str(photos / "frame_0000.jpg"), np.zeros((40, 60, 3), np.uint8))
     with pytest.raises(ChangedOptions, match=r"\(input source\)"):
         main({"count": 3, "strategy": "nth"}, photos, out)
 
