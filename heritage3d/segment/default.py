@@ -20,6 +20,7 @@ import yaml
 
 from .. import __version__, logger
 from ..core.labels import load_schema
+from .config import TrainConfig
 
 RECIPE = Path(__file__).with_name("recipes") / "cpu_demo.yaml"
 
@@ -35,12 +36,11 @@ def _key(*parts) -> str:
 def photo_config():
     """The synthetic photo set the default segmenter trains on (``SynthConfig``): plain
     procedural statues in rooms, a quarter of the photos busts (so that its head pass
-    tells a face from the back of a head). Measured within an 8-epoch CPU budget (docs/segment.md):
-    adding the scans of ``training/meshes`` with domain randomisation raised the real-photo
-    statue IoU (Buddha 0.03 -> 0.25) but cost the plain demo scene nearly all its parts
-    (3D parts mIoU 0.30 -> 0.01), and half randomised lost both; train your own with
-    ``synth --meshes ... --dr-fraction`` and ``train --weights default`` when you need them."""
-    from ..synth import SynthConfig
+    tells a face from the back of a head). Scans and domain randomisation are left out:
+    within the CPU budget they cost the plain scenes their parts (docs/notes/segment.md);
+    train your own with ``synth --meshes ... --dr-fraction`` and ``train --weights default``
+    when you need them."""
+    from ..synth.config import SynthConfig
 
     return SynthConfig(mode="photos", statues=40, views=4, width=320, height=240, seed=1000, dr_fraction=0.0,
                        bust_fraction=0.25)
@@ -64,18 +64,22 @@ def synth_once(conf, out: Path) -> Path:
     return synth(conf, out, overwrite=True)
 
 
-def fine_tune_conf(conf: dict, cache: Path | None = None) -> dict:
-    """A train conf with ``weights: default`` -> the same with the default segmenter's
+def fine_tune_conf(cfg: TrainConfig | dict | None, cache: Path | None = None) -> TrainConfig:
+    """A train config with ``weights: default`` -> the same with the default segmenter's
     checkpoint (trained first if needed) and its recipe's architecture, which a fine-tune
-    must keep; other confs unchanged. Resolved here, not in train.main, because the
-    default segmenter is itself trained by train.main (imports run one way)."""
-    from .model import default_arch
+    must keep (options the model's weights do not fix, such as ``image_size``, stay the
+    caller's where they differ from train's defaults); other configs unchanged. Resolved
+    here, not in train.main, because the default segmenter is itself trained by train.main
+    (imports run one way)."""
+    from .model import ARCH_OF_WEIGHTS, default_arch
 
-    if conf.get("weights") != "default":
-        return conf
-    recipe = yaml.safe_load(RECIPE.read_text())
-    arch_keys = {*default_arch, "image_size", "max_size"}
-    return {**{k: v for k, v in recipe.items() if k in arch_keys}, **conf, "weights": str(segmenter(cache))}
+    cfg = TrainConfig.from_dict(cfg)
+    if cfg.weights != "default":
+        return cfg
+    recipe, defaults = yaml.safe_load(RECIPE.read_text()), TrainConfig()
+    arch = {k: v for k, v in recipe.items() if k in {*default_arch, "image_size", "max_size"}
+            and (k in ARCH_OF_WEIGHTS or getattr(cfg, k) == getattr(defaults, k))}
+    return TrainConfig.from_dict({**cfg.to_dict(), **arch, "weights": str(segmenter(cache))})
 
 
 def _unreadable(model: Path) -> str | None:
@@ -125,7 +129,7 @@ def segmenter(cache: Path | None = None) -> Path:
         logger.warning("default segmenter: the cached %s is unreadable (%s); training it again", run / "model.pth",
                        broken)
         shutil.rmtree(run)
-    logger.warning("default segmenter: training it once (about 10 min on 2 CPU cores) into %s", run)
+    logger.warning("default segmenter: training it once (minutes on a CPU) into %s", run)
     photos = synth_once(photos_conf, cache / f"photos-{_key(asdict(photos_conf), schema, *made_by)}")
     tmp = cache / f".{run.name}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)

@@ -24,13 +24,12 @@ Output layout (``OUT``)::
     gt/labels/<stem>.png       uint8 label map: part id, 0 body, 255 not statue
     gt/annotations.json        COCO instances (RLE), one per visible part per image + statue
     gt/points.ply              visible statue surface: x y z, red green blue, scalar_label
-    gt/scene.json              the random parameters, for the record
+    gt/scene.json              the random parameters, and the rerun record (options, inputs, version)
     train.json, val.json       (photos mode) COCO split by statue
 """
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -43,108 +42,13 @@ from ..core.errors import InputError
 from ..core.geometry import intrinsics, look_at
 from ..core.io import atomic_dir, write_json, write_ply
 from ..core.labels import LabelSchema, load_schema
+from ..core.reruns import Rerun, file_record, file_sha256
 from . import randomise as dr
+from .config import SynthConfig
 from .meshes import ScannedMesh, load_meshes
 from .randomise import active
 from .statue import STATUE_VERSION
 from .scene import gt_depth_path, gt_labels_path, make_scene, render_views, visible_surface
-
-MODES = ("scene", "photos", "video")
-
-
-@dataclass
-class SynthConfig:
-    mode: str = "scene"
-    """scene: one statue, many views; photos: many statues, few views each."""
-    views: int = 36
-    """Views of the statue (scene), or views per statue (photos)."""
-    statues: int = 1
-    """Number of statues (photos mode)."""
-    width: int = 800
-    height: int = 600
-    seed: int = 0
-    """Everything random derives from this seed; the same seed gives the same output."""
-    handheld: bool = False
-    """Scene mode: add hand-held jitter (roll, pointing, distance) to the ring cameras."""
-    val_fraction: float = 0.2
-    """Photos mode: share of statues held out for validation."""
-    surface_points: int = 200_000
-    """Statue surface samples tested for visibility to build gt/points.ply."""
-    labels: str | None = None
-    """Label schema file (default: the bundled heritage3d/core/labels.yaml)."""
-    blur_fraction: float = 0.2
-    """Video mode: share of frames with motion blur."""
-    moving_object: bool = False
-    """Video mode: a visitor walking through the background."""
-    meshes: tuple[str, ...] = ()
-    """Folders of scanned meshes (PLY/OBJ) with region files; empty: procedural statues only."""
-    regions: str | None = None
-    """Folder of region files looked up after the mesh's own folder (default annotations/meshes)."""
-    scanned_fraction: float | None = None
-    """Photos mode: share of statues that are scans (default 0.5 when ``meshes`` are given)."""
-    only_meshes: tuple[str, ...] = ()
-    """Mesh names (file stems) to use, empty: all found. Scene/video mode: the one scan to render."""
-    exclude_meshes: tuple[str, ...] = ()
-    """Mesh names to leave out (leave-one-statue-out training)."""
-    # domain randomisation (synth/randomise.py); None: on in photos mode, off otherwise
-    dr_materials: bool | None = None
-    """Marble, limestone, dark/green bronze, terracotta, plaster; a stone of its own for the plinth."""
-    dr_lighting: bool | None = None
-    """Sun + sky, overcast, museum spots, on-camera flash, or the legacy key + fill."""
-    dr_backgrounds: bool | None = None
-    """Rooms of random size, streets, photo backdrops (``backgrounds``), plinth shapes."""
-    dr_camera: bool | None = None
-    """Focal 24-85 mm eq., portrait/landscape, roll up to 90 deg, exposure, white balance,
-    defocus, motion blur, noise, JPEG quality."""
-    dr_occluders: bool | None = None
-    """Posts, rope barriers and visitors between the camera and the statue (background)."""
-    backgrounds: tuple[str, ...] = ()
-    """Folders of non-statue photos used as backdrops (with ``dr_backgrounds``)."""
-    bust_fraction: float = 0.0
-    """Photos mode: share of views framed on the head and shoulders (the head fills a third to
-    a half of the photo), seen from any side, so a segmenter learns a face from the back of
-    a head at the scale of its head-sized zoom pass."""
-    dr_fraction: float = 1.0
-    """Photos mode: share of statues rendered with the randomisation factors that are on; the
-    others are plain (room, key + fill light, the default camera), so one set covers both."""
-
-
-def config_from_dict(data: dict) -> SynthConfig:
-    """SynthConfig from a mapping (e.g. a JSON/YAML recipe); unknown keys are refused."""
-    names = {f.name for f in fields(SynthConfig)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise InputError(f"unknown synth config keys {unknown} (known: {', '.join(sorted(names))})")
-    data = dict(data)
-    for key in ("meshes", "only_meshes", "exclude_meshes", "backgrounds"):
-        if key in data:
-            v = data[key]
-            data[key] = (v,) if isinstance(v, str) else tuple(str(x) for x in v)
-    return SynthConfig(**data)
-
-
-def check_config(conf: SynthConfig) -> None:
-    if conf.mode not in MODES:
-        raise InputError(f"--mode must be one of {', '.join(MODES)}, got {conf.mode!r}")
-    if conf.mode == "scene" and conf.views < 2:
-        raise InputError(f"--views must be at least 2 for a scene, got {conf.views}")
-    if conf.views < 1 or conf.statues < 1:
-        raise InputError("--views and --statues must be positive")
-    if not 0.0 <= conf.blur_fraction <= 1.0:
-        raise InputError(f"--blur-fraction must be between 0 and 1, got {conf.blur_fraction}")
-    for name in ("dr_fraction", "bust_fraction"):
-        if not 0.0 <= getattr(conf, name) <= 1.0:
-            raise InputError(f"--{name.replace('_', '-')} must be between 0 and 1, got {getattr(conf, name)}")
-    if not (16 <= conf.width <= 8192 and 16 <= conf.height <= 8192):
-        raise InputError(f"--size must be between 16x16 and 8192x8192, got {conf.width}x{conf.height}")
-    if not 0.0 <= conf.val_fraction < 1.0:
-        raise InputError(f"val_fraction must be in [0, 1), got {conf.val_fraction}")
-    if conf.scanned_fraction is not None and not 0.0 <= conf.scanned_fraction <= 1.0:
-        raise InputError(f"--scanned-fraction must be between 0 and 1, got {conf.scanned_fraction}")
-    if (conf.only_meshes or conf.exclude_meshes or conf.scanned_fraction) and not conf.meshes:
-        raise InputError("--mesh, --exclude-mesh and --scanned-fraction need --meshes DIR")
-    if conf.backgrounds and not active(conf)["backgrounds"]:
-        raise InputError("--backgrounds needs background randomisation (on in photos mode, or --dr-backgrounds)")
 
 
 def load_scans(conf: SynthConfig, schema: LabelSchema) -> list[ScannedMesh]:
@@ -221,9 +125,9 @@ def photo_views(rng, conf: SynthConfig, top: float, prefix: str, bottom: float =
     return views
 
 
-def main(conf: SynthConfig, out: Path, overwrite: bool = False) -> Path:
+def main(cfg: SynthConfig | dict | None, out: Path, overwrite: bool = False) -> Path:
     """Synthesize a dataset into ``out`` (see the module doc for the layout); returns ``out``."""
-    check_config(conf)
+    conf = SynthConfig.from_dict(cfg)
     schema = load_schema(conf.labels)
     out = Path(out)
     t0 = time.perf_counter()
@@ -232,10 +136,14 @@ def main(conf: SynthConfig, out: Path, overwrite: bool = False) -> Path:
     scan = single_scan(conf, scans) if conf.mode != "photos" else None
     factors = active(conf)
     backdrops = dr.Backdrops(dr.list_backgrounds(conf.backgrounds)) if conf.backgrounds else None
+    rerun = Rerun.of("synth", out / "gt" / "scene.json", out, conf, _inputs(conf, scans, backdrops))
+    if rerun.plan(overwrite) == "same":
+        logger.info("synth: %s was rendered with these options and inputs; nothing to do", out)
+        return out
     logger.info("synth %s -> %s", conf, out)
     if scans:
         logger.info("synth: scanned meshes %s", ", ".join(f"{s.name} ({len(s.triangles)} triangles)" for s in scans))
-    with atomic_dir(out, overwrite) as tmp:
+    with atomic_dir(out, overwrite=True) as tmp:  # plan: out is absent, empty, or to be redone
         for d in ("images", "gt/depth", "gt/labels"):
             (tmp / d).mkdir(parents=True)
         images, anns = [], []
@@ -255,46 +163,67 @@ def main(conf: SynthConfig, out: Path, overwrite: bool = False) -> Path:
             from .video import render_video  # hand-held trajectory with blur, see synth/video.py
             records = [render_video(conf, tmp, schema, images, anns, scan)]
         else:
-            records, split, all_views = [], {"train": [], "val": []}, []
-            # at least one validation statue when any is asked for; val_fraction 0: none
-            some_val = conf.statues > 1 and conf.val_fraction > 0
-            n_val = max(1, round(conf.statues * conf.val_fraction)) if some_val else 0
-            fraction = 0.5 if conf.scanned_fraction is None else conf.scanned_fraction
-            for s in tqdm(range(conf.statues), desc="statues", unit="statue"):
-                rng = np.random.default_rng([conf.seed, s])
-                # its own stream, so procedural statues stay those of runs without scans
-                pick = np.random.default_rng([conf.seed, s, 1])
-                scan = scans[int(pick.integers(len(scans)))] if scans and pick.random() < fraction else None
-                # its own stream too, so the statues and views of a dr_fraction run are the same
-                randomised = np.random.default_rng([conf.seed, s, 2]).random() < conf.dr_fraction
-                factors_s = factors if randomised else dict.fromkeys(factors, False)
-                scene, record = make_scene(rng, schema, scan, factors_s, (conf.seed, s), backdrops)
-                first = len(images)
-                prefix = f"statue{s:04d}"
-                busts = (np.random.default_rng([conf.seed, s, 3]), record.get("head"))
-                if factors_s["camera"]:
-                    views = dr.photo_views(dr.factor_rng(conf.seed, s, "camera"), conf, record["top"],
-                                           record["bottom"], prefix, record["max_dist"], *busts)
-                else:
-                    views = photo_views(rng, conf, record["top"], prefix, record["bottom"], busts[1], busts[0])
-                record["views"] = render_views(scene, views, tmp, schema, images, anns, f"statue {s}",
-                                                factors_s, (conf.seed, s), record, backdrops)
-                all_views += views
-                # the last statues are validation, so the split is fixed for a seed
-                split["val" if s >= conf.statues - n_val else "train"] += [im["id"] for im in images[first:]]
-                records.append(record)
-            write_model(tmp / "gt" / "sparse", all_views)  # the exact camera of every photo
-            for name, ids in split.items():
-                keep = set(ids)
-                write_json(tmp / f"{name}.json", coco_dataset(
-                    [im for im in images if im["id"] in keep],
-                    [a for a in anns if a["image_id"] in keep], schema))
+            records = _render_photos(conf, tmp, schema, scans, factors, backdrops, images, anns)
         write_json(tmp / "gt" / "annotations.json", coco_dataset(images, anns, schema))
-        write_json(tmp / "gt" / "scene.json", {"config": asdict(conf), "scenes": records,
-                                               "labels": schema.to_dict(),
-                                               "statue_version": STATUE_VERSION})
+        Rerun(rerun.stage, tmp / "gt" / "scene.json", tmp, rerun.config, rerun.inputs).save(
+            scenes=records, labels=schema.to_dict(), statue_version=STATUE_VERSION)
     logger.info("synth: %d images in %.1f s", len(images), time.perf_counter() - t0)
     return out
 
 
-__all__ = ["STATUE_VERSION", "SynthConfig", "config_from_dict", "main", "gt_depth_path", "gt_labels_path"]
+def _inputs(conf: SynthConfig, scans: list[ScannedMesh], backdrops) -> dict:
+    """The rerun inputs: the procedural statues' version, and the sha256 of the label schema,
+    the scans and their region files, and the background photos that are used."""
+    inputs: dict = {"statues": STATUE_VERSION}
+    if conf.labels:
+        inputs["labels"] = file_record(Path(conf.labels))
+    if scans:
+        inputs["meshes"] = {s.name: {"mesh": file_sha256(s.path), "regions": file_sha256(s.regions.path)}
+                            for s in scans}
+    if backdrops is not None:
+        inputs["backgrounds"] = {str(p): file_sha256(p) for p in backdrops.paths}
+    return inputs
+
+
+def _render_photos(conf: SynthConfig, tmp: Path, schema: LabelSchema, scans: list[ScannedMesh], factors: dict,
+                   backdrops, images: list, anns: list) -> list[dict]:
+    """Photos mode: every statue's few views into ``tmp``, the exact cameras and the COCO
+    train/val split by statue; returns the statues' records."""
+    records, split, all_views = [], {"train": [], "val": []}, []
+    # at least one validation statue when any is asked for; val_fraction 0: none
+    some_val = conf.statues > 1 and conf.val_fraction > 0
+    n_val = max(1, round(conf.statues * conf.val_fraction)) if some_val else 0
+    fraction = 0.5 if conf.scanned_fraction is None else conf.scanned_fraction
+    for s in tqdm(range(conf.statues), desc="statues", unit="statue"):
+        rng = np.random.default_rng([conf.seed, s])
+        # its own stream, so procedural statues stay those of runs without scans
+        pick = np.random.default_rng([conf.seed, s, 1])
+        scan = scans[int(pick.integers(len(scans)))] if scans and pick.random() < fraction else None
+        # its own stream too, so the statues and views of a dr_fraction run are the same
+        randomised = np.random.default_rng([conf.seed, s, 2]).random() < conf.dr_fraction
+        factors_s = factors if randomised else dict.fromkeys(factors, False)
+        scene, record = make_scene(rng, schema, scan, factors_s, (conf.seed, s), backdrops)
+        first = len(images)
+        prefix = f"statue{s:04d}"
+        busts = (np.random.default_rng([conf.seed, s, 3]), record.get("head"))
+        if factors_s["camera"]:
+            views = dr.photo_views(dr.factor_rng(conf.seed, s, "camera"), conf, record["top"],
+                                   record["bottom"], prefix, record["max_dist"], *busts)
+        else:
+            views = photo_views(rng, conf, record["top"], prefix, record["bottom"], busts[1], busts[0])
+        record["views"] = render_views(scene, views, tmp, schema, images, anns, f"statue {s}",
+                                        factors_s, (conf.seed, s), record, backdrops)
+        all_views += views
+        # the last statues are validation, so the split is fixed for a seed
+        split["val" if s >= conf.statues - n_val else "train"] += [im["id"] for im in images[first:]]
+        records.append(record)
+    write_model(tmp / "gt" / "sparse", all_views)  # the exact camera of every photo
+    for name, ids in split.items():
+        keep = set(ids)
+        write_json(tmp / f"{name}.json", coco_dataset(
+            [im for im in images if im["id"] in keep],
+            [a for a in anns if a["image_id"] in keep], schema))
+    return records
+
+
+__all__ = ["STATUE_VERSION", "SynthConfig", "main", "gt_depth_path", "gt_labels_path"]
