@@ -85,17 +85,20 @@ def run_stages(ws: Path, conf: dict) -> dict:
     import cv2
     import torch
 
-    from heritage3d.reconstruct import _device, _plan, default_conf
+    from heritage3d.core.workspace import Workspace
+    from heritage3d.reconstruct import _device
+    from heritage3d.reconstruct.config import ReconstructConfig
     from heritage3d.reconstruct.dense.filter import run_filter
     from heritage3d.reconstruct.dense.mvs import run_dense
+    from heritage3d.reconstruct.plan import dense_plan
 
-    conf = {**default_conf, **conf}
-    threads = int(conf["num_threads"]) or os.cpu_count() or 1
+    cfg, paths = ReconstructConfig.from_dict(conf), Workspace(ws)
+    threads = cfg.threads
     torch.set_num_threads(threads)
     cv2.setNumThreads(threads)
-    plan = _plan(conf, ws)
-    views, dense_s, dense_cpu, dense_load = timed(run_dense, conf, ws / "dense", plan, _device(conf))
-    coverage, filt_s, filt_cpu, filt_load = timed(run_filter, conf, ws / "dense", plan)
+    plan = dense_plan(cfg, paths)
+    views, dense_s, dense_cpu, dense_load = timed(run_dense, cfg, paths, plan, _device(cfg))
+    coverage, filt_s, filt_cpu, filt_load = timed(run_filter, cfg, paths, plan)
     return {"views": views, "threads": threads, "dense_s": dense_s, "dense_cpu_s": dense_cpu,
             "dense_load": dense_load, "filter_s": filt_s, "filter_cpu_s": filt_cpu, "filter_load": filt_load,
             "coverage": float(np.mean(list(coverage.values())))}
@@ -142,7 +145,7 @@ def filtered_cloud(ws: Path, stride: int = 2) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros((0, 3))
 
 
-def statue_region(ws: Path, conf: dict) -> dict | None:
+def statue_region(ws: Path, share: float) -> dict | None:
     """The statue region that the dense stage bounds its sweep with (heritage3d.reconstruct.dense.region)."""
     import pycolmap
 
@@ -151,7 +154,7 @@ def statue_region(ws: Path, conf: dict) -> dict | None:
 
     rec = pycolmap.Reconstruction(str(ws / "dense" / "sparse"))
     xyz = np.array([p.xyz for p in rec.points3D.values()]).reshape(-1, 3)
-    return find_region(xyz, list(read_views(ws / "dense" / "sparse").values()), conf["region_share"])
+    return find_region(xyz, list(read_views(ws / "dense" / "sparse").values()), share)
 
 
 def inside(xyz: np.ndarray, region: dict) -> np.ndarray:
@@ -178,14 +181,14 @@ def region_check(src: Path, work: Path, conf: dict, tau_share: float) -> dict:
     statue region, each on a fresh copy of ``src``'s cameras; the F-score of the bounded
     cloud against the whole-frame cloud's points in the region, at ``tau_share`` x the
     region's height."""
-    from heritage3d.reconstruct import default_conf
+    from heritage3d.reconstruct.config import ReconstructConfig
 
     out = {}
     for key, extra in (("whole", {"whole_scene": True}), ("region", {"whole_scene": False})):
         ws = run_folder(src, work / f"run_{key}")
         out[key] = {**run_stages(ws, {**conf, **extra}), **map_stats(ws)}
         out[key]["cloud"] = filtered_cloud(ws)
-    region = statue_region(src, {**default_conf, **conf})
+    region = statue_region(src, ReconstructConfig.from_dict(conf).region_share)
     tau = tau_share * (region["top"] - region["bottom"])
     full = out["whole"]["cloud"][inside(out["whole"]["cloud"], region)]
     f, prec, rec = point_fscore(out["region"]["cloud"], full, tau)
@@ -209,7 +212,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--ws", type=Path, default=None, help="Use this reconstruct workspace's images and cameras.")
     ap.add_argument("--scene", type=Path, default=None, help="With --ws: the synth scene of its GT.")
-    ap.add_argument("--conf", nargs="*", default=[], help="Overrides of reconstruct.default_conf, KEY=VALUE.")
+    ap.add_argument("--conf", nargs="*", default=[], help="Overrides of the reconstruct options (ReconstructConfig), KEY=VALUE.")
     ap.add_argument("--fscore", action="store_true", help="Also fuse with the GT masks and print the F-score.")
     add_markdown_arg(ap)
     ap.add_argument("--region-check", action="store_true",

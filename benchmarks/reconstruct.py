@@ -215,14 +215,16 @@ def sfm_method(images: Path, method: str, out: Path, models: dict) -> tuple[pyco
     seconds, and the run's record or the error; ``models`` receives every attempt's model
     (auto: sift, the learned method and the union where they ran)."""
     from heritage3d.core.errors import InputError
-    from heritage3d.reconstruct import default_conf
+    from heritage3d.reconstruct.config import ReconstructConfig
     from heritage3d.reconstruct.sfm.mapper import list_images, run_sfm
+    from heritage3d.testing.sfm import mapped_models
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     names, infos = list_images(images)
     t = time.perf_counter()
     try:
-        record = run_sfm({**default_conf, "features": method}, images, names, infos, out, models)
+        with mapped_models(models):
+            record = run_sfm(ReconstructConfig(features=method), images, names, infos, out)
     except InputError as exc:
         return None, time.perf_counter() - t, str(exc)
     return pycolmap.Reconstruction(str(out / "sparse")), time.perf_counter() - t, record

@@ -14,20 +14,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pycolmap
 
 from _markdown import add_markdown_arg, md_table, write_section
 from heritage3d.core.colmap_io import read_views
 from heritage3d.core.geometry import relative_rotation_errors
 from heritage3d.synth import SynthConfig, main as synth
-
-
-def pycolmap_default(images: Path, work: Path) -> pycolmap.Reconstruction | None:
-    db = work / "database.db"
-    pycolmap.extract_features(db, images)
-    pycolmap.match_exhaustive(db)
-    models = pycolmap.incremental_mapping(db, images, work / "sparse")
-    return max(models.values(), key=lambda r: r.num_reg_images()) if models else None
+from reconstruct import pycolmap_default  # benchmarks/reconstruct.py
 
 
 def main() -> None:
@@ -44,9 +36,7 @@ def main() -> None:
         synth(SynthConfig(views=args.views, width=w, height=h, seed=args.seed), tmp / "scene")
         t_synth = time.perf_counter() - t0
         gt = {n: v.R for n, v in read_views(tmp / "scene" / "gt" / "sparse").items()}
-        t0 = time.perf_counter()
-        rec = pycolmap_default(tmp / "scene" / "images", tmp)
-        t_sfm = time.perf_counter() - t0
+        rec, t_sfm = pycolmap_default(tmp / "scene" / "images", tmp)
         est = {img.name: img.cam_from_world().rotation.matrix() for img in rec.images.values()
                if img.has_pose} if rec else {}
         err = relative_rotation_errors(est, gt)

@@ -1,59 +1,44 @@
 """``heritage3d reconstruct``: photos -> calibrated cameras -> filtered per-view depth maps.
 
-Stages (each skipped when already complete in the workspace; ``overwrite`` redoes all):
+Steps (each skipped when already done in the workspace with the same options and photos;
+``overwrite`` redoes all):
 
 1. ``sfm``: EXIF-aware photo import, SIFT and/or learned features, matching,
    incremental/global mapping, checked relaxed registration of the last views,
-   trim-and-adjust refinement of the kept model (:mod:`.sfm`).
-2. ``undistort``: pycolmap.undistort_images into ``dense/`` (:mod:`.undistort`).
-3. ``dense``: CPU (or CUDA) coarse-to-fine plane-sweep stereo per view (:mod:`.mvs`),
+   trim-and-adjust refinement of the kept model (:mod:`.sfm.mapper`).
+2. ``undistort``: pycolmap.undistort_images into ``dense/`` (:mod:`.dense.undistort`).
+3. ``dense``: CPU (or CUDA) coarse-to-fine plane-sweep stereo per view (:mod:`.dense.mvs`),
    raw maps ``dense/stereo/depth_maps/<name>.photometric.bin`` (resumable per view).
-4. ``filter``: geometric consistency + cleanup (:mod:`.filter`) ->
+4. ``filter``: geometric consistency + cleanup (:mod:`.dense.filter`) ->
    ``<name>.geometric.bin`` depth, normal and consistency maps.
 5. ``report``: ``report/sfm.json`` and PNG plots (:mod:`.report`).
 
-Workspace (fixed names)::
-
-    WS/database.db                      COLMAP database
-    WS/sparse/                          COLMAP binary model (largest), original cameras
-    WS/images/                          only where photos needed upright/decoded/smaller copies
-    WS/dense/images/, WS/dense/sparse/  undistorted images, PINHOLE model
-    WS/dense/stereo/depth_maps/<name>.geometric.bin        float32 z-depth, 0 = invalid
-    WS/dense/stereo/normal_maps/<name>.geometric.bin       (H, W, 3) unit normals, camera frame
-    WS/dense/stereo/consistency_maps/<name>.geometric.bin  float32 confirming-view count
-    WS/report/stages.json, sfm.json, sfm_views.png, depth_coverage.png
-
+The rerun record (:class:`~heritage3d.core.reruns.Rerun`) is ``WS/report/stages.json``:
+the options, the photos' (and masks') sha256 and the version, plus one entry per
+finished step. Workspace paths: :class:`~heritage3d.core.workspace.Workspace`.
 All arrays are in COLMAP's dense array format (``colmap_io.write_array``).
 """
 from __future__ import annotations
 
 import contextlib
-import os
 import shutil
 import time
 from pathlib import Path
 
-import numpy as np
-
 from .. import logger
 from ..core.errors import InputError
-from ..core.io import read_json, write_json
+from ..core.reruns import Rerun, files_record
+from ..core.workspace import Workspace
 from .config import ReconstructConfig
+from .plan import dense_plan
 
 STAGES = ("sfm", "undistort", "dense", "filter", "report")
 
-default_conf = ReconstructConfig.defaults()  # derived, for reading only (options: config.py)
-MIN_PLANES = 16  # coarse planes of a sweep bounded to the statue, at least
 
-
-def _state_path(ws: Path) -> Path:
-    return ws / "report" / "stages.json"
-
-
-def _outputs(ws: Path, stage: str) -> list[Path]:
-    return {"sfm": [ws / "database.db", ws / "sparse", ws / "images"], "undistort": [ws / "dense"],
-            "report": [ws / "report" / "sfm.json", ws / "report" / "sfm_views.png",
-                       ws / "report" / "depth_coverage.png"]}.get(stage, [])
+def _outputs(ws: Workspace, stage: str) -> list[Path]:
+    from .report import FILES
+    return {"sfm": [ws.database, ws.sfm, ws.photo_copies], "undistort": [ws.dense],
+            "report": [ws.report / f for f in FILES]}.get(stage, [])
 
 
 def _remove(paths: list[Path]) -> None:
@@ -79,197 +64,198 @@ def _quiet_pycolmap():
         pycolmap.logging.minloglevel = old
 
 
-def _device(conf: dict) -> str:
+def _device(cfg: ReconstructConfig) -> str:
+    """The plane sweep's device (``auto``: CUDA where torch sees one)."""
     import torch
-    dev = conf["device"]
-    if dev == "auto":
+    if cfg.device == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"
-    if dev == "cuda" and not torch.cuda.is_available():
+    if cfg.device == "cuda" and not torch.cuda.is_available():
         raise InputError("--device cuda: torch sees no CUDA device")
-    if dev not in ("cpu", "cuda"):
-        raise InputError(f"--device must be cpu, cuda or auto, got {dev!r}")
-    return dev
+    return cfg.device
 
 
-def _check_conf(conf: dict) -> None:
-    """What the typed config cannot know: whether this pycolmap can run PatchMatch."""
-    if conf["stereo"] == "colmap":
+def _check_runtime(cfg: ReconstructConfig) -> str:
+    """What the typed config cannot know (this pycolmap's CUDA, torch's device): the device."""
+    if cfg.stereo == "colmap":
         import pycolmap
         if not pycolmap.has_cuda:
             raise InputError("--stereo colmap needs a CUDA build of pycolmap (this one has none); use --stereo cpu")
+    return _device(cfg)
 
 
-def _plan(conf: dict, ws: Path) -> dict[str, dict]:
-    """Per registered view: sweep neighbours, filter neighbours, depth range and image
-    windows (None: the whole image), from the sparse model; unless ``whole_scene``, the
-    windows and range are bounded by the statue's region (:mod:`.region`)."""
-    import pycolmap
-
-    from ..core.colmap_io import read_views
-    from .dense.mvs import select_neighbors
-    from .dense.region import find_region, view_bounds
-    from .sfm.mapper import sparse_depth_ranges
-    rec = pycolmap.Reconstruction(str(ws / "dense" / "sparse"))
-    n_filter = max(int(conf["filter_neighbors"]), int(conf["num_neighbors"]))
-    nbs = select_neighbors(rec, n_filter)
-    ranges = sparse_depth_ranges(rec)
-    names = {iid: img.name for iid, img in rec.images.items()}
-    views = read_views(ws / "dense" / "sparse")
-    region = None
-    if not conf["whole_scene"]:
-        xyz = np.array([p.xyz for p in rec.points3D.values()]).reshape(-1, 3)
-        region = find_region(xyz, list(views.values()), float(conf["region_share"]))
-        if region is None:
-            logger.warning("dense: too few sparse points near where the cameras look to bound the statue; "
-                           "whole frames are swept")
-        else:
-            logger.info("dense: statue region r=%.3g, height %.3g, from %d sparse points", region["radius"],
-                        region["top"] - region["bottom"], region["points"])
-    plan = {}
-    for iid, near_far in ranges.items():
-        ids = nbs.get(iid, [])
-        windows, near, far = None, near_far[0], near_far[1]
-        planes = int(conf["num_planes"])
-        if region is not None:
-            windows, near, far = view_bounds(region, views[names[iid]], near, far)
-            # the whole-frame sweep's plane step over the narrower range: the statue's depths are sampled alike
-            share = (1 / near - 1 / far) / (1 / near_far[0] - 1 / near_far[1])
-            planes = int(np.clip(np.ceil(planes * share), min(MIN_PLANES, planes), planes))
-        plan[names[iid]] = {"neighbors": [names[j] for j in ids[:int(conf["num_neighbors"])]],
-                            "filter_neighbors": [names[j] for j in ids],
-                            "near": near, "far": far, "windows": windows, "planes": planes}
-    if region is not None:
-        swept = [1.0 if p["windows"] is None else sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in p["windows"])
-                 / (views[n].width * views[n].height) for n, p in plan.items()]
-        logger.info("dense: the statue's windows hold %.0f %% of the pixels (mean over %d views)",
-                    100 * np.mean(swept), len(swept))
-    for iid, name in names.items():
-        if iid not in ranges and rec.images[iid].has_pose:
-            # an empty map keeps the workspace complete for COLMAP's fusion
-            logger.warning("%s: too few sparse points for a depth range; its depth map stays empty", name)
-            plan[name] = {"neighbors": [], "filter_neighbors": [], "near": 0.0, "far": 0.0, "windows": None}
-    return plan
+def _mask_source(cfg: ReconstructConfig, ws: Workspace) -> Path | None:
+    """The folder of masks SfM's keypoint masks come from (``mask_dir`` as they are, or
+    ``mask_background``'s statue masks), None without masks."""
+    if cfg.mask_dir:
+        return Path(cfg.mask_dir)
+    if not cfg.mask_background:
+        return None
+    source = Path(cfg.masks) if cfg.masks else ws.segments
+    if not source.is_dir():
+        raise InputError(f"{source}: no statue masks for --mask-background (run segment or give --masks)")
+    return source
 
 
-def main(conf: dict | None, images: Path, workspace: Path, overwrite: bool = False) -> Path:
-    """Reconstruct the photos in ``images`` into the workspace ``workspace`` (layout in the
-    module docstring) and return the workspace. Completed stages are skipped unless
+def _inputs(images: Path, names: list[str], masks: Path | None) -> dict:
+    """The rerun record's inputs: the photos' sha256 and, with masks, those of their files."""
+    out = {"photos": files_record(images, [images / n for n in names])}
+    if masks is not None:
+        out["masks"] = files_record(masks, [p for p in sorted(masks.rglob("*")) if p.is_file()])
+    return out
+
+
+def _state(rerun: Rerun, ws: Workspace, overwrite: bool) -> dict:
+    """The steps already done (name -> record), after the rerun decision: ``"same"``
+    keeps them, a fresh start or ``overwrite`` clears the old outputs; other options or
+    photos raise :class:`~heritage3d.core.errors.ChangedOptions`."""
+    saved = rerun.saved()
+    outputs = [p for s in STAGES for p in _outputs(ws, s)]
+    # a record with no step done is a run killed before it made anything: start afresh
+    if overwrite or (saved is not None and not any(s in saved for s in STAGES)):
+        _remove(outputs + [ws.reconstruct_record])
+        return {}
+    if rerun.plan(output_exists=any(p.exists() for p in outputs)) == "run":
+        return {}
+    return {s: saved[s] for s in STAGES if s in saved}
+
+
+def main(cfg: ReconstructConfig | dict | None, images: Path, workspace: Path | Workspace,
+         overwrite: bool = False) -> Path:
+    """Reconstruct the photos in ``images`` into ``workspace`` (paths: :class:`Workspace`)
+    and return its root. Steps done with the same options and photos are skipped, a run
+    killed midway resumes; other options or photos are refused naming them, unless
     ``overwrite``."""
-    conf = ReconstructConfig.resolve(conf)
-    images, ws = Path(images), Path(workspace)
-    logger.info("reconstruct %s -> %s conf %s", images, ws, conf)
-    _check_conf(conf)
-    threads = int(conf["num_threads"]) or os.cpu_count() or 1
+    cfg = ReconstructConfig.from_dict(cfg)
+    images, ws = Path(images), workspace if isinstance(workspace, Workspace) else Workspace(workspace)
+    logger.info("reconstruct %s -> %s conf %s", images, ws.root, cfg.to_dict())
+    if images.resolve() == ws.photo_copies.resolve():
+        raise InputError(f"{images}: the workspace keeps its photo copies there; put the photos elsewhere")
+    device = _check_runtime(cfg)
     import cv2
     import torch
-    torch.set_num_threads(threads)
-    cv2.setNumThreads(threads)
+    torch.set_num_threads(cfg.threads)
+    cv2.setNumThreads(cfg.threads)
 
-    state = {} if overwrite or not _state_path(ws).exists() else read_json(_state_path(ws))
-    listing = None
-    if "sfm" not in state:  # check the input before anything in the workspace changes
-        from .images import list_images
-        listing = list_images(images, conf["mask_dir"])
-    if overwrite:
-        for stage in STAGES:
-            _remove(_outputs(ws, stage))
-        _remove([_state_path(ws)])
+    from .images import list_images
+    masks = _mask_source(cfg, ws)
+    # the photos are checked and hashed before anything in the workspace changes
+    names, infos = list_images(images, cfg.mask_dir)
+    rerun = Rerun.of("reconstruct", ws.reconstruct_record, ws.root, cfg, _inputs(images, names, masks))
+    state = _state(rerun, ws, overwrite)
     todo = [s for s in STAGES if s not in state]
     if not todo:
-        logger.info("%s: all stages complete (use overwrite to redo)", ws)
-        return ws
-    # a stage that is redone invalidates the ones after it
-    for stage in todo:
+        logger.info("%s: all steps done with these options (use overwrite to redo)", ws.root)
+        return ws.root
+    for stage in todo:  # a step that is redone invalidates the ones after it
         if stage != "dense":  # raw depth maps are resumable view by view
             _remove(_outputs(ws, stage))
-        state.pop(stage, None)
-    created = not ws.exists()
+    created = not ws.root.exists()
+    ws.report.mkdir(parents=True, exist_ok=True)
+    rerun.save(**state, complete=False)
     try:
         with _quiet_pycolmap():
-            _run(conf, images, ws, state, todo, listing)
+            _run(cfg, images, ws, Steps(rerun, state), todo, (names, infos), device)
     except BaseException:
         if created and "sfm" not in state:
-            shutil.rmtree(ws, ignore_errors=True)  # nothing complete: leave no workspace behind
+            shutil.rmtree(ws.root, ignore_errors=True)  # nothing done: leave no workspace behind
         raise
-    return ws
+    return ws.root
 
 
-def _run(conf: dict, images: Path, ws: Path, state: dict, todo: list[str], listing) -> None:
+class Steps:
+    """The finished steps, saved into the rerun record as each one ends."""
+
+    def __init__(self, rerun: Rerun, state: dict):
+        self.rerun, self.state = rerun, state
+
+    def __contains__(self, stage: str) -> bool:
+        return stage in self.state
+
+    def __getitem__(self, stage: str) -> dict:
+        return self.state[stage]
+
+    def done(self, stage: str, t0: float, **extra) -> None:
+        self.state[stage] = {"seconds": round(time.perf_counter() - t0, 2), **extra}
+        self.rerun.save(**self.state, complete=all(s in self.state for s in STAGES))
+        logger.info("step %s done in %.1f s", stage, self.state[stage]["seconds"])
+
+
+def _run(cfg: ReconstructConfig, images: Path, ws: Workspace, steps: Steps, todo: list[str], listing,
+         device: str) -> None:
     plan = None
-
-    def done(stage: str, t0: float, **extra) -> None:
-        state[stage] = {"seconds": round(time.perf_counter() - t0, 2), **extra}
-        write_json(_state_path(ws), state)
-        logger.info("stage %s done in %.1f s", stage, state[stage]["seconds"])
-
     if "sfm" in todo:
-        from .sfm.mapper import run_sfm
-        t0 = time.perf_counter()
-        names, sizes = listing
-        ws.mkdir(parents=True, exist_ok=True)
-        tmp = ws / ".sfm.tmp"
-        shutil.rmtree(tmp, ignore_errors=True)
-        try:
-            record = run_sfm(conf, images, names, sizes, tmp)
-            (tmp / "database.db").rename(ws / "database.db")
-            (tmp / "sparse").rename(ws / "sparse")
-            if (tmp / "images").exists():  # upright/decoded photo copies (sfm.run_sfm)
-                (tmp / "images").rename(ws / "images")
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
-        done("sfm", t0, record=record)
-
+        _sfm(cfg, images, ws, steps, listing)
     if "undistort" in todo:
         from .dense.undistort import undistort
         t0 = time.perf_counter()
-        tmp = ws / ".dense.tmp"
-        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.rmtree(ws.dense_work, ignore_errors=True)
         try:
-            photos = ws / "images" if (ws / "images").is_dir() else images  # upright copies, where made
-            undistort(ws / "sparse", photos, tmp, conf["dense_max_size"], int(conf["num_threads"]) or -1)
-            tmp.rename(ws / "dense")
+            photos = ws.photo_copies if ws.photo_copies.is_dir() else images  # upright copies, where made
+            undistort(ws.sfm, photos, ws.dense_work, cfg.dense_max_size, cfg.num_threads or -1)
+            ws.dense_work.rename(ws.dense)
         finally:
-            shutil.rmtree(tmp, ignore_errors=True)
-        done("undistort", t0)
-
+            shutil.rmtree(ws.dense_work, ignore_errors=True)
+        steps.done("undistort", t0)
     if "dense" in todo:
         t0 = time.perf_counter()
-        plan = _plan(conf, ws)
-        if conf["stereo"] == "colmap":
-            _colmap_stereo(conf, ws / "dense")
+        plan = dense_plan(cfg, ws)
+        if cfg.stereo == "colmap":
+            _colmap_stereo(cfg, ws.dense)
         else:
             from .dense.mvs import run_dense
-            device = _device(conf)
             logger.info("dense: plane sweep on %s, %d views", device, len(plan))
-            run_dense(conf, ws / "dense", plan, device)
-        done("dense", t0)
-
+            run_dense(cfg, ws, plan, device)
+        steps.done("dense", t0)
     if "filter" in todo:
         from .dense.filter import run_filter
         t0 = time.perf_counter()
-        plan = plan or _plan(conf, ws)
-        coverage = run_filter(conf, ws / "dense", plan)
-        done("filter", t0, coverage=coverage)
-
+        plan = plan or dense_plan(cfg, ws)
+        steps.done("filter", t0, coverage=run_filter(cfg, ws, plan))
     if "report" in todo:
-        import pycolmap
-
-        from . import report
-        t0 = time.perf_counter()
-        plan = plan or _plan(conf, ws)
-        rec = pycolmap.Reconstruction(str(ws / "sparse"))
-        times = {s: state[s]["seconds"] for s in STAGES if s in state}
-        rep = report.build(rec, state["sfm"]["record"], state["filter"]["coverage"],
-                           {n: p["neighbors"] for n, p in plan.items()}, times)
-        report.write(rep, ws / "report")
-        done("report", t0)
+        _report(ws, steps, plan or dense_plan(cfg, ws))
 
 
-def _colmap_stereo(conf: dict, dense: Path) -> None:
+def _sfm(cfg: ReconstructConfig, images: Path, ws: Workspace, steps: Steps, listing) -> None:
+    """SfM into a scratch folder, renamed into place when done (a kill leaves no half model)."""
+    from .sfm.mapper import run_sfm
+    t0 = time.perf_counter()
+    names, infos = listing
+    mask_dir = Path(cfg.mask_dir) if cfg.mask_dir else None
+    if cfg.mask_background:
+        from ..capture.masks import statue_masks
+        mask_dir = statue_masks(_mask_source(cfg, ws), ws.keypoint_masks, cfg.mask_margin, images=images,
+                                overwrite=True)
+    tmp = ws.sfm_work
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        record = run_sfm(cfg, images, names, infos, tmp, mask_dir)
+        (tmp / "database.db").rename(ws.database)
+        (tmp / "sparse").rename(ws.sfm)
+        if (tmp / "images").exists():  # upright/decoded photo copies (mapper.run_sfm)
+            (tmp / "images").rename(ws.photo_copies)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    steps.done("sfm", t0, record=record)
+
+
+def _report(ws: Workspace, steps: Steps, plan: dict) -> None:
+    import pycolmap
+
+    from . import report
+    t0 = time.perf_counter()
+    rec = pycolmap.Reconstruction(str(ws.sfm))
+    times = {s: steps[s]["seconds"] for s in STAGES if s in steps}
+    rep = report.build(rec, steps["sfm"]["record"], steps["filter"]["coverage"],
+                       {n: p["neighbors"] for n, p in plan.items()}, times)
+    report.write(rep, ws.report)
+    steps.done("report", t0)
+
+
+def _colmap_stereo(cfg: ReconstructConfig, dense: Path) -> None:
     """COLMAP's PatchMatch (CUDA builds of pycolmap only), photometric maps only: the
     consistency filter of this package then runs on them like on the CPU maps."""
     import pycolmap
     opts = pycolmap.PatchMatchOptions()
-    opts.max_image_size = int(conf["dense_max_size"])
+    opts.max_image_size = cfg.dense_max_size
     opts.geom_consistency = False
     pycolmap.patch_match_stereo(dense, options=opts)

@@ -1,4 +1,4 @@
-"""SfM and depth diagnostics (seed 000, Figs. 6-8): ``report/sfm.json`` and PNG plots.
+"""SfM and depth diagnostics: ``report/sfm.json`` and PNG plots.
 
 Per photo that did not register: why, and its best verified pairs with their inlier
 counts. Per view: mean reprojection error (px) of its observations, number of
@@ -14,6 +14,8 @@ import numpy as np
 import pycolmap
 
 from ..core.io import atomic_file, write_json
+
+FILES = ("sfm.json", "sfm_views.png", "depth_coverage.png")  # what write() puts into WS/report
 
 
 def view_stats(rec: pycolmap.Reconstruction) -> dict[str, dict]:
@@ -77,7 +79,7 @@ def plot(report: dict, out: Path) -> list[Path]:
     panels = [("reprojection_error_px", "mean reprojection error (px)"), ("observations", "observations (landmarks)"),
               ("mean_track_length", "mean track length (views)"), ("depth_coverage", "depth coverage (share of pixels)")]
     paths = []
-    for files, group in (("sfm_views.png", panels[:3]), ("depth_coverage.png", panels[3:])):
+    for files, group in ((FILES[1], panels[:3]), (FILES[2], panels[3:])):
         fig, axes = plt.subplots(len(group), 1, figsize=(max(6, 0.25 * len(names)), 2.4 * len(group)), squeeze=False)
         for ax, (key, title) in zip(axes[:, 0], group):
             vals = [report["views"][n][key] or 0 for n in names]
@@ -97,7 +99,7 @@ def plot(report: dict, out: Path) -> list[Path]:
 def write(report: dict, out: Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     plot(report, out)
-    return write_json(out / "sfm.json", report)
+    return write_json(out / FILES[0], report)
 
 
 def table(report: dict, max_rows: int = 40) -> str:

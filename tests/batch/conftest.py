@@ -34,12 +34,11 @@ def render(out: Path, seed: int, views: int, width: int, height: int) -> Path:
 
 def seed_workspace(scene: Path, ws: Path) -> Path:
     """``ws`` with reconstruct complete, from the scene's exact cameras and depth."""
-    from heritage3d.core.io import write_json
-    from heritage3d.reconstruct import STAGES
+    from heritage3d.testing.sfm import record_reconstruct
     from heritage3d.testing.workspace import workspace_from_gt
 
     workspace_from_gt(scene, ws)
-    write_json(ws / "report" / "stages.json", {s: {"seconds": 0.0, "from": "gt"} for s in STAGES})
+    record_reconstruct(ws, scene / "images")
     return ws
 
 

@@ -12,10 +12,12 @@ from click.testing import CliRunner
 
 from heritage3d.core.colmap_io import read_views
 from heritage3d.core.errors import InputError
-from heritage3d.reconstruct import default_conf
+from heritage3d.reconstruct.config import ReconstructConfig
 from heritage3d.reconstruct.sfm import features
 from heritage3d.reconstruct.images import FULL_FRAME_DIAGONAL_MM, PhotoInfo
-from heritage3d.reconstruct.sfm.mapper import _import, _learned, _sift, list_images, run_sfm
+from heritage3d.reconstruct.sfm.database import learned as _learned
+from heritage3d.reconstruct.sfm.database import sift as _sift
+from heritage3d.reconstruct.sfm.mapper import _import, list_images, run_sfm
 
 SMALL = {"xfeat": {"max_keypoints": 1024}, "aliked": {"max_keypoints": 1024}, "disk": {"max_keypoints": 1024}}
 
@@ -43,7 +45,7 @@ def test_sift_pairs_are_verified_for_photos_that_share_a_camera(sfm_scene, tmp_p
     f35 = gt[names[0]].K[0, 0] * FULL_FRAME_DIAGONAL_MM / np.hypot(560, 420)  # the GT focal as the EXIF prior
     infos = {n: PhotoInfo((560, 420), focal35_mm=f35) for n in names}
     db = tmp_path / "d.db"
-    conf = {**default_conf, "max_num_features": 2048}
+    conf = ReconstructConfig.from_dict({"max_num_features": 2048})
     _import(conf, db, imgs, infos, "exif")
     _sift(conf, db, imgs, names)
     d = pycolmap.Database.open(db)
@@ -71,7 +73,7 @@ def test_learned_pair_recovers_relative_pose(method, sfm_scene, tmp_path):
     f35 = gt[a].K[0, 0] * FULL_FRAME_DIAGONAL_MM / np.hypot(w, h)  # the GT focal as the EXIF prior
     infos = {n: PhotoInfo((w, h), focal35_mm=f35) for n in (a, b)}
     db = tmp_path / "d.db"
-    conf = {**default_conf, "feature_conf": SMALL}
+    conf = ReconstructConfig.from_dict({"feature_conf": SMALL})
     _import(conf, db, imgs, infos, "exif")
     rec = _learned(conf, method, db, imgs, [a, b])
     assert rec["pairs"]["pairs"] == 1
@@ -93,13 +95,13 @@ def test_learned_pair_recovers_relative_pose(method, sfm_scene, tmp_path):
 def test_union_registers_at_least_the_better_method(sfm_scene, tmp_path):
     """Seven views of the session scene, every other one (30 deg apart): SIFT, XFeat and
     their union each map, and ``--features union`` keeps no fewer views than the better
-    of the two. (The union's own model can hold fewer: 3 against XFeat's 5, with SIFT at
-    0, in a run of 2026-12-18; so the stage keeps the best attempt, sfm.choose.)"""
+    of the two (the union's own model can hold fewer: the stage keeps the best attempt,
+    verified.choose)."""
     names = [f"view_{i:03d}.jpg" for i in range(0, 14, 2)]
     imgs = _pair_folder(sfm_scene, tmp_path, names)
     names, infos = list_images(imgs)
-    conf = {**default_conf, "features": "union", "learned_features": "xfeat", "feature_conf": SMALL,
-            "retry": False, "min_registered": 2}
+    conf = ReconstructConfig.from_dict({"features": "union", "learned_features": "xfeat", "feature_conf": SMALL,
+            "retry": False, "min_registered": 2})
     rec = run_sfm(conf, imgs, names, infos, tmp_path / "out")
     got = {a["settings"]: a["registered"] for a in rec["attempts"]}
     assert set(got) == {"sift", "xfeat", "union"}
@@ -108,12 +110,15 @@ def test_union_registers_at_least_the_better_method(sfm_scene, tmp_path):
 
 
 def test_feature_options_are_checked():
-    with pytest.raises(InputError, match="--features must be one of"):
-        features.check("superpoint")
+    with pytest.raises(InputError, match="features: no preset for 'superpoint'"):
+        features.options("superpoint")
     with pytest.raises(InputError, match="no shipped weights"):
-        features.check("aliked", {"model": "aliked-n64"})
+        features.options("aliked", {"model": "aliked-n64"})
     with pytest.raises(InputError, match="unknown option"):
-        features.check("xfeat", {"max_kp": 10})
+        features.options("xfeat", {"max_kp": 10})
+    with pytest.raises(InputError, match="features xfeat: max_keypoints: expected an integer"):
+        features.options("xfeat", {"max_keypoints": "many"})
+    assert features.options("xfeat", {"max_keypoints": "512"})["max_keypoints"] == 512
 
 
 def test_unknown_features_is_a_one_line_cli_error(tmp_path):

@@ -11,7 +11,7 @@ import pytest
 from PIL import Image
 
 from heritage3d.core.errors import InputError
-from heritage3d.reconstruct import default_conf
+from heritage3d.reconstruct.config import ReconstructConfig
 from heritage3d.reconstruct import images as photos
 from heritage3d.reconstruct.sfm.mapper import _import, list_images
 
@@ -54,7 +54,7 @@ def test_exif_orientation_and_focal_reach_the_camera_model(tmp_path):
     assert up.shape == (400, 300)
     assert up[:40, -30:].mean() > 240 and up[:40, :30].mean() < 130
     db = tmp_path / "d.db"
-    _import(default_conf, db, folder, infos, "exif")
+    _import(ReconstructConfig(), db, folder, infos, "exif")
     d = pycolmap.Database.open(db)
     cams = {c.camera_id: c for c in d.read_all_cameras()}
     by_name = {i.name: cams[i.camera_id] for i in d.read_all_images()}

@@ -8,7 +8,7 @@ import numpy as np
 import pycolmap
 
 from heritage3d.core.geometry import relative_rotation_errors
-from heritage3d.reconstruct import default_conf
+from heritage3d.reconstruct.config import ReconstructConfig
 from heritage3d.reconstruct.sfm.lastviews.register import adjust_last_views
 
 W, H, F = 640, 480, 800.0
@@ -94,7 +94,7 @@ def test_global_adjustment_makes_the_last_views_accurate(tmp_path):
     rec, db, gt = _scene(tmp_path)
     before = _errors(rec, gt)
     assert np.median(before) > 1.0  # the last views' 3 deg show in the median
-    out, dropped = adjust_last_views(pycolmap.Reconstruction(rec), dict(default_conf), db, ["v5", "v6"])
+    out, dropped = adjust_last_views(pycolmap.Reconstruction(rec), ReconstructConfig(), db, ["v5", "v6"])
     assert dropped == {} and out.num_reg_images() == 7
     err = _errors(out, gt)
     assert np.median(err) < 0.1 and err.max() < 0.3, err  # deg
@@ -104,7 +104,7 @@ def test_global_adjustment_makes_the_last_views_accurate(tmp_path):
 
 def test_a_last_view_that_no_longer_fits_its_pairs_is_dropped(tmp_path):
     rec, db, gt = _scene(tmp_path, wrong_view=True)
-    out, dropped = adjust_last_views(pycolmap.Reconstruction(rec), dict(default_conf), db, ["v5", "v6"])
+    out, dropped = adjust_last_views(pycolmap.Reconstruction(rec), ReconstructConfig(), db, ["v5", "v6"])
     assert list(dropped) == ["v6"] and "disagrees" in dropped["v6"]
     names = {img.name for img in out.images.values() if img.has_pose}
     assert names == {f"v{v}" for v in range(6)}

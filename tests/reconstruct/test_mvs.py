@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from heritage3d.core.geometry import camera_center, intrinsics, look_at
-from heritage3d.reconstruct import default_conf
+from heritage3d.reconstruct.config import ReconstructConfig
 from heritage3d.reconstruct.dense.filter import DepthView, consistency, filter_view
 from heritage3d.reconstruct.dense.mvs import Frame, estimate_depth
 
@@ -63,7 +63,7 @@ def arc():
     return views
 
 
-CONF = {**default_conf, "coarse_size": 100}
+CONF = ReconstructConfig.from_dict({"coarse_size": 100})
 
 
 def test_sweep_depth_of_sphere_and_plane(arc):
@@ -198,23 +198,26 @@ def test_flying_pixels_against_a_brute_force_median():
 def test_worker_processes_write_the_same_depth_maps_as_one_process(small_ws, tmp_path):
     """run_dense with 2 threads sweeps runs of views in 2 spawned worker processes; the
     depth maps are bit for bit those of one process."""
+    from dataclasses import replace
+
     from heritage3d.core.colmap_io import read_array
-    from heritage3d.reconstruct import _plan
+    from heritage3d.core.workspace import Workspace
     from heritage3d.reconstruct.dense.mvs import _can_start_workers, run_dense
+    from heritage3d.reconstruct.plan import dense_plan
 
     from .conftest import FAST
 
-    conf = {**default_conf, **FAST}
-    plan = dict(sorted(_plan(conf, small_ws).items())[:5])
+    conf = ReconstructConfig.from_dict(FAST)
+    plan = dict(sorted(dense_plan(conf, Workspace(small_ws)).items())[:5])
     assert _can_start_workers()  # pytest's main module has its guard
     maps = {}
     for threads in (1, 2):
-        dense = tmp_path / f"threads{threads}"
-        dense.mkdir()
+        ws = Workspace(tmp_path / f"threads{threads}")
+        ws.dense.mkdir(parents=True)
         for sub in ("images", "sparse"):
-            (dense / sub).symlink_to(small_ws / "dense" / sub)
-        assert run_dense({**conf, "num_threads": threads}, dense, plan, "cpu") == 5
-        maps[threads] = {p.name: read_array(p) for p in (dense / "stereo" / "depth_maps").glob("*.bin")}
+            (ws.dense / sub).symlink_to(small_ws / "dense" / sub)
+        assert run_dense(replace(conf, num_threads=threads), ws, plan, "cpu") == 5
+        maps[threads] = {p.name: read_array(p) for p in (ws.stereo / "depth_maps").glob("*.bin")}
     assert len(maps[1]) == 5 and maps[1].keys() == maps[2].keys()
     for name, depth in maps[1].items():
         np.testing.assert_array_equal(depth, maps[2][name])

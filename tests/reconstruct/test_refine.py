@@ -5,7 +5,7 @@ import numpy as np
 import pycolmap
 import pytest
 
-from heritage3d.reconstruct import default_conf
+from heritage3d.reconstruct.config import ReconstructConfig
 from heritage3d.reconstruct.sfm.refine import _without_distortion
 
 W, H, F = 640, 480, 800.0
@@ -49,7 +49,7 @@ def test_a_distortion_the_photos_do_not_have_is_dropped(k_true, k_model, kept_k)
     k = -0.15: the distortion stays."""
     rec = _scene(k_true, k_model)
     rec.update_point_3d_errors()
-    out, _ = _without_distortion(rec, dict(default_conf), free_pp=False, rounds=[])
+    out, _ = _without_distortion(rec, ReconstructConfig(), free_pp=False, rounds=[])
     k = out.cameras[1].params[3]
     if kept_k is None:
         assert k == k_true

@@ -8,7 +8,7 @@ import pytest
 
 from heritage3d.core.colmap_io import View
 from heritage3d.core.geometry import camera_center, intrinsics, look_at
-from heritage3d.reconstruct import default_conf
+from heritage3d.reconstruct.config import ReconstructConfig
 from heritage3d.reconstruct.dense.mvs import Frame, estimate_view
 from heritage3d.reconstruct.dense.region import find_region, view_bounds
 
@@ -71,7 +71,7 @@ def _mask(windows) -> np.ndarray:
 
 def test_region_bounds_the_sphere_and_leaves_out_the_wall(scene):
     views, frames, xyz = scene
-    region = find_region(xyz, views, default_conf["region_share"])
+    region = find_region(xyz, views, ReconstructConfig().region_share)
     assert region is not None and region["points"] == 400  # the sphere's, none of the wall's
     assert np.linalg.norm(region["centre"]) < 0.05  # the cameras look at the sphere's centre
     assert SPHERE_R <= region["radius"] < 1.6 * SPHERE_R  # the front half seen: slices centred off the axis
@@ -88,8 +88,8 @@ def test_region_bounds_the_sphere_and_leaves_out_the_wall(scene):
 
 def test_bounded_sweep_keeps_the_statue_and_skips_the_background(scene):
     views, frames, xyz = scene
-    region = find_region(xyz, views, default_conf["region_share"])
-    conf = {**default_conf, "coarse_size": 100}
+    region = find_region(xyz, views, ReconstructConfig().region_share)
+    conf = ReconstructConfig.from_dict({"coarse_size": 100})
     ref, gt, sphere = frames[2]
     srcs = [f[0] for i, f in enumerate(frames) if i != 2]
     windows, near, far = view_bounds(region, views[2], 1.0, 1.1 * gt.max())

@@ -93,6 +93,7 @@ def test_non_overlapping_photos(tmp_path):
 def test_corrupt_and_mixed_sizes_are_reported(small_scene, tmp_path, caplog):
     """A corrupt file is skipped with a warning naming it; mixed sizes get one camera per
     size, with a warning (checked on the listing and camera choice)."""
+    from heritage3d.reconstruct.config import ReconstructConfig
     from heritage3d.reconstruct.sfm.mapper import _camera_mode, list_images
 
     imgs = tmp_path / "imgs"
@@ -104,7 +105,7 @@ def test_corrupt_and_mixed_sizes_are_reported(small_scene, tmp_path, caplog):
     (imgs / "broken.jpg").write_bytes(b"\xff\xd8\xff\xe0 not really a jpeg")
     with caplog.at_level(logging.WARNING, logger="heritage3d"):
         names, infos = list_images(imgs)
-        mode = _camera_mode({"camera_per_folder": False, "single_camera": True}, {n: i.size for n, i in infos.items()})
+        mode = _camera_mode(ReconstructConfig(), {n: i.size for n, i in infos.items()})
     assert names == ["view_000.jpg", "view_001.jpg", "view_002.jpg"]
     assert "broken.jpg" in caplog.text
     assert infos["view_002.jpg"].size == (400, 300) and infos["view_000.jpg"].size == (320, 240)
@@ -126,7 +127,7 @@ def test_refinement_drops_gross_observations_and_keeps_a_centred_principal_point
     model and the GT. Averaged over three perturbations, since a single one of this
     850-point model moves the poses by about as much as the run-to-run noise of SfM.
     The session model was refined with "auto": its centred principal point stayed put."""
-    from heritage3d.reconstruct import default_conf
+    from heritage3d.reconstruct.config import ReconstructConfig
     from heritage3d.reconstruct.sfm.refine import refine
 
     gt = {n: v.R for n, v in read_views(sfm_scene / "gt" / "sparse").items()}
@@ -148,7 +149,7 @@ def test_refinement_drops_gross_observations_and_keeps_a_centred_principal_point
                 moved.append((iid, k))
         pycolmap.bundle_adjustment(rec, ba)
         before = (_rotation_error(rec, clean_R), _rotation_error(rec, gt))
-        out, rounds = refine(rec, {**default_conf})
+        out, rounds = refine(rec, ReconstructConfig())
         assert sum(r["dropped_observations"] for r in rounds) > 0.8 * len(moved)
         kept = sum(out.images[i].points2D[k].has_point3D() for i, k in moved)
         assert kept < 0.15 * len(moved), f"{kept} of {len(moved)} moved observations kept"
@@ -166,7 +167,7 @@ def test_auto_frees_an_off_centre_principal_point(small_ws):
     and lands within 3 px of the truth, against 14.4 px when centred (measured: 1.2 px at
     most over 3 SfM runs before the verification change; after it 0.2-1.7 px over 4 runs
     and 2.02 px in one CI run, as the session model varies between runs)."""
-    from heritage3d.reconstruct import default_conf
+    from heritage3d.reconstruct.config import ReconstructConfig
     from heritage3d.reconstruct.sfm.refine import ba_options, refine
 
     rec = pycolmap.Reconstruction(str(small_ws / "sparse"))
@@ -182,7 +183,7 @@ def test_auto_frees_an_off_centre_principal_point(small_ws):
     cam.params = [cam.params[0], cx, cy, cam.params[3]]
     pycolmap.bundle_adjustment(rec, ba_options(free_pp=False))
     centred_error = rec.compute_mean_reprojection_error()
-    out, rounds = refine(rec, {**default_conf})
+    out, rounds = refine(rec, ReconstructConfig())
     assert any(r["free_principal_point"] for r in rounds)
     cam = next(iter(out.cameras.values()))
     assert_allclose([cam.principal_point_x - cx, cam.principal_point_y - cy], [12, -8], atol=3.0)
@@ -190,11 +191,11 @@ def test_auto_frees_an_off_centre_principal_point(small_ws):
 
 
 def test_refinement_off(small_ws):
-    from heritage3d.reconstruct import default_conf
+    from heritage3d.reconstruct.config import ReconstructConfig
     from heritage3d.reconstruct.sfm.refine import refine
 
     rec = pycolmap.Reconstruction(str(small_ws / "sparse"))
-    out, rounds = refine(rec, {**default_conf, "refine_max_reproj_error": 0})
+    out, rounds = refine(rec, ReconstructConfig.from_dict({"refine_max_reproj_error": 0}))
     assert out is rec and rounds == []
 
 

@@ -18,7 +18,7 @@ from .conftest import FAST
 
 
 def _sfm(sfm_scene, tmp_path, **options):
-    conf = ReconstructConfig.resolve({**FAST, "retry": False, **options})
+    conf = ReconstructConfig.from_dict({**FAST, "retry": False, **options})
     names, infos = list_images(sfm_scene / "images")
     run_sfm(conf, sfm_scene / "images", names, infos, tmp_path / "sfm")
     rec = pycolmap.Reconstruction(str(tmp_path / "sfm" / "sparse"))

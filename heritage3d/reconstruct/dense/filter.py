@@ -10,10 +10,8 @@ the agreeing estimates. Conventions: COLMAP's; depth (H, W) float32 camera z,
 """
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -22,6 +20,8 @@ from tqdm import tqdm
 from ...core.colmap_io import read_array, read_views, write_array
 from ...core.geometry import normals_from_depth
 from ...core.io import atomic_file
+from ...core.workspace import Workspace
+from ..config import ReconstructConfig
 
 
 @dataclass
@@ -109,40 +109,38 @@ def remove_flying(depth: np.ndarray, max_rel: float) -> np.ndarray:
     return out
 
 
-def filter_view(ref: DepthView, neighbors: list[DepthView], conf: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def filter_view(ref: DepthView, neighbors: list[DepthView], cfg: ReconstructConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Filtered depth (H, W), normals (H, W, 3) and consistent-view count (H, W) of one view."""
-    count, mean = consistency(ref, neighbors, conf["max_reproj_px"], conf["max_rel_depth"])
-    depth = np.where(count >= conf["min_consistent"], mean, 0.0).astype(np.float32)
-    depth = remove_flying(depth, conf["flying_rel"])
-    depth = remove_speckles(depth, conf["speckle_size"], conf["max_rel_depth"])
+    count, mean = consistency(ref, neighbors, cfg.max_reproj_px, cfg.max_rel_depth)
+    depth = np.where(count >= cfg.min_consistent, mean, 0.0).astype(np.float32)
+    depth = remove_flying(depth, cfg.flying_rel)
+    depth = remove_speckles(depth, cfg.speckle_size, cfg.max_rel_depth)
     count = np.where(depth > 0, count, 0.0).astype(np.float32)
     return depth, normals_from_depth(depth, ref.K), count
 
 
-def run_filter(conf: dict, dense: Path, plan: dict[str, dict]) -> dict[str, float]:
+def run_filter(cfg: ReconstructConfig, ws: Workspace, plan: dict[str, dict]) -> dict[str, float]:
     """Filter every view's photometric depth against its neighbours (``plan`` as for
     ``mvs.run_dense``; the filter may use more neighbours than the sweep) and write the
     geometric depth, normal and consistency maps. Returns name -> depth coverage
     (share of pixels with a kept depth). Views are filtered ``num_threads`` at a time
-    (numpy and OpenCV release the GIL); all raw maps are read first (36 views at 800 x 600:
-    70 MB)."""
-    views = read_views(dense / "sparse")
-    stereo = dense / "stereo"
+    (numpy and OpenCV release the GIL); all raw maps are read first (about 2 MB a view
+    at 800 x 600)."""
+    views = read_views(ws.sparse)
     names = sorted(plan)
     needed = sorted(set(names) | {n for p in plan.values() for n in p["filter_neighbors"]})
-    maps = {n: DepthView(read_array(stereo / "depth_maps" / f"{n}.photometric.bin"), views[n].K, views[n].R,
+    maps = {n: DepthView(read_array(ws.raw_depth_map(n)), views[n].K, views[n].R,
                          views[n].t) for n in needed}
 
     def one(name: str) -> float:
-        depth, normals, count = filter_view(maps[name], [maps[n] for n in plan[name]["filter_neighbors"]], conf)
-        for sub, arr in (("depth_maps", depth), ("normal_maps", normals), ("consistency_maps", count)):
-            path = stereo / sub / f"{name}.geometric.bin"
+        depth, normals, count = filter_view(maps[name], [maps[n] for n in plan[name]["filter_neighbors"]], cfg)
+        for kind, arr in (("depth", depth), ("normal", normals), ("consistency", count)):
+            path = ws.stereo_map(kind, name)
             path.parent.mkdir(parents=True, exist_ok=True)
             with atomic_file(path) as tmp:
                 write_array(arr, tmp)
         return float((depth > 0).mean())
 
-    threads = int(conf.get("num_threads") or 0) or os.cpu_count() or 1
-    with ThreadPoolExecutor(threads) as pool:
+    with ThreadPoolExecutor(cfg.threads) as pool:
         cov = list(tqdm(pool.map(one, names), total=len(names), desc="filter", unit="view", disable=None))
     return dict(zip(names, cov))

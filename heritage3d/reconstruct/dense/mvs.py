@@ -15,10 +15,9 @@ camera z). Images are (H, W) float32 grey in [0, 1]; K is (3, 3) for that size.
 from __future__ import annotations
 
 import contextlib
-import os
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
 
@@ -30,6 +29,8 @@ from tqdm import tqdm
 from ...core.colmap_io import read_views, write_array
 from ...core.errors import InputError
 from ...core.io import atomic_file
+from ...core.workspace import Workspace
+from ..config import ReconstructConfig
 from .sweep import parabola, sweep_strip, top_k_sum
 
 
@@ -219,7 +220,7 @@ def _no_grad(use_torch: bool):
     return contextlib.nullcontext()
 
 
-def estimate_depth(ref: Frame, srcs: list[Frame], near: float, far: float, conf: dict,
+def estimate_depth(ref: Frame, srcs: list[Frame], near: float, far: float, cfg: ReconstructConfig,
                    device: str = "cpu", torch_ops: bool | None = None,
                    pyramid_of: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Depth (H, W) float32 z-depth (0 = no estimate) and NCC score (H, W) of ``ref``
@@ -232,27 +233,27 @@ def estimate_depth(ref: Frame, srcs: list[Frame], near: float, far: float, conf:
         return z, z.copy()
     H, W = ref.image.shape
     levels, size = [(W, H)], pyramid_of or (W, H)
-    while max(size) > conf["coarse_size"]:
+    while max(size) > cfg.coarse_size:
         w, h = levels[-1]
         levels.append(((w + 1) // 2, (h + 1) // 2))
         size = ((size[0] + 1) // 2, (size[1] + 1) // 2)
     levels = levels[::-1]
-    win, best_k, D = int(conf["ncc_window"]), int(conf["best_k"]), int(conf["num_planes"])
+    win, best_k, D = cfg.ncc_window, cfg.best_k, cfg.num_planes
     inv_near, inv_far = 1.0 / near, 1.0 / far
     step = (inv_near - inv_far) / (D - 1)
     use_torch = device != "cpu" if torch_ops is None else torch_ops
     if use_torch:
         sweep = partial(_sweep_torch, device=device)
     else:
-        sweep = partial(_sweep_cpu, threads=int(conf.get("num_threads") or 0) or os.cpu_count() or 1)
+        sweep = partial(_sweep_cpu, threads=cfg.threads)
 
     with _no_grad(use_torch):
         w, h = levels[0]
         planes = np.linspace(inv_far, inv_near, D).astype(np.float32)
         idx, off, score = sweep(ref, srcs, w, h, win, planes, None, best_k)
         inv = (inv_far + (idx + off) * step).astype(np.float32)
-        radius = conf["refine_radius"] * step
-        n_hyp = int(conf["refine_hypotheses"])
+        radius = cfg.refine_radius * step
+        n_hyp = cfg.refine_hypotheses
         for w, h in levels[1:]:
             # median against sweep outliers, then bilinear upsampling in inverse depth
             inv = cv2.resize(cv2.medianBlur(inv, 3), (w, h), interpolation=cv2.INTER_LINEAR)
@@ -260,7 +261,7 @@ def estimate_depth(ref: Frame, srcs: list[Frame], near: float, far: float, conf:
             idx, off, score = sweep(ref, srcs, w, h, win, offs, inv, best_k)
             inv = (inv - radius + (idx + off) * (2 * radius / (n_hyp - 1))).astype(np.float32)
             radius = radius / 2
-    ok = (inv >= inv_far) & (inv <= inv_near) & (score >= conf["min_ncc"])
+    ok = (inv >= inv_far) & (inv <= inv_near) & (score >= cfg.min_ncc)
     depth = np.where(ok, 1.0 / np.maximum(inv, 1e-12), 0.0).astype(np.float32)
     return depth, np.where(ok, score, 0.0).astype(np.float32)
 
@@ -277,7 +278,7 @@ def crop(frame: Frame, window: list[int]) -> Frame:
 WINDOW_SEAM = 8  # px swept beyond a window's rows, so that its edge rows see their whole NCC window
 
 
-def estimate_view(ref: Frame, srcs: list[Frame], p: dict, conf: dict, device: str = "cpu") -> np.ndarray:
+def estimate_view(ref: Frame, srcs: list[Frame], p: dict, cfg: ReconstructConfig, device: str = "cpu") -> np.ndarray:
     """Depth (H, W) float32 of ``ref`` (0 = none) in its plan entry ``p``'s depth range
     ("near", "far", swept with "planes" coarse planes where given) and image windows ("windows" [[x0, y0, x1, y1], ...], disjoint in
     rows; None or absent: the whole image); pixels outside the windows are not swept and
@@ -285,16 +286,16 @@ def estimate_view(ref: Frame, srcs: list[Frame], p: dict, conf: dict, device: st
     photo's own pyramid scales."""
     windows = p.get("windows")
     if p.get("planes"):
-        conf = {**conf, "num_planes": int(p["planes"])}
+        cfg = replace(cfg, num_planes=int(p["planes"]))
     if windows is None:
-        return estimate_depth(ref, srcs, p["near"], p["far"], conf, device)[0]
+        return estimate_depth(ref, srcs, p["near"], p["far"], cfg, device)[0]
     H, W = ref.image.shape
     depth = np.zeros((H, W), np.float32)
     for x0, y0, x1, y1 in windows:
         if x1 <= x0 or y1 <= y0:
             continue
         a, e = max(0, y0 - WINDOW_SEAM), min(H, y1 + WINDOW_SEAM)
-        d = estimate_depth(crop(ref, [x0, a, x1, e]), srcs, p["near"], p["far"], conf, device, pyramid_of=(W, H))[0]
+        d = estimate_depth(crop(ref, [x0, a, x1, e]), srcs, p["near"], p["far"], cfg, device, pyramid_of=(W, H))[0]
         depth[y0:y1, x0:x1] = d[y0 - a:y1 - a]
     return depth
 
@@ -310,38 +311,37 @@ def load_frame(path: Path, view) -> Frame:
     return Frame(img.astype(np.float32) / 255.0, view.K, view.R, view.t)
 
 
-def _depth_maps(conf: dict, dense: Path, plan: dict[str, dict], names: list[str], device: str,
+def _depth_maps(cfg: ReconstructConfig, ws: Workspace, plan: dict[str, dict], names: list[str], device: str,
                 bar=None) -> int:
     """Raw depth maps of ``names`` (in this order, so that neighbouring views share the
     frame cache), each written atomically; ``bar`` (tqdm) counts them. Returns how many."""
-    views = read_views(dense / "sparse")
+    views = read_views(ws.sparse)
     cache: OrderedDict[str, Frame] = OrderedDict()
-    keep = max(4 * int(conf["num_neighbors"]), 16)
+    keep = max(4 * cfg.num_neighbors, 16)
 
     def frame(name: str) -> Frame:
         if name not in cache:
-            cache[name] = load_frame(dense / "images" / name, views[name])
+            cache[name] = load_frame(ws.images / name, views[name])
             while len(cache) > keep:
                 cache.popitem(last=False)[1].release()
         cache.move_to_end(name)
         return cache[name]
 
-    out_dir = dense / "stereo" / "depth_maps"
-    out_dir.mkdir(parents=True, exist_ok=True)
     for name in names:
         p = plan[name]
-        depth = estimate_view(frame(name), [frame(n) for n in p["neighbors"]], p, conf, device)
-        with atomic_file(out_dir / f"{name}.photometric.bin") as tmp:
+        depth = estimate_view(frame(name), [frame(n) for n in p["neighbors"]], p, cfg, device)
+        ws.raw_depth_map(name).parent.mkdir(parents=True, exist_ok=True)
+        with atomic_file(ws.raw_depth_map(name)) as tmp:
             write_array(depth, tmp)
         if bar is not None:
             bar.update()
     return len(names)
 
 
-def _worker(conf: dict, dense: Path, plan: dict[str, dict], names: list[str], device: str) -> int:
+def _worker(cfg: ReconstructConfig, ws: Workspace, plan: dict[str, dict], names: list[str], device: str) -> int:
     """:func:`_depth_maps` in a worker process: one thread there, OpenCV's included."""
     cv2.setNumThreads(1)
-    return _depth_maps({**conf, "num_threads": 1}, dense, plan, names, device)
+    return _depth_maps(replace(cfg, num_threads=1), ws, plan, names, device)
 
 
 def _can_start_workers() -> bool:
@@ -365,28 +365,26 @@ def _can_start_workers() -> bool:
         return False
 
 
-def run_dense(conf: dict, dense: Path, plan: dict[str, dict], device: str) -> int:
+def run_dense(cfg: ReconstructConfig, ws: Workspace, plan: dict[str, dict], device: str) -> int:
     """Raw depth of every view in ``plan`` ({name: {"neighbors": [...], "near", "far", and
     optionally "windows": [[x0, y0, x1, y1], ...], the only pixels swept, or None}})
-    into ``dense/stereo/depth_maps/<name>.photometric.bin``; views whose file exists are
+    into ``WS/dense/stereo/depth_maps/<name>.photometric.bin``; views whose file exists are
     skipped (resume). Returns the number of views computed.
 
     On the CPU with several threads, the views are split into runs of consecutive names
-    swept by one worker process each, one thread per process: two threads on the strips
-    of one view spent 25 % of their CPU time contending for the interpreter (demo scene:
-    19.4 s wall, 32.5 s CPU, against 26.1 s with one thread; docs/reconstruct.md)."""
-    out_dir = dense / "stereo" / "depth_maps"
-    todo = [n for n in sorted(plan) if not (out_dir / f"{n}.photometric.bin").exists()]
-    workers = min(int(conf.get("num_threads") or 0) or os.cpu_count() or 1, len(todo))
+    swept by one worker process each, one thread per process: threads on the strips of
+    one view contend for the interpreter (docs/benchmarks.md has the timings)."""
+    todo = [n for n in sorted(plan) if not ws.raw_depth_map(n).exists()]
+    workers = min(cfg.threads, len(todo))
     with tqdm(total=len(todo), desc="depth", unit="view", disable=None) as bar:
         if device != "cpu" or workers < 2 or not _can_start_workers():  # threads on the strips
-            return _depth_maps(conf, dense, plan, todo, device, bar)
+            return _depth_maps(cfg, ws, plan, todo, device, bar)
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         runs = [list(r) for r in np.array_split(np.array(todo, dtype=object), workers) if len(r)]
         from ...core.lock import die_with_parent
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=die_with_parent) as pool:
-            for done in as_completed([pool.submit(_worker, conf, dense, plan, r, device) for r in runs]):
+            for done in as_completed([pool.submit(_worker, cfg, ws, plan, r, device) for r in runs]):
                 bar.update(done.result())
     return len(todo)

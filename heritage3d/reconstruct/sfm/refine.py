@@ -6,6 +6,7 @@ import numpy as np
 import pycolmap
 
 from ... import logger
+from ..config import ReconstructConfig
 
 
 FEWER_PARAMS_TOLERANCE = 0.002  # relative error increase allowed to a model with one free parameter fewer
@@ -19,8 +20,9 @@ def ba_options(free_pp: bool, free_distortion: bool = True) -> pycolmap.BundleAd
     return ba
 
 
-def trim_and_adjust(rec: pycolmap.Reconstruction, conf: dict, free_pp: bool, free_distortion: bool = True) -> list[dict]:
-    max_err, factor = float(conf["refine_max_reproj_error"]), float(conf["refine_factor"])
+def trim_and_adjust(rec: pycolmap.Reconstruction, cfg: ReconstructConfig, free_pp: bool,
+                    free_distortion: bool = True) -> list[dict]:
+    max_err, factor = cfg.refine_max_reproj_error, cfg.refine_factor
     ba = ba_options(free_pp, free_distortion)
     rounds = []
     for r in range(6):
@@ -40,28 +42,26 @@ def trim_and_adjust(rec: pycolmap.Reconstruction, conf: dict, free_pp: bool, fre
     return rounds
 
 
-def refine(rec: pycolmap.Reconstruction, conf: dict) -> tuple[pycolmap.Reconstruction, list[dict]]:
+def refine(rec: pycolmap.Reconstruction, cfg: ReconstructConfig) -> tuple[pycolmap.Reconstruction, list[dict]]:
     """Trim-and-adjust rounds: drop observations whose reprojection error exceeds a
     threshold, then global bundle adjustment. The threshold starts at
     ``refine_max_reproj_error`` and halves each round down to ``refine_factor`` x the
     median track error (clamped to [0.3 px, ``refine_max_reproj_error``]); at most 6
     rounds, until a round at that target drops fewer than 0.1 % of the observations.
-    (Same unrefined models, against a single cut at the target: synthetic 0.029 -> 0.027
-    deg, temple 0.254 -> 0.241, Herz-Jesu 0.048 -> 0.049, dino unchanged.)
+    Halving, not one cut at the target, keeps the good observations that gross ones
+    have pulled off.
 
-    ``refine_principal_point`` "auto" then frees the principal point in one bundle
-    adjustment of the trimmed observations and keeps it only where it explains them
-    clearly better: mean reprojection error at least 1 % lower, every principal point
-    within 5 % of the image size of the centre; the trim rounds are then repeated with it
-    free. (Fixed vs auto: temple, 18 px off-centre, 0.86 -> 0.24 deg; Herz-Jesu 0.106 ->
-    0.049; synthetic, centred: 0.0 % gain, declined; dino: it runs 13 % off, declined.)
-    Returns the refined model (``rec`` or a refined copy) and one record per round."""
-    if float(conf["refine_max_reproj_error"]) <= 0 or float(conf["refine_factor"]) <= 0:
+    ``principal_point`` "auto" then frees the principal point in one bundle adjustment
+    of the trimmed observations and keeps it only where it explains them clearly
+    better: mean reprojection error at least 1 % lower, every principal point within 5 %
+    of the image size of the centre; the trim rounds are then repeated with it free
+    ("refine" always frees it, "fixed" never: docs/reconstruct.md). Returns the refined model (``rec`` or a refined copy) and one record per round."""
+    if cfg.refine_max_reproj_error <= 0 or cfg.refine_factor <= 0:
         return rec, []
-    pp = conf["refine_principal_point"]
-    rounds = trim_and_adjust(rec, conf, pp is True)
-    if pp != "auto":
-        return _without_distortion(rec, conf, pp is True, rounds)
+    free = cfg.principal_point == "refine"
+    rounds = trim_and_adjust(rec, cfg, free)
+    if cfg.principal_point != "auto":
+        return _without_distortion(rec, cfg, free, rounds)
     # The gain is measured on the same observations: trimming them further would lower
     # the error whether or not the principal point helps.
     trial = _adjusted(rec, free_pp=True)
@@ -70,8 +70,8 @@ def refine(rec: pycolmap.Reconstruction, conf: dict) -> tuple[pycolmap.Reconstru
     logger.info("SfM refinement: free principal point lowers the reprojection error by %.1f %% and moves it "
                 "%.1f %% of the image size: %s", 100 * gain, 100 * _pp_shift(trial), "kept" if accepted else "not kept")
     if not accepted:
-        return _without_distortion(rec, conf, False, rounds, may_free_pp=True)
-    return _without_distortion(trial, conf, True, rounds + trim_and_adjust(trial, conf, True))
+        return _without_distortion(rec, cfg, False, rounds, may_free_pp=True)
+    return _without_distortion(trial, cfg, True, rounds + trim_and_adjust(trial, cfg, True))
 
 
 def _pp_shift(rec: pycolmap.Reconstruction) -> float:
@@ -101,7 +101,7 @@ def _adjusted(rec: pycolmap.Reconstruction, free_pp: bool, no_distortion: bool =
     return trial
 
 
-def _without_distortion(rec: pycolmap.Reconstruction, conf: dict, free_pp: bool, rounds: list[dict],
+def _without_distortion(rec: pycolmap.Reconstruction, cfg: ReconstructConfig, free_pp: bool, rounds: list[dict],
                         may_free_pp: bool = False) -> tuple[pycolmap.Reconstruction, list[dict]]:
     """The refined model again with no lens distortion (0 and held there), kept when its
     mean reprojection error on the same observations is no higher (0.2 % higher at most
@@ -133,4 +133,4 @@ def _without_distortion(rec: pycolmap.Reconstruction, conf: dict, free_pp: bool,
     # the fewest free parameters that fit: the principal point is freed only where the
     # model without distortion needs it (an extra parameter always lowers the error a little)
     _, pp, trial = ok[0]
-    return trial, rounds + trim_and_adjust(trial, conf, pp, free_distortion=False)
+    return trial, rounds + trim_and_adjust(trial, cfg, pp, free_distortion=False)

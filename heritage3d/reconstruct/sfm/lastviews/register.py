@@ -12,6 +12,7 @@ import pycolmap
 
 from .... import logger
 from ....core.geometry import relative_rotation_errors
+from ...config import ReconstructConfig
 from ..refine import ba_options, refine
 from .verified import MIN_CHECK_INLIERS, VerifiedPairs, model_pairs, rotation_deg
 
@@ -68,12 +69,12 @@ def check_new_views(rec: pycolmap.Reconstruction, new: list[str], pairs: dict, r
     return out
 
 
-def last_views(conf: dict, rec: pycolmap.Reconstruction, db: Path, folder: Path, names: list[str],
+def last_views(cfg: ReconstructConfig, rec: pycolmap.Reconstruction, db: Path, folder: Path, names: list[str],
                work: Path, relaxed: pycolmap.IncrementalPipelineOptions) -> tuple[pycolmap.Reconstruction, dict]:
     """Relaxed re-registration of the views still out, continuing the model; each new pose
     is checked (:func:`check_new_views`) and removed when it fails."""
     before = {img.name for img in rec.images.values() if img.has_pose}
-    if len(before) == len(names) or conf["mapper"] != "incremental":
+    if len(before) == len(names) or cfg.mapper != "incremental":
         return rec, {}
     t = time.perf_counter()
     ref_error = rec.compute_mean_reprojection_error()
@@ -139,7 +140,7 @@ def why_out(db: Path, registered: set[str], out: list[str], rejected: dict) -> d
     return res
 
 
-def adjust_last_views(rec: pycolmap.Reconstruction, conf: dict, db: Path, added: list[str]
+def adjust_last_views(rec: pycolmap.Reconstruction, cfg: ReconstructConfig, db: Path, added: list[str]
                       ) -> tuple[pycolmap.Reconstruction, dict[str, str]]:
     """A global bundle adjustment of all views and points once the last views are in, then
     trim-and-adjust (:func:`.refine.refine`): each of them was placed against the model as
@@ -150,7 +151,7 @@ def adjust_last_views(rec: pycolmap.Reconstruction, conf: dict, db: Path, added:
     # one plain adjustment first: trimming at once would drop the observations of a view
     # that is still a few degrees off before it is adjusted
     pycolmap.bundle_adjustment(rec, ba_options(free_pp=False))
-    rec, _ = refine(rec, conf)
+    rec, _ = refine(rec, cfg)
     dbm = VerifiedPairs(db)
     ids = {img.name: iid for iid, img in rec.images.items() if img.has_pose}
     added = [n for n in added if n in ids]
