@@ -2,8 +2,8 @@
 
 All pairs while they are few (``exhaustive_max_pairs``); otherwise each image's
 ``num_retrieval`` most similar images by a global descriptor -- GeM-pooled last-stage
-features of the ImageNet EfficientNet-Lite0 backbone of :mod:`heritage3d.segment.efficientnet`
-(weights from its wheel) -- plus, for ordered captures (videos), its ``sequential_overlap``
+features of the ImageNet EfficientNet-Lite0 of :mod:`..backbone` (weights from its wheel)
+-- plus, for ordered captures (videos), its ``sequential_overlap``
 successors.
 """
 from __future__ import annotations
@@ -21,18 +21,17 @@ RETRIEVAL_SIZE = 320  # px, longest side fed to the backbone
 def global_descriptors(folder: Path, names: list[str]) -> np.ndarray:
     """(N, C) L2-normalised GeM (p = 3) pooled EfficientNet-Lite0 stride-32 features."""
     import torch
-    from torch import nn
 
-    from ...segment.efficientnet import IMAGE_MEAN, IMAGE_STD, backbone
+    from ..backbone import IMAGE_MEAN, IMAGE_STD, imagenet_features
     from ..images import load_upright
-    net = backbone("efficientnet_lite0", "imagenet", nn.BatchNorm2d).eval()
+    net = imagenet_features("efficientnet_lite0")
     mean, std = torch.tensor(IMAGE_MEAN).view(1, 3, 1, 1), torch.tensor(IMAGE_STD).view(1, 3, 1, 1)
     out = []
     with torch.inference_mode():
         for n in names:
             rgb = np.asarray(load_upright(Path(folder) / n, RETRIEVAL_SIZE))
             x = (torch.from_numpy(rgb.copy()).permute(2, 0, 1)[None].float() / 255 - mean) / std
-            f = list(net(x).values())[-1].clamp(min=1e-6)
+            f = net(x).clamp(min=1e-6)
             out.append(f.pow(3).mean(dim=(2, 3)).pow(1 / 3)[0].numpy())
     d = np.array(out, np.float64)
     return d / np.linalg.norm(d, axis=1, keepdims=True)
