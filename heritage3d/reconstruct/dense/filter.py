@@ -124,8 +124,7 @@ def run_filter(cfg: ReconstructConfig, ws: Workspace, plan: dict[str, dict]) -> 
     ``mvs.run_dense``; the filter may use more neighbours than the sweep) and write the
     geometric depth, normal and consistency maps. Returns name -> depth coverage
     (share of pixels with a kept depth). Views are filtered ``num_threads`` at a time
-    (numpy and OpenCV release the GIL); all raw maps are read first (about 2 MB a view
-    at 800 x 600)."""
+    (numpy and OpenCV release the GIL); all raw maps are read first (4 bytes a pixel)."""
     views = read_views(ws.sparse)
     names = sorted(plan)
     needed = sorted(set(names) | {n for p in plan.values() for n in p["filter_neighbors"]})

@@ -213,7 +213,7 @@ def _sweep_torch(ref: Frame, srcs: list[Frame], w: int, h: int, win: int, hyps: 
 
 def _no_grad(use_torch: bool):
     """torch.no_grad() for the torch sweep; nothing for the CPU one, which does not import
-    torch (a worker process of run_dense then starts in 0.4 s instead of 2.8 s)."""
+    torch (a worker process of run_dense then starts several times faster)."""
     if use_torch:
         import torch
         return torch.no_grad()

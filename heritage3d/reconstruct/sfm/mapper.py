@@ -104,7 +104,7 @@ def _mapper_options(cfg: ReconstructConfig, relaxed: bool = False) -> pycolmap.I
         op.num_threads = cfg.num_threads
     if relaxed:
         # chain_views places the photos that share too few 3D points, with checks; COLMAP's
-        # structure-less fallback took minutes per photo on the dino ring's union matches
+        # structure-less fallback can take minutes per photo on dense (union) matches
         op.structure_less_registration_fallback = False
         op.min_num_matches = RELAXED_MAPPER["min_num_matches"]
         m = op.mapper

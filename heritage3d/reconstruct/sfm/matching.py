@@ -107,9 +107,8 @@ def verify(db_path: Path, pairs: list[tuple[str, str]] | None = None, options=No
     default: pycolmap's), written into the database at ``db_path``.
 
     It runs on a scratch copy in which every photo has a camera of its own (the same
-    parameters): with the photos sharing one camera, as ours do for the mapper, COLMAP took
-    19.9 s to verify the 630 pairs of the 36-view demo scene and verified 339 of them; with
-    a camera each, 1.4 s and 354 (docs/reconstruct.md)."""
+    parameters): with the photos sharing one camera, as ours do for the mapper, COLMAP's
+    verification is many times slower and verifies fewer pairs."""
     import pycolmap
     db_path = Path(db_path)
     scratch = db_path.with_suffix(".verify.db")

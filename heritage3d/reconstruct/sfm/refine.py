@@ -55,7 +55,8 @@ def refine(rec: pycolmap.Reconstruction, cfg: ReconstructConfig) -> tuple[pycolm
     of the trimmed observations and keeps it only where it explains them clearly
     better: mean reprojection error at least 1 % lower, every principal point within 5 %
     of the image size of the centre; the trim rounds are then repeated with it free
-    ("refine" always frees it, "fixed" never: docs/reconstruct.md). Returns the refined model (``rec`` or a refined copy) and one record per round."""
+    ("refine" always frees it, "fixed" never). Returns the refined model (``rec`` or a
+    refined copy) and one record per round."""
     if cfg.refine_max_reproj_error <= 0 or cfg.refine_factor <= 0:
         return rec, []
     free = cfg.principal_point == "refine"
@@ -107,13 +108,11 @@ def _without_distortion(rec: pycolmap.Reconstruction, cfg: ReconstructConfig, fr
     mean reprojection error on the same observations is no higher (0.2 % higher at most
     with the principal point as it was: one free parameter fewer; or, with
     ``may_free_pp``, the principal point freed, within 5 % of the centre, taken only where
-    the model without distortion fails with it fixed); only where the distortion moves an image corner by 3 px or
-    more (the temple's by 8 px; the noise of an undistorted 560x420 test scene's k, 1 px,
-    freed its principal point through this trial and moved the poses away from the GT). The mapper's distortion can be a false minimum that bends the
-    model: the temple ring (undistorted photos, principal point 18 px off the centre,
-    which is fixed during mapping) ended at k = -0.48 and 1.8 deg; with k = 0 the error
-    fell from 0.0936 to 0.0920 px and the rotations to 0.19 deg. Real lens distortion
-    makes the error higher, and the model is kept as it was."""
+    the model without distortion fails with it fixed); only where the distortion moves an
+    image corner by 3 px or more (below that it is noise, and the trial would free the
+    principal point on it). The mapper's distortion can be a false minimum that bends the
+    model (photos with an off-centre principal point, which mapping holds fixed); real
+    lens distortion makes the error higher, and the model is kept as it was."""
     if max(_corner_distortion_px(c) for c in rec.cameras.values()) < 3.0:
         return rec, rounds
     before = rec.compute_mean_reprojection_error()

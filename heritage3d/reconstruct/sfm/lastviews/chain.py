@@ -1,7 +1,7 @@
 """Photos placed one at a time along a verified pair with a registered photo
 (:func:`chain_views`): the pair gives the rotation and the direction of the baseline, the
 model its length. COLMAP's mapper registers a photo from the 3D points it sees and does
-not triangulate matches seen in two photos only; photos 40-45 deg apart share few others."""
+not triangulate matches seen in two photos only, and photos far apart share few others."""
 from __future__ import annotations
 
 import shutil
@@ -165,7 +165,7 @@ def chain_poses(rec: pycolmap.Reconstruction, dbm: VerifiedPairs, j: int) -> lis
 
 def _triangulate(rec: pycolmap.Reconstruction, db: Path, folder: Path, work: Path) -> pycolmap.Reconstruction:
     """New points from every verified match of the registered views, two-view tracks
-    included (the mapper skips them, and a chain of photos 40 deg apart has little else)."""
+    included (the mapper skips them, and a chain of photos far apart has little else)."""
     op = pycolmap.IncrementalPipelineOptions()
     tri = op.triangulation
     tri.ignore_two_view_tracks = False

@@ -23,8 +23,7 @@ from .verified import MIN_CHECK_INLIERS, VerifiedPairs, model_pairs, rotation_de
 MAX_ROTATION_DISAGREEMENT_DEG = 5.0
 MAX_ERROR_FACTOR = 2.0
 # ... and when the bundle adjustment with it moves the views already in by at most this
-# (median change of their relative rotations): the poses that were right moved the
-# temple ring's views by 0.02-0.51 deg, the wide-baseline set's by 0.04-0.33 deg
+# (median change of their relative rotations): a right pose barely moves the model
 MAX_MODEL_SHIFT_DEG = 1.0
 
 

@@ -72,8 +72,8 @@ class VerifiedPairs:
 def model_pairs(rec: pycolmap.Reconstruction, dbm: VerifiedPairs, j: int) -> list[tuple[str, int, np.ndarray]]:
     """Image ``j``'s verified pairs with registered images, [(other name, inliers, R of
     cam_other_from_cam_j)], the relative rotations estimated anew on the model's cameras:
-    the database's come from the focal-length priors (Buddha: 3283 px against 1840 px in
-    the model, rotations 25 deg apart; temple: 768 px against about 1520 px)."""
+    the database's come from the focal-length priors, which can be far off the model's
+    focal lengths."""
     ransac = pycolmap.RANSACOptions()
     ransac.max_error = 2.0
     out = []
@@ -91,9 +91,8 @@ def model_pairs(rec: pycolmap.Reconstruction, dbm: VerifiedPairs, j: int) -> lis
 
 def pair_consistency_deg(rec: pycolmap.Reconstruction, db: Path) -> float | None:
     """Median disagreement (deg) between the model's relative rotations and those of its
-    verified pairs (:func:`_model_pairs`); None without such pairs. Right models measured
-    0.09-1.7 deg (Herz-Jesu, Buddha, temple, synthetic, wide-baseline), a wrong union model
-    of the dino ring 32 deg."""
+    verified pairs (:func:`model_pairs`); None without such pairs. A right model stays
+    within a few degrees, a wrong one is off by tens (docs/reconstruct.md)."""
     dbm = VerifiedPairs(db)
     R = {rec.images[i].name: rec.images[i].cam_from_world().rotation.matrix() for i in rec.reg_image_ids()}
     dis = [rotation_deg(R_o.T @ R[o] @ R[rec.images[j].name].T)
