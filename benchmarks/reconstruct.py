@@ -44,6 +44,7 @@ import pycolmap
 from heritage3d.core.colmap_io import read_array, read_views
 from heritage3d.core.geometry import camera_rays, relative_rotation_errors
 from heritage3d.core.io import read_json
+from heritage3d.reconstruct import STAGES as STEPS  # the finished steps in WS/report/stages.json
 from heritage3d.synth import SynthConfig, gt_depth_path, gt_labels_path, main as synth
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -488,7 +489,7 @@ def main() -> None:
                       f"(attempts: {', '.join(str(a['registered']) for a in stages['sfm']['record']['attempts'])} registered)")
                 rows.append([label, f"{f['registered']}/{len(gt)}", f["rot_err_deg"],
                              stages["sfm"]["seconds"], wall])
-                print("          stage times: " + ", ".join(f"{s} {v['seconds']:.1f} s" for s, v in stages.items())
+                print("          stage times: " + ", ".join(f"{s} {stages[s]['seconds']:.1f} s" for s in STEPS if s in stages)
                       + f"; total wall {wall:.1f} s, CPU {cpu:.1f} s; peak RSS {rss:.0f} MiB; mean depth coverage "
                       f"{100 * rep['totals']['mean_depth_coverage']:.1f} %")
                 if gt_dir is not None:
