@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 from .. import logger
-from ..core.errors import InputError
+from ..core.errors import ChangedOptions, InputError
 from ..core.reruns import Rerun, files_record
 from ..core.workspace import Workspace
 from .config import ReconstructConfig
@@ -114,6 +114,9 @@ def _state(rerun: Rerun, ws: Workspace, overwrite: bool) -> dict:
     if overwrite or (saved is not None and not any(s in saved for s in STAGES)):
         _remove(outputs + [ws.reconstruct_record])
         return {}
+    if saved is not None and "config" not in saved:  # steps listed by an older heritage3d, no options
+        raise ChangedOptions(f"reconstruct: {ws.root} exists and no record says how it was made; "
+                             "use --overwrite to recompute")
     if rerun.plan(output_exists=any(p.exists() for p in outputs)) == "run":
         return {}
     return {s: saved[s] for s in STAGES if s in saved}

@@ -59,10 +59,28 @@ def test_another_photo_folder_is_refused(ws_copy, sfm_scene, tmp_path, monkeypat
         main(FAST, other, ws_copy, overwrite=True)
 
 
-def test_an_output_without_a_record_is_refused(ws_copy, sfm_scene):
+@pytest.mark.parametrize("old", [None, {"sfm": {"seconds": 1.0}, "undistort": {"seconds": 1.0}}])
+def test_an_output_without_a_record_is_refused(ws_copy, sfm_scene, old):
+    """No stages.json, or an older heritage3d's (finished steps, no options)."""
     (ws_copy / "report" / "stages.json").unlink()
+    if old is not None:
+        write_json(ws_copy / "report" / "stages.json", old)
     with pytest.raises(ChangedOptions, match="exists and no record says how it was made"):
         main(FAST, sfm_scene / "images", ws_copy)
+
+
+def test_a_workspace_recorded_by_testing_sfm_is_skipped(small_scene, tmp_path, monkeypatch):
+    """A workspace made from ground truth (no reconstruct run) and recorded with
+    ``testing.sfm.record_reconstruct`` counts as reconstructed from those photos."""
+    from heritage3d.testing.sfm import record_reconstruct
+    from heritage3d.testing.workspace import workspace_from_gt
+
+    ws = workspace_from_gt(small_scene, tmp_path / "ws")
+    record_reconstruct(ws, small_scene / "images")
+    monkeypatch.setattr(sfm, "run_sfm", _reached)
+    assert main({"num_threads": 1}, small_scene / "images", ws) == ws
+    with pytest.raises(ChangedOptions, match=r"seed \(0 -> 1\)"):
+        main({"seed": 1}, small_scene / "images", ws)
 
 
 def test_a_run_killed_before_any_step_finished_starts_afresh(ws_copy, sfm_scene, monkeypatch):

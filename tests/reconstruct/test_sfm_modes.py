@@ -13,14 +13,16 @@ from heritage3d.core.colmap_io import read_views
 from heritage3d.core.geometry import relative_rotation_errors
 from heritage3d.reconstruct.config import ReconstructConfig
 from heritage3d.reconstruct.sfm.mapper import list_images, run_sfm
+from heritage3d.testing.sfm import mapped_models
 
 from .conftest import FAST
 
 
-def _sfm(sfm_scene, tmp_path, **options):
+def _sfm(sfm_scene, tmp_path, models=None, **options):
     conf = ReconstructConfig.from_dict({**FAST, "retry": False, **options})
     names, infos = list_images(sfm_scene / "images")
-    run_sfm(conf, sfm_scene / "images", names, infos, tmp_path / "sfm")
+    with mapped_models({} if models is None else models):
+        run_sfm(conf, sfm_scene / "images", names, infos, tmp_path / "sfm")
     rec = pycolmap.Reconstruction(str(tmp_path / "sfm" / "sparse"))
     est = {i.name: i.cam_from_world().rotation.matrix() for i in rec.images.values() if i.has_pose}
     gt = {n: v.R for n, v in read_views(sfm_scene / "gt" / "sparse").items()}
@@ -40,7 +42,9 @@ def test_sequential_matching_pairs_the_neighbours_and_poses_are_right(sfm_scene,
     quadratic overlap, would pair i+1, i+2, i+4, i+8, ...). The 24 views stand in groups
     of three heights every 45 deg, wider than video frames: with neighbours only, about
     half register (exhaustive: 22+), and those that do are as accurate as exhaustively."""
-    est, err = _sfm(sfm_scene, tmp_path, features="sift", matcher="sequential", sequential_overlap=4)
+    models = {}  # the mapped model too, as benchmarks/reconstruct.py takes it (testing.sfm.mapped_models)
+    est, err = _sfm(sfm_scene, tmp_path, models, features="sift", matcher="sequential", sequential_overlap=4)
+    assert list(models) == ["sift"] and models["sift"].num_reg_images() >= len(est) - 2
     assert _matched_pairs(tmp_path / "sfm" / "database.db") == \
         {(i, j) for i in range(24) for j in range(i + 1, min(i + 5, 24))}
     assert len(est) >= 10 and np.median(err) < 0.3, (len(est), np.median(err))
@@ -50,7 +54,7 @@ def test_global_mapper_recovers_the_poses(sfm_scene, tmp_path, monkeypatch):
     calls = []
     real = pycolmap.global_mapping
     monkeypatch.setattr(pycolmap, "global_mapping", lambda *a, **k: calls.append(1) or real(*a, **k))
-    # one thread: with two, one run in three here gave a wrong model (24 views, 16 deg median)
+    # one thread: with two, the global mapper's runs are not repeatable (it can end in a wrong model)
     est, err = _sfm(sfm_scene, tmp_path, mapper="global", num_threads=1)
     assert calls == [1]
     assert len(est) >= 22 and np.median(err) < 0.3, (len(est), np.median(err))
