@@ -34,6 +34,7 @@ from pathlib import Path
 from _markdown import add_markdown_arg, md_table, write_section
 
 import numpy as np
+from heritage3d.core.workspace import Workspace
 
 
 def prepare(work: Path, views: int, size: str, seed: int) -> tuple[Path, Path]:
@@ -45,7 +46,7 @@ def prepare(work: Path, views: int, size: str, seed: int) -> tuple[Path, Path]:
     if not (scene / "gt" / "scene.json").exists():
         w, h = map(int, size.split("x"))
         synth(SynthConfig(views=views, width=w, height=h, seed=seed), scene)
-    state = ws / "report" / "stages.json"
+    state = Workspace(ws).reconstruct_record
     if not state.exists() or "undistort" not in json.loads(state.read_text()):
         reconstruct({}, scene / "images", ws)
     return scene, ws
@@ -56,11 +57,12 @@ def run_folder(ws: Path, run: Path) -> Path:
     ``dense/stereo/``, so that the dense stage recomputes every view and ``ws`` stays as
     it is."""
     shutil.rmtree(run, ignore_errors=True)
-    for sub in ("images", "sparse"):
-        (run / "dense").mkdir(parents=True, exist_ok=True)
-        (run / "dense" / sub).symlink_to((ws / "dense" / sub).resolve(), target_is_directory=True)
+    src, dst = Workspace(ws), Workspace(run)
+    dst.dense.mkdir(parents=True)
+    dst.images.symlink_to(src.images.resolve(), target_is_directory=True)
+    dst.sparse.symlink_to(src.sparse.resolve(), target_is_directory=True)
     for sub in ("depth_maps", "normal_maps", "consistency_maps"):
-        (run / "dense" / "stereo" / sub).mkdir(parents=True)
+        (dst.stereo / sub).mkdir(parents=True)
     return run
 
 
@@ -109,7 +111,8 @@ def map_stats(ws: Path) -> dict:
     count of the filtered pixels, over the views."""
     from heritage3d.core.colmap_io import read_array
 
-    dm, cm = ws / "dense" / "stereo" / "depth_maps", ws / "dense" / "stereo" / "consistency_maps"
+    stereo = Workspace(ws).stereo
+    dm, cm = stereo / "depth_maps", stereo / "consistency_maps"
     raw, geo, cons = [], [], []
     for p in sorted(dm.glob("*.geometric.bin")):
         name = p.name[: -len(".geometric.bin")]
@@ -126,7 +129,7 @@ def fscore(ws: Path, scene: Path) -> float:
     from heritage3d import evaluate, fuse
 
     fuse.main({"meshes": False}, ws, overwrite=True, annotations=scene / "gt" / "annotations.json")
-    return evaluate.main(None, ws, scene, out=ws / "report" / "evaluate_dense_bench.json")["cloud"]["fscore"]
+    return evaluate.main(None, ws, scene, out=Workspace(ws).report / "evaluate_dense_bench.json")["cloud"]["fscore"]
 
 
 def filtered_cloud(ws: Path, stride: int = 2) -> np.ndarray:
@@ -134,10 +137,10 @@ def filtered_cloud(ws: Path, stride: int = 2) -> np.ndarray:
     from heritage3d.core.colmap_io import read_array, read_views
     from heritage3d.core.geometry import depth_to_points
 
-    views = read_views(ws / "dense" / "sparse")
+    views = read_views(Workspace(ws).sparse)
     out = []
     for name, v in views.items():
-        p = ws / "dense" / "stereo" / "depth_maps" / f"{name}.geometric.bin"
+        p = Workspace(ws).stereo / "depth_maps" / f"{name}.geometric.bin"
         if p.exists():
             d = read_array(p)[::stride, ::stride]
             K = np.diag([1.0 / stride, 1.0 / stride, 1.0]) @ v.K
@@ -152,9 +155,9 @@ def statue_region(ws: Path, share: float) -> dict | None:
     from heritage3d.core.colmap_io import read_views
     from heritage3d.reconstruct.dense.region import find_region
 
-    rec = pycolmap.Reconstruction(str(ws / "dense" / "sparse"))
+    rec = pycolmap.Reconstruction(str(Workspace(ws).sparse))
     xyz = np.array([p.xyz for p in rec.points3D.values()]).reshape(-1, 3)
-    return find_region(xyz, list(read_views(ws / "dense" / "sparse").values()), share)
+    return find_region(xyz, list(read_views(Workspace(ws).sparse).values()), share)
 
 
 def inside(xyz: np.ndarray, region: dict) -> np.ndarray:

@@ -44,6 +44,7 @@ import pycolmap
 from heritage3d.core.colmap_io import read_array, read_views
 from heritage3d.core.geometry import camera_rays, relative_rotation_errors
 from heritage3d.core.io import read_json
+from heritage3d.core.workspace import Workspace
 from heritage3d.reconstruct import STAGES as STEPS  # the finished steps in WS/report/stages.json
 from heritage3d.synth import SynthConfig, gt_depth_path, gt_labels_path, main as synth
 
@@ -272,7 +273,7 @@ def ours(images: Path, ws: Path, conf: dict | None = None) -> tuple[float, float
 def depth_accuracy(ws: Path, gt_dir: Path, kind: str = "geometric", names: list[str] | None = None) -> dict:
     """Filtered (``kind`` geometric) or raw (photometric) depth maps of ``ws`` against the
     synth ground truth in ``gt_dir``."""
-    est = read_views(ws / "dense" / "sparse")
+    est = read_views(Workspace(ws).sparse)
     gt = read_views(gt_dir / "sparse")
     common = sorted(set(est) & set(gt))
     sim = pycolmap.estimate_sim3d(np.array([est[n].center for n in common]), np.array([gt[n].center for n in common]))
@@ -282,7 +283,7 @@ def depth_accuracy(ws: Path, gt_dir: Path, kind: str = "geometric", names: list[
     rel_all, n_statue, n_good, n_valid = [], 0, 0, 0
     for n in names or common:
         e, g = est[n], gt[n]
-        depth = read_array(ws / "dense" / "stereo" / "depth_maps" / f"{n}.{kind}.bin")
+        depth = read_array(Workspace(ws).stereo / "depth_maps" / f"{n}.{kind}.bin")
         H, W = depth.shape
         rays = camera_rays(e.K, W, H).reshape(-1, 3)
         # the pixel's ray in the GT camera (centres coincide after alignment)
@@ -478,11 +479,11 @@ def main() -> None:
             if err:
                 print(f"ours: FAILED ({err})")
             else:
-                rec = pycolmap.Reconstruction(str(ws / "sparse"))
+                rec = pycolmap.Reconstruction(str(Workspace(ws).sfm))
                 ro = rotations(rec)
                 f = sfm_figures(rec, gt)
-                stages = read_json(ws / "report" / "stages.json")
-                rep = read_json(ws / "report" / "sfm.json")
+                stages = read_json(Workspace(ws).reconstruct_record)
+                rep = read_json(Workspace(ws).sfm_report)
                 print(f"ours:     registered {f['registered']}/{len(gt)}, median rel. rotation error "
                       f"{f['rot_err_deg']:.4f} deg, reproj {f['reproj_px']:.3f} px, {f['points']} points; "
                       f"SfM settings used: {stages['sfm']['record']['chosen']} "

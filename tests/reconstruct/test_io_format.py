@@ -7,10 +7,11 @@ import pycolmap
 from numpy.testing import assert_array_equal
 
 from heritage3d.core.colmap_io import read_array
+from heritage3d.core.workspace import Workspace
 
 
 def test_depth_maps_read_back_by_pycolmap(small_ws):
-    stereo = small_ws / "dense" / "stereo"
+    stereo = Workspace(small_ws).stereo
     files = sorted((stereo / "depth_maps").glob("*.geometric.bin"))
     assert len(files) >= 22  # registered views of the 24
     for path in files[:3]:
@@ -20,7 +21,7 @@ def test_depth_maps_read_back_by_pycolmap(small_ws):
         assert_array_equal(dm.to_array(), ours)
         assert (ours > 0).mean() > 0.05
         name = path.name[: -len(".geometric.bin")]
-        img_h, img_w = cv2.imread(str(small_ws / "dense" / "images" / name)).shape[:2]
+        img_h, img_w = cv2.imread(str(Workspace(small_ws).images / name)).shape[:2]
         assert ours.shape == (img_h, img_w)
         nm = pycolmap.NormalMap()
         nm.read(str(stereo / "normal_maps" / path.name))

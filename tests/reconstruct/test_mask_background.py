@@ -4,6 +4,7 @@ import numpy as np
 from click.testing import CliRunner
 
 from heritage3d.cli import main
+from heritage3d.core.workspace import Workspace
 
 
 def test_mask_background_writes_keypoint_masks(small_scene, tmp_path, monkeypatch):
@@ -24,7 +25,7 @@ def test_mask_background_writes_keypoint_masks(small_scene, tmp_path, monkeypatc
     r = CliRunner().invoke(main, ["reconstruct", str(small_scene / "images"), "-w", str(ws), "--mask-background",
                                   "--masks", str(small_scene / "gt" / "labels"), "--mask-margin", "4"])
     assert r.exit_code == 2 and "SfM stood in for" in r.output, r.output
-    assert seen["mask_dir"] == ws / "keypoint_masks"
+    assert seen["mask_dir"] == Workspace(ws).keypoint_masks
     m = seen["mask"]
     lab = cv2.imread(str(small_scene / "gt" / "labels" / "view_000.png"), cv2.IMREAD_UNCHANGED)
     assert m is not None, r.output

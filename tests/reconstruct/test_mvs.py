@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from heritage3d.core.geometry import camera_center, intrinsics, look_at
+from heritage3d.core.workspace import Workspace
 from heritage3d.reconstruct.config import ReconstructConfig
 from heritage3d.reconstruct.dense.filter import DepthView, consistency, filter_view
 from heritage3d.reconstruct.dense.mvs import Frame, estimate_depth
@@ -201,7 +202,6 @@ def test_worker_processes_write_the_same_depth_maps_as_one_process(small_ws, tmp
     from dataclasses import replace
 
     from heritage3d.core.colmap_io import read_array
-    from heritage3d.core.workspace import Workspace
     from heritage3d.reconstruct.dense.mvs import _can_start_workers, run_dense
     from heritage3d.reconstruct.plan import dense_plan
 
@@ -215,7 +215,7 @@ def test_worker_processes_write_the_same_depth_maps_as_one_process(small_ws, tmp
         ws = Workspace(tmp_path / f"threads{threads}")
         ws.dense.mkdir(parents=True)
         for sub in ("images", "sparse"):
-            (ws.dense / sub).symlink_to(small_ws / "dense" / sub)
+            (ws.dense / sub).symlink_to(Workspace(small_ws).dense / sub)
         assert run_dense(replace(conf, num_threads=threads), ws, plan, "cpu") == 5
         maps[threads] = {p.name: read_array(p) for p in (ws.stereo / "depth_maps").glob("*.bin")}
     assert len(maps[1]) == 5 and maps[1].keys() == maps[2].keys()

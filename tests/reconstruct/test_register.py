@@ -9,6 +9,7 @@ import pytest
 
 from heritage3d.core.colmap_io import read_views
 from heritage3d.core.geometry import rotation_angle_deg
+from heritage3d.core.workspace import Workspace
 from heritage3d.reconstruct.sfm.lastviews.chain import chain_poses, chain_views
 
 W, H, F = 640, 480, 500.0
@@ -92,13 +93,13 @@ def test_views_taken_out_of_a_model_come_back_at_their_poses(small_ws, sfm_scene
     their pairs, each checked, at their poses: against GT, their pairs with the other
     views err by under 0.5 deg median (0.1-0.14 in the full model, 0.22-0.25 after; a
     wrong placement errs by degrees) and 3 deg at most."""
-    rec = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    rec = pycolmap.Reconstruction(str(Workspace(small_ws).sfm))
     gt = {n: v.R for n, v in read_views(sfm_scene / "gt" / "sparse").items()}
     out = sorted(i.name for i in rec.images.values() if i.has_pose)[5:8]
     before = _errors_against(rec, out, gt)
     for n in out:
         rec.deregister_frame(rec.find_image_with_name(n).frame_id)
-    rec, record = chain_views(rec, small_ws / "database.db", sfm_scene / "images", tmp_path / "chain")
+    rec, record = chain_views(rec, Workspace(small_ws).database, sfm_scene / "images", tmp_path / "chain")
     assert sorted(record["kept"]) == out and not record["rejected"]
     after = _errors_against(rec, out, gt)
     assert len(after) == len(before)

@@ -11,6 +11,7 @@ from click.testing import CliRunner
 from heritage3d.cli import main as cli
 from heritage3d.core.errors import ChangedOptions
 from heritage3d.core.io import write_json
+from heritage3d.core.workspace import Workspace
 from heritage3d.reconstruct import main
 from heritage3d.reconstruct.sfm import mapper as sfm
 
@@ -37,13 +38,13 @@ def _one_line(res) -> str:
 def test_other_features_are_refused_naming_the_key_and_the_model_is_kept(ws_copy, sfm_scene, monkeypatch):
     """``reconstruct photos -w ws`` then ``... --features xfeat``: one line naming the
     changed key, the SIFT model untouched; the same command again is a skip."""
-    model = (ws_copy / "sparse" / "images.bin").read_bytes()
+    model = (Workspace(ws_copy).sfm / "images.bin").read_bytes()
     monkeypatch.setattr(sfm, "run_sfm", _reached)
     args = ["-q", "reconstruct", str(sfm_scene / "images"), "-w", str(ws_copy), *FAST_CLI]
     line = _one_line(CliRunner().invoke(cli, [*args, "--features", "xfeat"]))
     assert line.startswith("error: reconstruct: ") and "features ('auto' -> 'xfeat')" in line
     assert "use --overwrite" in line
-    assert (ws_copy / "sparse" / "images.bin").read_bytes() == model
+    assert (Workspace(ws_copy).sfm / "images.bin").read_bytes() == model
     res = CliRunner().invoke(cli, args)  # the same options: every step skipped, SfM not reached
     assert res.exit_code == 0 and "registered" in res.output, res.output
 
@@ -62,9 +63,9 @@ def test_another_photo_folder_is_refused(ws_copy, sfm_scene, tmp_path, monkeypat
 @pytest.mark.parametrize("old", [None, {"sfm": {"seconds": 1.0}, "undistort": {"seconds": 1.0}}])
 def test_an_output_without_a_record_is_refused(ws_copy, sfm_scene, old):
     """No stages.json, or an older heritage3d's (finished steps, no options)."""
-    (ws_copy / "report" / "stages.json").unlink()
+    (Workspace(ws_copy).reconstruct_record).unlink()
     if old is not None:
-        write_json(ws_copy / "report" / "stages.json", old)
+        write_json(Workspace(ws_copy).reconstruct_record, old)
     with pytest.raises(ChangedOptions, match="exists and no record says how it was made"):
         main(FAST, sfm_scene / "images", ws_copy)
 
@@ -86,8 +87,8 @@ def test_a_workspace_recorded_by_testing_sfm_is_skipped(small_scene, tmp_path, m
 def test_a_run_killed_before_any_step_finished_starts_afresh(ws_copy, sfm_scene, monkeypatch):
     """The record is saved before SfM starts; with no step done it made nothing, so other
     options are no reason to refuse (the half-made files are cleared)."""
-    write_json(ws_copy / "report" / "stages.json", {"stage": "reconstruct", "config": FAST, "complete": False})
+    write_json(Workspace(ws_copy).reconstruct_record, {"stage": "reconstruct", "config": FAST, "complete": False})
     monkeypatch.setattr(sfm, "run_sfm", _reached)
     with pytest.raises(Reached):
         main({**FAST, "features": "sift"}, sfm_scene / "images", ws_copy)
-    assert not (ws_copy / "sparse").exists() and not (ws_copy / "dense").exists()
+    assert not (Workspace(ws_copy).sfm).exists() and not (Workspace(ws_copy).dense).exists()

@@ -14,19 +14,20 @@ from heritage3d.core.colmap_io import read_views
 from heritage3d.core.errors import InputError
 from heritage3d.core.geometry import relative_rotation_errors
 from heritage3d.core.io import read_json
+from heritage3d.core.workspace import Workspace
 from heritage3d.reconstruct import main
 
 
 def test_sfm_recovers_gt_poses(small_ws, sfm_scene):
     gt = read_views(sfm_scene / "gt" / "sparse")
-    rec = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    rec = pycolmap.Reconstruction(str(Workspace(small_ws).sfm))
     est = {i.name: i.cam_from_world().rotation.matrix() for i in rec.images.values() if i.has_pose}
     assert len(gt) == 24 and len(est) >= 22
     err = relative_rotation_errors(est, {n: v.R for n, v in gt.items()})
     assert np.median(err) < 0.3, f"median relative rotation error {np.median(err):.3f} deg"
     # camera centres agree with GT after a similarity
     names = sorted(est)
-    ours = read_views(small_ws / "sparse")
+    ours = read_views(Workspace(small_ws).sfm)
     gt_centres = np.array([gt[n].center for n in names])
     M = pycolmap.estimate_sim3d(np.array([ours[n].center for n in names]), gt_centres).matrix()
     moved = np.array([M[:, :3] @ ours[n].center + M[:, 3] for n in names])
@@ -40,14 +41,14 @@ def test_sfm_recovers_gt_poses(small_ws, sfm_scene):
 
 
 def test_report_written(small_ws):
-    rep = read_json(small_ws / "report" / "sfm.json")
+    rep = read_json(Workspace(small_ws).sfm_report)
     t = rep["totals"]
     assert t["registered"] >= 22 and t["images"] == 24 and len(t["unregistered"]) == 24 - t["registered"]
     assert 0 < t["mean_reprojection_error_px"] < 1.0
     v = rep["views"][sorted(rep["views"])[0]]
     assert v["observations"] > 50 and v["mean_track_length"] >= 2 and 0 < v["depth_coverage"] <= 1
-    assert (small_ws / "report" / "sfm_views.png").stat().st_size > 1000
-    assert (small_ws / "report" / "depth_coverage.png").exists()
+    assert (Workspace(small_ws).report / "sfm_views.png").stat().st_size > 1000
+    assert (Workspace(small_ws).report / "depth_coverage.png").exists()
     # auto: the learned method and the union run only when SIFT registers < 90 % of the
     # views, and the model kept is the attempt that registered the most (the relaxed,
     # checked registration of the last views may then add views to it)
@@ -131,7 +132,7 @@ def test_refinement_drops_gross_observations_and_keeps_a_centred_principal_point
     from heritage3d.reconstruct.sfm.refine import refine
 
     gt = {n: v.R for n, v in read_views(sfm_scene / "gt" / "sparse").items()}
-    clean = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    clean = pycolmap.Reconstruction(str(Workspace(small_ws).sfm))
     clean_R = _rotations(clean)
     cam = next(iter(clean.cameras.values()))
     assert (cam.principal_point_x, cam.principal_point_y) == (cam.width / 2, cam.height / 2)
@@ -170,7 +171,7 @@ def test_auto_frees_an_off_centre_principal_point(small_ws):
     from heritage3d.reconstruct.config import ReconstructConfig
     from heritage3d.reconstruct.sfm.refine import ba_options, refine
 
-    rec = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    rec = pycolmap.Reconstruction(str(Workspace(small_ws).sfm))
     cam = next(iter(rec.cameras.values()))
     f, cx, cy, k = cam.params
     cam.params = [f, cx + 12, cy - 8, k]
@@ -194,7 +195,7 @@ def test_refinement_off(small_ws):
     from heritage3d.reconstruct.config import ReconstructConfig
     from heritage3d.reconstruct.sfm.refine import refine
 
-    rec = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    rec = pycolmap.Reconstruction(str(Workspace(small_ws).sfm))
     out, rounds = refine(rec, ReconstructConfig.from_dict({"refine_max_reproj_error": 0}))
     assert out is rec and rounds == []
 

@@ -11,6 +11,7 @@ import pytest
 
 from heritage3d.core.colmap_io import read_views
 from heritage3d.core.geometry import relative_rotation_errors
+from heritage3d.core.workspace import Workspace
 from heritage3d.reconstruct.config import ReconstructConfig
 from heritage3d.reconstruct.sfm.mapper import list_images, run_sfm
 from heritage3d.testing.sfm import mapped_models
@@ -67,7 +68,7 @@ def test_a_model_that_disagrees_with_sift_is_not_kept(small_ws):
 
     from heritage3d.reconstruct.sfm.lastviews.verified import choose, disagreement
 
-    sift = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    sift = pycolmap.Reconstruction(str(Workspace(small_ws).sfm))
     wrong = pycolmap.Reconstruction(sift)
     for frame in wrong.frames.values():
         T = frame.rig_from_world
@@ -92,14 +93,14 @@ def test_a_model_that_disagrees_with_its_own_pairs_is_not_kept(small_ws):
     from heritage3d.reconstruct.sfm.lastviews.verified import pair_consistency_deg
     from heritage3d.reconstruct.sfm.lastviews.verified import choose
 
-    right = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    right = pycolmap.Reconstruction(str(Workspace(small_ws).sfm))
     wrong = pycolmap.Reconstruction(right)
     rng = np.random.default_rng(0)
     for frame in wrong.frames.values():
         T = frame.rig_from_world
         R = Rotation.from_rotvec(rng.normal(0, 0.3, 3)).as_matrix() @ T.rotation.matrix()
         frame.rig_from_world = pycolmap.Rigid3d(pycolmap.Rotation3d(R), T.translation)
-    db = small_ws / "database.db"
+    db = Workspace(small_ws).database
     assert pair_consistency_deg(right, db) < 2.0
     assert pair_consistency_deg(wrong, db) > 10
     attempts = [{"settings": "sift", "registered": 20}, {"settings": "aliked", "registered": 24}]
