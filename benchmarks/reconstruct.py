@@ -234,8 +234,8 @@ def sfm_method(images: Path, method: str, out: Path, models: dict) -> tuple[pyco
 
 def _reset_peak_rss() -> None:
     # A spawned child's ru_maxrss starts at the parent's RSS when it forked (Linux keeps
-    # the high-water mark across exec): after the in-process default runs on Herz-Jesu
-    # every later child reported 4080 MiB. clear_refs 5 resets the mark.
+    # the high-water mark across exec), so after a large in-process run every child would
+    # report the parent's peak; clear_refs 5 resets the mark.
     try:
         Path("/proc/self/clear_refs").write_text("5")
     except OSError:
