@@ -160,12 +160,12 @@ def prepare(images: Path, names: list[str], infos: dict[str, PhotoInfo], out: Pa
 def check_copies(images: Path, names: list[str], need: int) -> None:
     """Warn about photos that are byte-identical copies of an earlier one (a copy adds no
     baseline); InputError when fewer than ``need`` different photos are left."""
-    import hashlib
+    from ..core.reruns import file_sha256
 
     first: dict[str, str] = {}
     copies = []
     for n in names:
-        key = hashlib.sha256((Path(images) / n).read_bytes()).hexdigest()
+        key = file_sha256(Path(images) / n)
         if key in first:
             copies.append(f"{n} = {first[key]}")
         else:
