@@ -34,6 +34,7 @@ from pathlib import Path
 from _markdown import add_markdown_arg, md_table, write_section
 
 import numpy as np
+from heritage3d.core.workspace import Workspace
 
 
 def prepare(work: Path, views: int, size: str, seed: int) -> tuple[Path, Path]:
@@ -45,7 +46,7 @@ def prepare(work: Path, views: int, size: str, seed: int) -> tuple[Path, Path]:
     if not (scene / "gt" / "scene.json").exists():
         w, h = map(int, size.split("x"))
         synth(SynthConfig(views=views, width=w, height=h, seed=seed), scene)
-    state = ws / "report" / "stages.json"
+    state = Workspace(ws).reconstruct_record
     if not state.exists() or "undistort" not in json.loads(state.read_text()):
         reconstruct({}, scene / "images", ws)
     return scene, ws
@@ -56,11 +57,12 @@ def run_folder(ws: Path, run: Path) -> Path:
     ``dense/stereo/``, so that the dense stage recomputes every view and ``ws`` stays as
     it is."""
     shutil.rmtree(run, ignore_errors=True)
-    for sub in ("images", "sparse"):
-        (run / "dense").mkdir(parents=True, exist_ok=True)
-        (run / "dense" / sub).symlink_to((ws / "dense" / sub).resolve(), target_is_directory=True)
+    src, dst = Workspace(ws), Workspace(run)
+    dst.dense.mkdir(parents=True)
+    dst.images.symlink_to(src.images.resolve(), target_is_directory=True)
+    dst.sparse.symlink_to(src.sparse.resolve(), target_is_directory=True)
     for sub in ("depth_maps", "normal_maps", "consistency_maps"):
-        (run / "dense" / "stereo" / sub).mkdir(parents=True)
+        (dst.stereo / sub).mkdir(parents=True)
     return run
 
 
@@ -85,17 +87,20 @@ def run_stages(ws: Path, conf: dict) -> dict:
     import cv2
     import torch
 
-    from heritage3d.reconstruct import _device, _plan, default_conf
+    from heritage3d.core.workspace import Workspace
+    from heritage3d.reconstruct import _device
+    from heritage3d.reconstruct.config import ReconstructConfig
     from heritage3d.reconstruct.dense.filter import run_filter
     from heritage3d.reconstruct.dense.mvs import run_dense
+    from heritage3d.reconstruct.plan import dense_plan
 
-    conf = {**default_conf, **conf}
-    threads = int(conf["num_threads"]) or os.cpu_count() or 1
+    cfg, paths = ReconstructConfig.from_dict(conf), Workspace(ws)
+    threads = cfg.threads
     torch.set_num_threads(threads)
     cv2.setNumThreads(threads)
-    plan = _plan(conf, ws)
-    views, dense_s, dense_cpu, dense_load = timed(run_dense, conf, ws / "dense", plan, _device(conf))
-    coverage, filt_s, filt_cpu, filt_load = timed(run_filter, conf, ws / "dense", plan)
+    plan = dense_plan(cfg, paths)
+    views, dense_s, dense_cpu, dense_load = timed(run_dense, cfg, paths, plan, _device(cfg))
+    coverage, filt_s, filt_cpu, filt_load = timed(run_filter, cfg, paths, plan)
     return {"views": views, "threads": threads, "dense_s": dense_s, "dense_cpu_s": dense_cpu,
             "dense_load": dense_load, "filter_s": filt_s, "filter_cpu_s": filt_cpu, "filter_load": filt_load,
             "coverage": float(np.mean(list(coverage.values())))}
@@ -106,7 +111,8 @@ def map_stats(ws: Path) -> dict:
     count of the filtered pixels, over the views."""
     from heritage3d.core.colmap_io import read_array
 
-    dm, cm = ws / "dense" / "stereo" / "depth_maps", ws / "dense" / "stereo" / "consistency_maps"
+    stereo = Workspace(ws).stereo
+    dm, cm = stereo / "depth_maps", stereo / "consistency_maps"
     raw, geo, cons = [], [], []
     for p in sorted(dm.glob("*.geometric.bin")):
         name = p.name[: -len(".geometric.bin")]
@@ -123,7 +129,7 @@ def fscore(ws: Path, scene: Path) -> float:
     from heritage3d import evaluate, fuse
 
     fuse.main({"meshes": False}, ws, overwrite=True, annotations=scene / "gt" / "annotations.json")
-    return evaluate.main(None, ws, scene, out=ws / "report" / "evaluate_dense_bench.json")["cloud"]["fscore"]
+    return evaluate.main(None, ws, scene, out=Workspace(ws).report / "evaluate_dense_bench.json")["cloud"]["fscore"]
 
 
 def filtered_cloud(ws: Path, stride: int = 2) -> np.ndarray:
@@ -131,10 +137,10 @@ def filtered_cloud(ws: Path, stride: int = 2) -> np.ndarray:
     from heritage3d.core.colmap_io import read_array, read_views
     from heritage3d.core.geometry import depth_to_points
 
-    views = read_views(ws / "dense" / "sparse")
+    views = read_views(Workspace(ws).sparse)
     out = []
     for name, v in views.items():
-        p = ws / "dense" / "stereo" / "depth_maps" / f"{name}.geometric.bin"
+        p = Workspace(ws).stereo / "depth_maps" / f"{name}.geometric.bin"
         if p.exists():
             d = read_array(p)[::stride, ::stride]
             K = np.diag([1.0 / stride, 1.0 / stride, 1.0]) @ v.K
@@ -142,16 +148,16 @@ def filtered_cloud(ws: Path, stride: int = 2) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros((0, 3))
 
 
-def statue_region(ws: Path, conf: dict) -> dict | None:
+def statue_region(ws: Path, share: float) -> dict | None:
     """The statue region that the dense stage bounds its sweep with (heritage3d.reconstruct.dense.region)."""
     import pycolmap
 
     from heritage3d.core.colmap_io import read_views
     from heritage3d.reconstruct.dense.region import find_region
 
-    rec = pycolmap.Reconstruction(str(ws / "dense" / "sparse"))
+    rec = pycolmap.Reconstruction(str(Workspace(ws).sparse))
     xyz = np.array([p.xyz for p in rec.points3D.values()]).reshape(-1, 3)
-    return find_region(xyz, list(read_views(ws / "dense" / "sparse").values()), conf["region_share"])
+    return find_region(xyz, list(read_views(Workspace(ws).sparse).values()), share)
 
 
 def inside(xyz: np.ndarray, region: dict) -> np.ndarray:
@@ -178,14 +184,14 @@ def region_check(src: Path, work: Path, conf: dict, tau_share: float) -> dict:
     statue region, each on a fresh copy of ``src``'s cameras; the F-score of the bounded
     cloud against the whole-frame cloud's points in the region, at ``tau_share`` x the
     region's height."""
-    from heritage3d.reconstruct import default_conf
+    from heritage3d.reconstruct.config import ReconstructConfig
 
     out = {}
     for key, extra in (("whole", {"whole_scene": True}), ("region", {"whole_scene": False})):
         ws = run_folder(src, work / f"run_{key}")
         out[key] = {**run_stages(ws, {**conf, **extra}), **map_stats(ws)}
         out[key]["cloud"] = filtered_cloud(ws)
-    region = statue_region(src, {**default_conf, **conf})
+    region = statue_region(src, ReconstructConfig.from_dict(conf).region_share)
     tau = tau_share * (region["top"] - region["bottom"])
     full = out["whole"]["cloud"][inside(out["whole"]["cloud"], region)]
     f, prec, rec = point_fscore(out["region"]["cloud"], full, tau)
@@ -209,7 +215,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--ws", type=Path, default=None, help="Use this reconstruct workspace's images and cameras.")
     ap.add_argument("--scene", type=Path, default=None, help="With --ws: the synth scene of its GT.")
-    ap.add_argument("--conf", nargs="*", default=[], help="Overrides of reconstruct.default_conf, KEY=VALUE.")
+    ap.add_argument("--conf", nargs="*", default=[], help="Overrides of the reconstruct options (ReconstructConfig), KEY=VALUE.")
     ap.add_argument("--fscore", action="store_true", help="Also fuse with the GT masks and print the F-score.")
     add_markdown_arg(ap)
     ap.add_argument("--region-check", action="store_true",

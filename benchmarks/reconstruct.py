@@ -44,6 +44,8 @@ import pycolmap
 from heritage3d.core.colmap_io import read_array, read_views
 from heritage3d.core.geometry import camera_rays, relative_rotation_errors
 from heritage3d.core.io import read_json
+from heritage3d.core.workspace import Workspace
+from heritage3d.reconstruct import STAGES as STEPS  # the finished steps in WS/report/stages.json
 from heritage3d.synth import SynthConfig, gt_depth_path, gt_labels_path, main as synth
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -215,14 +217,16 @@ def sfm_method(images: Path, method: str, out: Path, models: dict) -> tuple[pyco
     seconds, and the run's record or the error; ``models`` receives every attempt's model
     (auto: sift, the learned method and the union where they ran)."""
     from heritage3d.core.errors import InputError
-    from heritage3d.reconstruct import default_conf
+    from heritage3d.reconstruct.config import ReconstructConfig
     from heritage3d.reconstruct.sfm.mapper import list_images, run_sfm
+    from heritage3d.testing.sfm import mapped_models
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     names, infos = list_images(images)
     t = time.perf_counter()
     try:
-        record = run_sfm({**default_conf, "features": method}, images, names, infos, out, models)
+        with mapped_models(models):
+            record = run_sfm(ReconstructConfig(features=method), images, names, infos, out)
     except InputError as exc:
         return None, time.perf_counter() - t, str(exc)
     return pycolmap.Reconstruction(str(out / "sparse")), time.perf_counter() - t, record
@@ -230,8 +234,8 @@ def sfm_method(images: Path, method: str, out: Path, models: dict) -> tuple[pyco
 
 def _reset_peak_rss() -> None:
     # A spawned child's ru_maxrss starts at the parent's RSS when it forked (Linux keeps
-    # the high-water mark across exec): after the in-process default runs on Herz-Jesu
-    # every later child reported 4080 MiB. clear_refs 5 resets the mark.
+    # the high-water mark across exec), so after a large in-process run every child would
+    # report the parent's peak; clear_refs 5 resets the mark.
     try:
         Path("/proc/self/clear_refs").write_text("5")
     except OSError:
@@ -269,7 +273,7 @@ def ours(images: Path, ws: Path, conf: dict | None = None) -> tuple[float, float
 def depth_accuracy(ws: Path, gt_dir: Path, kind: str = "geometric", names: list[str] | None = None) -> dict:
     """Filtered (``kind`` geometric) or raw (photometric) depth maps of ``ws`` against the
     synth ground truth in ``gt_dir``."""
-    est = read_views(ws / "dense" / "sparse")
+    est = read_views(Workspace(ws).sparse)
     gt = read_views(gt_dir / "sparse")
     common = sorted(set(est) & set(gt))
     sim = pycolmap.estimate_sim3d(np.array([est[n].center for n in common]), np.array([gt[n].center for n in common]))
@@ -279,7 +283,7 @@ def depth_accuracy(ws: Path, gt_dir: Path, kind: str = "geometric", names: list[
     rel_all, n_statue, n_good, n_valid = [], 0, 0, 0
     for n in names or common:
         e, g = est[n], gt[n]
-        depth = read_array(ws / "dense" / "stereo" / "depth_maps" / f"{n}.{kind}.bin")
+        depth = read_array(Workspace(ws).stereo / "depth_maps" / f"{n}.{kind}.bin")
         H, W = depth.shape
         rays = camera_rays(e.K, W, H).reshape(-1, 3)
         # the pixel's ray in the GT camera (centres coincide after alignment)
@@ -475,18 +479,18 @@ def main() -> None:
             if err:
                 print(f"ours: FAILED ({err})")
             else:
-                rec = pycolmap.Reconstruction(str(ws / "sparse"))
+                rec = pycolmap.Reconstruction(str(Workspace(ws).sfm))
                 ro = rotations(rec)
                 f = sfm_figures(rec, gt)
-                stages = read_json(ws / "report" / "stages.json")
-                rep = read_json(ws / "report" / "sfm.json")
+                stages = read_json(Workspace(ws).reconstruct_record)
+                rep = read_json(Workspace(ws).sfm_report)
                 print(f"ours:     registered {f['registered']}/{len(gt)}, median rel. rotation error "
                       f"{f['rot_err_deg']:.4f} deg, reproj {f['reproj_px']:.3f} px, {f['points']} points; "
                       f"SfM settings used: {stages['sfm']['record']['chosen']} "
                       f"(attempts: {', '.join(str(a['registered']) for a in stages['sfm']['record']['attempts'])} registered)")
                 rows.append([label, f"{f['registered']}/{len(gt)}", f["rot_err_deg"],
                              stages["sfm"]["seconds"], wall])
-                print("          stage times: " + ", ".join(f"{s} {v['seconds']:.1f} s" for s, v in stages.items())
+                print("          stage times: " + ", ".join(f"{s} {stages[s]['seconds']:.1f} s" for s in STEPS if s in stages)
                       + f"; total wall {wall:.1f} s, CPU {cpu:.1f} s; peak RSS {rss:.0f} MiB; mean depth coverage "
                       f"{100 * rep['totals']['mean_depth_coverage']:.1f} %")
                 if gt_dir is not None:

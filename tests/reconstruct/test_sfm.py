@@ -14,19 +14,20 @@ from heritage3d.core.colmap_io import read_views
 from heritage3d.core.errors import InputError
 from heritage3d.core.geometry import relative_rotation_errors
 from heritage3d.core.io import read_json
+from heritage3d.core.workspace import Workspace
 from heritage3d.reconstruct import main
 
 
 def test_sfm_recovers_gt_poses(small_ws, sfm_scene):
     gt = read_views(sfm_scene / "gt" / "sparse")
-    rec = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    rec = pycolmap.Reconstruction(str(Workspace(small_ws).sfm))
     est = {i.name: i.cam_from_world().rotation.matrix() for i in rec.images.values() if i.has_pose}
     assert len(gt) == 24 and len(est) >= 22
     err = relative_rotation_errors(est, {n: v.R for n, v in gt.items()})
     assert np.median(err) < 0.3, f"median relative rotation error {np.median(err):.3f} deg"
     # camera centres agree with GT after a similarity
     names = sorted(est)
-    ours = read_views(small_ws / "sparse")
+    ours = read_views(Workspace(small_ws).sfm)
     gt_centres = np.array([gt[n].center for n in names])
     M = pycolmap.estimate_sim3d(np.array([ours[n].center for n in names]), gt_centres).matrix()
     moved = np.array([M[:, :3] @ ours[n].center + M[:, 3] for n in names])
@@ -40,14 +41,14 @@ def test_sfm_recovers_gt_poses(small_ws, sfm_scene):
 
 
 def test_report_written(small_ws):
-    rep = read_json(small_ws / "report" / "sfm.json")
+    rep = read_json(Workspace(small_ws).sfm_report)
     t = rep["totals"]
     assert t["registered"] >= 22 and t["images"] == 24 and len(t["unregistered"]) == 24 - t["registered"]
     assert 0 < t["mean_reprojection_error_px"] < 1.0
     v = rep["views"][sorted(rep["views"])[0]]
     assert v["observations"] > 50 and v["mean_track_length"] >= 2 and 0 < v["depth_coverage"] <= 1
-    assert (small_ws / "report" / "sfm_views.png").stat().st_size > 1000
-    assert (small_ws / "report" / "depth_coverage.png").exists()
+    assert (Workspace(small_ws).report / "sfm_views.png").stat().st_size > 1000
+    assert (Workspace(small_ws).report / "depth_coverage.png").exists()
     # auto: the learned method and the union run only when SIFT registers < 90 % of the
     # views, and the model kept is the attempt that registered the most (the relaxed,
     # checked registration of the last views may then add views to it)
@@ -93,6 +94,7 @@ def test_non_overlapping_photos(tmp_path):
 def test_corrupt_and_mixed_sizes_are_reported(small_scene, tmp_path, caplog):
     """A corrupt file is skipped with a warning naming it; mixed sizes get one camera per
     size, with a warning (checked on the listing and camera choice)."""
+    from heritage3d.reconstruct.config import ReconstructConfig
     from heritage3d.reconstruct.sfm.mapper import _camera_mode, list_images
 
     imgs = tmp_path / "imgs"
@@ -104,7 +106,7 @@ def test_corrupt_and_mixed_sizes_are_reported(small_scene, tmp_path, caplog):
     (imgs / "broken.jpg").write_bytes(b"\xff\xd8\xff\xe0 not really a jpeg")
     with caplog.at_level(logging.WARNING, logger="heritage3d"):
         names, infos = list_images(imgs)
-        mode = _camera_mode({"camera_per_folder": False, "single_camera": True}, {n: i.size for n, i in infos.items()})
+        mode = _camera_mode(ReconstructConfig(), {n: i.size for n, i in infos.items()})
     assert names == ["view_000.jpg", "view_001.jpg", "view_002.jpg"]
     assert "broken.jpg" in caplog.text
     assert infos["view_002.jpg"].size == (400, 300) and infos["view_000.jpg"].size == (320, 240)
@@ -126,11 +128,11 @@ def test_refinement_drops_gross_observations_and_keeps_a_centred_principal_point
     model and the GT. Averaged over three perturbations, since a single one of this
     850-point model moves the poses by about as much as the run-to-run noise of SfM.
     The session model was refined with "auto": its centred principal point stayed put."""
-    from heritage3d.reconstruct import default_conf
+    from heritage3d.reconstruct.config import ReconstructConfig
     from heritage3d.reconstruct.sfm.refine import refine
 
     gt = {n: v.R for n, v in read_views(sfm_scene / "gt" / "sparse").items()}
-    clean = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    clean = pycolmap.Reconstruction(str(Workspace(small_ws).sfm))
     clean_R = _rotations(clean)
     cam = next(iter(clean.cameras.values()))
     assert (cam.principal_point_x, cam.principal_point_y) == (cam.width / 2, cam.height / 2)
@@ -148,7 +150,7 @@ def test_refinement_drops_gross_observations_and_keeps_a_centred_principal_point
                 moved.append((iid, k))
         pycolmap.bundle_adjustment(rec, ba)
         before = (_rotation_error(rec, clean_R), _rotation_error(rec, gt))
-        out, rounds = refine(rec, {**default_conf})
+        out, rounds = refine(rec, ReconstructConfig())
         assert sum(r["dropped_observations"] for r in rounds) > 0.8 * len(moved)
         kept = sum(out.images[i].points2D[k].has_point3D() for i, k in moved)
         assert kept < 0.15 * len(moved), f"{kept} of {len(moved)} moved observations kept"
@@ -166,10 +168,10 @@ def test_auto_frees_an_off_centre_principal_point(small_ws):
     and lands within 3 px of the truth, against 14.4 px when centred (measured: 1.2 px at
     most over 3 SfM runs before the verification change; after it 0.2-1.7 px over 4 runs
     and 2.02 px in one CI run, as the session model varies between runs)."""
-    from heritage3d.reconstruct import default_conf
+    from heritage3d.reconstruct.config import ReconstructConfig
     from heritage3d.reconstruct.sfm.refine import ba_options, refine
 
-    rec = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    rec = pycolmap.Reconstruction(str(Workspace(small_ws).sfm))
     cam = next(iter(rec.cameras.values()))
     f, cx, cy, k = cam.params
     cam.params = [f, cx + 12, cy - 8, k]
@@ -182,7 +184,7 @@ def test_auto_frees_an_off_centre_principal_point(small_ws):
     cam.params = [cam.params[0], cx, cy, cam.params[3]]
     pycolmap.bundle_adjustment(rec, ba_options(free_pp=False))
     centred_error = rec.compute_mean_reprojection_error()
-    out, rounds = refine(rec, {**default_conf})
+    out, rounds = refine(rec, ReconstructConfig())
     assert any(r["free_principal_point"] for r in rounds)
     cam = next(iter(out.cameras.values()))
     assert_allclose([cam.principal_point_x - cx, cam.principal_point_y - cy], [12, -8], atol=3.0)
@@ -190,11 +192,11 @@ def test_auto_frees_an_off_centre_principal_point(small_ws):
 
 
 def test_refinement_off(small_ws):
-    from heritage3d.reconstruct import default_conf
+    from heritage3d.reconstruct.config import ReconstructConfig
     from heritage3d.reconstruct.sfm.refine import refine
 
-    rec = pycolmap.Reconstruction(str(small_ws / "sparse"))
-    out, rounds = refine(rec, {**default_conf, "refine_max_reproj_error": 0})
+    rec = pycolmap.Reconstruction(str(Workspace(small_ws).sfm))
+    out, rounds = refine(rec, ReconstructConfig.from_dict({"refine_max_reproj_error": 0}))
     assert out is rec and rounds == []
 
 

@@ -11,16 +11,19 @@ import pytest
 
 from heritage3d.core.colmap_io import read_views
 from heritage3d.core.geometry import relative_rotation_errors
+from heritage3d.core.workspace import Workspace
 from heritage3d.reconstruct.config import ReconstructConfig
 from heritage3d.reconstruct.sfm.mapper import list_images, run_sfm
+from heritage3d.testing.sfm import mapped_models
 
 from .conftest import FAST
 
 
-def _sfm(sfm_scene, tmp_path, **options):
-    conf = ReconstructConfig.resolve({**FAST, "retry": False, **options})
+def _sfm(sfm_scene, tmp_path, models=None, **options):
+    conf = ReconstructConfig.from_dict({**FAST, "retry": False, **options})
     names, infos = list_images(sfm_scene / "images")
-    run_sfm(conf, sfm_scene / "images", names, infos, tmp_path / "sfm")
+    with mapped_models({} if models is None else models):
+        run_sfm(conf, sfm_scene / "images", names, infos, tmp_path / "sfm")
     rec = pycolmap.Reconstruction(str(tmp_path / "sfm" / "sparse"))
     est = {i.name: i.cam_from_world().rotation.matrix() for i in rec.images.values() if i.has_pose}
     gt = {n: v.R for n, v in read_views(sfm_scene / "gt" / "sparse").items()}
@@ -40,7 +43,9 @@ def test_sequential_matching_pairs_the_neighbours_and_poses_are_right(sfm_scene,
     quadratic overlap, would pair i+1, i+2, i+4, i+8, ...). The 24 views stand in groups
     of three heights every 45 deg, wider than video frames: with neighbours only, about
     half register (exhaustive: 22+), and those that do are as accurate as exhaustively."""
-    est, err = _sfm(sfm_scene, tmp_path, features="sift", matcher="sequential", sequential_overlap=4)
+    models = {}  # the mapped model too, as benchmarks/reconstruct.py takes it (testing.sfm.mapped_models)
+    est, err = _sfm(sfm_scene, tmp_path, models, features="sift", matcher="sequential", sequential_overlap=4)
+    assert list(models) == ["sift"] and models["sift"].num_reg_images() >= len(est) - 2
     assert _matched_pairs(tmp_path / "sfm" / "database.db") == \
         {(i, j) for i in range(24) for j in range(i + 1, min(i + 5, 24))}
     assert len(est) >= 10 and np.median(err) < 0.3, (len(est), np.median(err))
@@ -50,7 +55,7 @@ def test_global_mapper_recovers_the_poses(sfm_scene, tmp_path, monkeypatch):
     calls = []
     real = pycolmap.global_mapping
     monkeypatch.setattr(pycolmap, "global_mapping", lambda *a, **k: calls.append(1) or real(*a, **k))
-    # one thread: with two, one run in three here gave a wrong model (24 views, 16 deg median)
+    # one thread: with two, the global mapper's runs are not repeatable (it can end in a wrong model)
     est, err = _sfm(sfm_scene, tmp_path, mapper="global", num_threads=1)
     assert calls == [1]
     assert len(est) >= 22 and np.median(err) < 0.3, (len(est), np.median(err))
@@ -63,7 +68,7 @@ def test_a_model_that_disagrees_with_sift_is_not_kept(small_ws):
 
     from heritage3d.reconstruct.sfm.lastviews.verified import choose, disagreement
 
-    sift = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    sift = pycolmap.Reconstruction(str(Workspace(small_ws).sfm))
     wrong = pycolmap.Reconstruction(sift)
     for frame in wrong.frames.values():
         T = frame.rig_from_world
@@ -88,14 +93,14 @@ def test_a_model_that_disagrees_with_its_own_pairs_is_not_kept(small_ws):
     from heritage3d.reconstruct.sfm.lastviews.verified import pair_consistency_deg
     from heritage3d.reconstruct.sfm.lastviews.verified import choose
 
-    right = pycolmap.Reconstruction(str(small_ws / "sparse"))
+    right = pycolmap.Reconstruction(str(Workspace(small_ws).sfm))
     wrong = pycolmap.Reconstruction(right)
     rng = np.random.default_rng(0)
     for frame in wrong.frames.values():
         T = frame.rig_from_world
         R = Rotation.from_rotvec(rng.normal(0, 0.3, 3)).as_matrix() @ T.rotation.matrix()
         frame.rig_from_world = pycolmap.Rigid3d(pycolmap.Rotation3d(R), T.translation)
-    db = small_ws / "database.db"
+    db = Workspace(small_ws).database
     assert pair_consistency_deg(right, db) < 2.0
     assert pair_consistency_deg(wrong, db) > 10
     attempts = [{"settings": "sift", "registered": 20}, {"settings": "aliked", "registered": 24}]
