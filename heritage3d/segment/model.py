@@ -16,7 +16,7 @@ from torch import nn
 from ..core.errors import InputError
 from ..core.labels import LabelSchema, schema_from_dict
 from .backbones import BACKBONES, EFFICIENTNETS
-from .efficientnet import IMAGE_MEAN, IMAGE_STD
+from ..core.efficientnet import IMAGE_MEAN, IMAGE_STD
 
 FORMAT = "heritage3d-maskrcnn-1"
 
@@ -206,7 +206,7 @@ class _EfficientNetFPN(nn.Module):
 def _efficientnet_fpn(arch: dict, weights: str | None, fpn_norm):
     from torchvision.ops.misc import FrozenBatchNorm2d
 
-    from .efficientnet import backbone
+    from ..core.efficientnet import backbone
     body = backbone(arch["backbone"], weights, FrozenBatchNorm2d)
     body.freeze(int(arch["trainable_layers"]))
     return _EfficientNetFPN(body, int(arch["fpn_channels"]), fpn_norm)

@@ -22,7 +22,7 @@ def global_descriptors(folder: Path, names: list[str]) -> np.ndarray:
     """(N, C) L2-normalised GeM (p = 3) pooled EfficientNet-Lite0 stride-32 features."""
     import torch
 
-    from ..backbone import IMAGE_MEAN, IMAGE_STD, imagenet_features
+    from ...core.efficientnet import IMAGE_MEAN, IMAGE_STD, imagenet_features
     from ..images import load_upright
     net = imagenet_features("efficientnet_lite0")
     mean, std = torch.tensor(IMAGE_MEAN).view(1, 3, 1, 1), torch.tensor(IMAGE_STD).view(1, 3, 1, 1)

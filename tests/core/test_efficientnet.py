@@ -10,7 +10,7 @@ import torch
 from torchvision.ops.misc import FrozenBatchNorm2d
 
 from heritage3d.core.errors import InputError
-from heritage3d.segment import efficientnet as enet
+from heritage3d.core import efficientnet as enet
 from heritage3d.segment import train
 from heritage3d.segment.model import build_model, default_arch
 from heritage3d.segment.train import read_metrics
