@@ -23,7 +23,7 @@ def photo_cameras(ws: Workspace) -> dict:
     reconstruct stage's distorted model) when it is there, else {}."""
     import pycolmap
 
-    path = ws.root / "sparse"
+    path = ws.sfm
     if not (path / "images.bin").exists():
         return {}
     rec = pycolmap.Reconstruction(str(path))
