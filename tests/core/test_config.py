@@ -29,13 +29,16 @@ class Demo(Config, name="demo"):
             raise InputError(f"count must be positive, got {self.count}")
 
 
+DEFAULTS = {"count": 2, "share": 0.5, "mode": "a", "flag": True, "names": None, "threads": None, "inner": {"size": 3}}
+
+
 def test_defaults_and_coercion():
-    assert Demo.defaults() == {"count": 2, "share": 0.5, "mode": "a", "flag": True, "names": None, "threads": None,
-                               "inner": {"size": 3}}
-    d = Demo.resolve({"count": "4", "share": 1, "flag": "no", "names": "x, y", "inner": {"size": 5.0}})
-    assert d == {**Demo.defaults(), "count": 4, "share": 1.0, "flag": False, "names": ["x", "y"], "inner": {"size": 5}}
-    assert isinstance(d["share"], float) and isinstance(d["inner"]["size"], int)
-    assert Demo.resolve({"mode": "b", "names": ["z"]})["names"] == ["z"]
+    assert Demo().to_dict() == DEFAULTS and Demo.from_dict(None) == Demo()
+    d = Demo.from_dict({"count": "4", "share": 1, "flag": "no", "names": "x, y", "inner": {"size": 5.0}})
+    assert d.to_dict() == {**DEFAULTS, "count": 4, "share": 1.0, "flag": False, "names": ["x", "y"], "inner": {"size": 5}}
+    assert isinstance(d.share, float) and isinstance(d.inner, Inner) and isinstance(d.inner.size, int)
+    assert Demo.from_dict({"mode": "b", "names": ["z"]}).names == ["z"]
+    assert Demo.from_dict(d) == d  # an instance passes the boundary as it is
 
 
 @pytest.mark.parametrize("conf, message", [
@@ -51,19 +54,13 @@ def test_defaults_and_coercion():
 ])
 def test_bad_values_are_one_line_errors(conf, message):
     with pytest.raises(InputError) as e:
-        Demo.resolve(conf)
+        Demo.from_dict(conf)
     assert str(e.value) == message
 
 
-def test_extra_keys_pass_through_only_when_asked():
-    assert Demo.resolve({"other": 1, "count": 3}, extra=True) == {**Demo.defaults(), "other": 1, "count": 3}
-    with pytest.raises(InputError, match=r"unknown option\(s\) other"):
-        Demo.resolve({"other": 1})
-
-
 def test_digest_changed_keys_and_outcome():
-    a, b = Demo.resolve({}), Demo.resolve({"share": 0.25, "inner": {"size": 4}})
-    assert digest(a) == digest(Demo.resolve(None)) and digest(a) != digest(b)
+    a, b = Demo().to_dict(), Demo.from_dict({"share": 0.25, "inner": {"size": 4}}).to_dict()
+    assert digest(a) == digest(Demo.from_dict(None).to_dict()) and digest(a) != digest(b)
     assert len(digest(a)) == 64
     assert changed_keys(a, b) == ["inner.size (3 -> 4)", "share (0.5 -> 0.25)"]
     assert "threads" not in Demo.outcome(a) and Demo.outcome(a)["inner"] == {"size": 3}
@@ -89,7 +86,7 @@ def _calls(tmp_path: Path):
         "train": lambda c: train.main(c, tmp_path / "images", tmp_path / "a.json", tmp_path / "run"),
         "evaluate-seg": lambda c: seg_eval.main(c, tmp_path / "model.pth", tmp_path / "images", tmp_path / "a.json"),
         "fuse": lambda c: fuse.main(c, ws, annotations=tmp_path / "a.json"),
-        "index": lambda c: index.IndexConfig.resolve(c),  # set through fuse: see "fuse"
+        "index": lambda c: index.IndexConfig.from_dict(c),  # set through fuse: see "fuse"
         "export": lambda c: export.main(c, ws),
         "evaluate": lambda c: evaluate.main(c, ws, tmp_path / "gt"),
         "texture": lambda c: texture.main(c, ws),
@@ -126,12 +123,3 @@ def test_nested_stage_options_are_checked_up_front(stage, conf, where, tmp_path)
     with pytest.raises(InputError) as e:
         _calls(tmp_path)[stage](conf)
     assert str(e.value).startswith(where) and "\n" not in str(e.value)
-
-
-def test_default_conf_is_derived_from_the_typed_config():
-    from heritage3d import capture, export, index
-    from heritage3d.segment import predict
-
-    for mod, cls in ((capture, capture.CaptureConfig), (export, export.ExportConfig), (index, index.IndexConfig),
-                     (predict, predict.PredictConfig)):
-        assert mod.default_conf == cls.defaults()
