@@ -58,7 +58,7 @@ def real_workspace(work: Path, mesh_path: Path) -> Path:
     import trimesh
 
     from heritage3d.synth.texture import SolidNoise, statue_albedo
-    from heritage3d.texture import synthetic as S
+    from heritage3d.testing import texture as S
 
     ws = work / "real_ws"
     if (ws / "model" / "manifest.json").exists():
@@ -85,7 +85,7 @@ def real_workspace(work: Path, mesh_path: Path) -> Path:
 
 def evaluate(name: str, ws: Path, holdout: int, masks=None) -> list[str]:
     """Print the figures of one workspace; returns them as markdown blocks."""
-    from heritage3d.texture import check_conf, run, texture_surface
+    from heritage3d.texture import TextureConfig, run, texture_surface
     from heritage3d.texture.atlas import patches, seam_cost
     from heritage3d.texture.metrics import leave_one_out
 
@@ -96,16 +96,15 @@ def evaluate(name: str, ws: Path, holdout: int, masks=None) -> list[str]:
         return r.ru_utime + r.ru_stime
 
     t0, c0 = time.perf_counter(), cpu()
-    glb, ctx, rgb = run({"budget": "ar"}, ws)
+    glb, ctx, rgb, rep = run({"budget": "ar"}, ws)
     t_ar, c_ar = time.perf_counter() - t0, cpu() - c0
-    rep = json.loads((ws / "report" / "texture.json").read_text())
     print(f"\n== {name}: {rep['views']} views, {rep['faces']} faces (ar budget), atlas "
-          f"{rep['parameters']['texture_size']}^2")
+          f"{rep['atlas'][0]}^2")
     # CPU seconds: what the run costs whatever else loads the machine (2 cores: wall >= CPU / 2)
     print(f"heritage3d texture --budget ar: {t_ar:.1f} s wall, {c_ar:.1f} s CPU (stage times {rep['seconds']}), "
           f"GLB {os.path.getsize(glb) / 1e6:.2f} MB, {rep['patches']} patches, seam cost {rep['seam_cost']:.0f}")
 
-    conf = check_conf({"budget": "ar"})
+    conf = TextureConfig.from_dict({"budget": "ar"})
     V, F, photos = ctx.V, ctx.F, ctx.photos
     held = np.linspace(0, len(photos), holdout, endpoint=False).astype(int)
     rows = []

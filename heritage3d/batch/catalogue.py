@@ -13,7 +13,6 @@ SQL sees one table each (``union_by_name``: statues with other metadata columns 
 """
 from __future__ import annotations
 
-import hashlib
 import time
 from pathlib import Path
 
@@ -21,6 +20,7 @@ from .. import __version__
 from ..core.errors import InputError
 from ..core.io import atomic_file, read_json
 from ..core.labels import load_schema
+from ..core.reruns import file_sha256
 from ..core.workspace import Workspace
 
 TABLES = ("statues", "parts", "views")
@@ -38,16 +38,6 @@ def catalogued(out: Path) -> set[str]:
     """Ids of the statues whose catalogue rows are complete."""
     d = catalogue_dir(out) / "statues"
     return {p.stem for p in d.glob("*.parquet")} if d.is_dir() else set()
-
-
-def file_sha256(path: Path | None) -> str | None:
-    if path is None or not Path(path).is_file():
-        return None
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _write(df, path: Path) -> Path:
@@ -90,7 +80,8 @@ def write_statue(out: Path, statue, workspace: Path, masks: dict, runtime_s: flo
            "runtime_s": round(float(runtime_s), 2),
            **{f"seconds_{k}": round(float(v), 2) for k, v in stage_seconds.items()},
            "masks": masks["kind"], "masks_path": str(masks["path"]),
-           "masks_sha256": file_sha256(masks["path"]),
+           "masks_sha256": file_sha256(masks["path"]) if masks["path"] and Path(masks["path"]).is_file()
+           else None,
            "workspace": str(Path("statues") / statue.statue_id),
            "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"), "heritage3d": __version__}
     _write(views, statue_file(out, "views", statue.statue_id))

@@ -12,6 +12,7 @@ import os
 import resource
 import time
 import traceback
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from .. import logger
@@ -23,22 +24,34 @@ ORDER = ("capture", "reconstruct", "segment", "fuse", "export", "catalogue")
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
 
+@dataclass
+class Job:
+    """What every statue's tasks share: the default segmenter, the per-stage options
+    (``pipeline``: a mapping of sections, as in ``BatchConfig.pipeline``), the export
+    formats and the threads of one task (None: the worker's fair share)."""
+
+    model: Path | None = None
+    pipeline: dict = field(default_factory=dict)
+    formats: list[str] = field(default_factory=list)
+    threads: int | None = None
+
+
 def statue_dir(out: Path, statue_id: str) -> Path:
     return Path(out) / "statues" / statue_id
 
 
-def stages_of(statue, job: dict) -> list[str]:
+def stages_of(statue, job: Job) -> list[str]:
     """The stages of one statue, in order."""
     masks = masks_of(statue, job)
     return [s for s in ORDER if (s != "capture" or statue.video is not None)
             and (s != "segment" or masks["kind"] == "segmenter")]
 
 
-def masks_of(statue, job: dict) -> dict:
+def masks_of(statue, job: Job) -> dict:
     """Where the statue's masks come from: its annotations, else its model, else --model."""
     if statue.annotations is not None:
         return {"kind": "annotations", "path": statue.annotations}
-    return {"kind": "segmenter", "path": statue.model or job["model"]}
+    return {"kind": "segmenter", "path": statue.model or job.model}
 
 
 def warm_up() -> int:
@@ -82,7 +95,7 @@ def error_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
 
 
-def run_stage(statue, out: str, stage: str, job: dict, stage_seconds: dict | None = None) -> dict:
+def run_stage(statue, out: str, stage: str, job: Job, stage_seconds: dict | None = None) -> dict:
     """Run ``stage`` of ``statue`` into ``OUT/statues/<id>/``; returns {"stage", "ok",
     "seconds", "error", "peak_rss_mb", "worker"}. The statue's log goes to
     ``OUT/statues/<id>/batch.log``."""
@@ -96,7 +109,7 @@ def run_stage(statue, out: str, stage: str, job: dict, stage_seconds: dict | Non
     t0, cpu0 = time.perf_counter(), cpu_seconds()
     rec = {"stage": stage, "ok": True, "error": None}
     try:
-        threads = int(job["threads"] or _fair_share())
+        threads = job.threads or _fair_share()
         set_threads(threads)
         import torch
         logger.info("batch: %s stage %s (threads %d: OMP_NUM_THREADS=%s torch=%d, pid %d)", statue.statue_id,
@@ -128,25 +141,24 @@ def images_of(statue, ws: Path) -> Path:
     return ws / "frames" if statue.video is not None else statue.images
 
 
-def _stage(statue, out: Path, ws: Path, stage: str, job: dict, threads: int, stage_seconds: dict) -> None:
-    from ..pipeline import run
+def _stage(statue, out: Path, ws: Path, stage: str, job: Job, threads: int, stage_seconds: dict) -> None:
+    from ..pipeline import RunConfig, run
 
     if stage == "capture":
-        from ..capture import main as capture
+        from ..capture import CaptureConfig, main as capture
         frames = ws / "frames"
         if frames.is_dir() and any(frames.iterdir()):  # capture writes its folder whole
             logger.info("batch: %s exists, capture skipped", frames)
             return
-        capture(job["conf"].get("capture"), statue.video, frames)
+        capture(CaptureConfig.from_dict(job.pipeline.get("capture")), statue.video, frames)
         return
     if stage == "catalogue":
         write_statue(out, statue, ws, masks_of(statue, job), sum(stage_seconds.values()), stage_seconds)
         return
-    conf = {k: dict(v) for k, v in job["conf"].items() if k != "capture"}
-    conf.setdefault("reconstruct", {})["num_threads"] = threads
-    conf.setdefault("segment", {})["threads"] = threads
+    cfg = RunConfig.from_dict({k: v for k, v in job.pipeline.items() if k != "capture"})
+    cfg.reconstruct.num_threads = cfg.segment.threads = threads  # how fast, not what: not in the records
     masks = masks_of(statue, job)
     model = Path(masks["path"]) if masks["kind"] == "segmenter" else None
     annotations = Path(masks["path"]) if masks["kind"] == "annotations" else None
-    run(images_of(statue, ws), ws, model=model, annotations=annotations, conf=conf,
-        formats=job["formats"], stages=(stage,))
+    run(images_of(statue, ws), ws, model=model, annotations=annotations, conf=cfg,
+        formats=job.formats, stages=(stage,))

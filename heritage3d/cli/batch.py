@@ -1,6 +1,7 @@
 """Command ``batch``: a collection of statues on Dask distributed (``heritage3d.batch``)."""
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import click
@@ -15,10 +16,9 @@ from .options import configured
 @click.option("-o", "--out", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Output: statues/<id>/ workspaces, batch.parquet, catalogue/.")
 @click.option("--no-dashboard", is_flag=True, help="Do not start the LocalCluster's dashboard.")
-@click.option("--conf", "pipeline_file", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              default=None, hidden=True)  # the old spelling: a file of the pipeline mapping alone
+@click.option("--overwrite", is_flag=True, help="Redo every statue (needed when options changed).")
 @configured(BatchConfig)
-def batch(collection, out, no_dashboard, pipeline_file, conf):
+def batch(collection, out, no_dashboard, overwrite, conf):
     """Run every statue of COLLECTION (a folder of photo folders, or a CSV/Parquet
     manifest: statue_id, images, [video], [annotations], [model], [metadata...]) through
     `heritage3d run` into OUT/statues/<id>/, record each in OUT/batch.parquet and its
@@ -27,11 +27,10 @@ def batch(collection, out, no_dashboard, pipeline_file, conf):
     fuse: ..., export: ..., capture: ...})."""
     from ..batch import main
 
-    if pipeline_file is not None:
-        conf = BatchConfig.resolve({**conf, "pipeline": read_config_file(pipeline_file)})
+    cfg = BatchConfig.from_dict(conf)
     if no_dashboard:
-        conf["dashboard"] = None
-    path = main(conf, collection, out, echo=click.echo)
+        cfg = dataclasses.replace(cfg, dashboard=None)
+    path = main(cfg, collection, out, echo=click.echo, overwrite=overwrite)
     click.echo(f"wrote {path}")
 
 

@@ -9,15 +9,14 @@ from .options import configured, workspace_option
 
 @click.command("texture", short_help="Textured, part-labelled mesh (GLB, OBJ) from the indexed model.")
 @workspace_option("Workspace with the indexed model (from fuse). [required]", positional=True)
+@click.option("--overwrite", is_flag=True, help="Replace a textured mesh made with other options or another model.")
 @configured(TextureConfig)
-def texture(workspace, conf):
-    """Write WS/exports/textured.glb, textured.obj/.mtl/.png and WS/report/texture.json."""
+def texture(workspace, overwrite, conf):
+    """Write WS/exports/textured.glb, textured.obj/.mtl/.png and WS/report/texture.json
+    (the report, and the record of the options and model the mesh was made from)."""
     from ..texture import main
 
-    if conf["method"] == "best":  # the baseline: one view per face, nothing evened out
-        conf.update(levelling=False, blending=False)
-    path = main(conf, workspace)
-    click.echo(f"wrote {path}")
+    click.echo(f"wrote {main(conf, workspace, overwrite=overwrite)}")
 
 
 COMMANDS = [texture]

@@ -35,9 +35,9 @@ from .. import logger
 from ..core.config import Config, setting
 from ..core.errors import InputError
 from ..index import read_model
-from ..core.io import atomic_file, read_json, write_json, write_ply
+from ..core.io import atomic_file, write_ply
 from ..core.mesh import part_mesh
-from ..core.reruns import differences, file_record, record, refuse
+from ..core.reruns import Rerun, file_record
 from ..core.workspace import Workspace
 
 FORMATS = ("ply", "las", "laz", "e57", "stl", "3mf", "glb", "iiif", "deposit")  # written in this order
@@ -74,45 +74,40 @@ class ExportConfig(Config, name="export"):
             raise InputError(f"{self.images}: --images is not a folder of photos")
 
 
-default_conf = ExportConfig.defaults()  # derived, for reading only
+OURS = ("points.ply", "points.las", "points.laz", "points.e57", "model.glb", "parts", "iiif", "deposit",
+        "deposit.zip")  # what export writes in WS/exports (texture writes its own files there)
 
 
-def _rerun_plan(ws: Workspace, conf: dict, inputs: dict, overwrite: bool) -> tuple[dict, list[str]]:
-    """(files already exported per format with this config and model, formats to write).
-    A different config or model is refused unless ``overwrite`` (which clears export's
-    files first); so are export files that no record explains."""
-    path = ws.exports / RECORD
-    same = {k: v for k, v in conf.items() if k != "formats"}  # more formats add files, they change none
-    old = read_json(path) if path.exists() else None
+def _rerun(ws: Workspace, cfg: ExportConfig) -> Rerun:
+    """Export's record, ``WS/exports/export.json``: the options but ``formats`` (more
+    formats add files, they change none), the model's digests, and the files per format."""
+    options = {k: v for k, v in ExportConfig.outcome(cfg.to_dict()).items() if k != "formats"}
+    return Rerun("export", ws.exports / RECORD, ws.exports, options, _inputs(ws))
+
+
+def _rerun_plan(ws: Workspace, rerun: Rerun, requested: list[str], overwrite: bool) -> dict[str, list[str]]:
+    """The files already exported per requested format with these options and model
+    (none after ``overwrite``, which clears export's files first). Other options are
+    refused, and so are export files that no record explains."""
+    old = rerun.saved() or {}
     if overwrite:
-        for f in [p for files in ((old or {}).get("files") or {}).values() for p in files]:
+        for f in [p for files in (old.get("files") or {}).values() for p in files]:
             (ws.root / f).unlink(missing_ok=True)
         for d in ("parts", "iiif", "deposit"):
             shutil.rmtree(ws.exports / d, ignore_errors=True)
-        path.unlink(missing_ok=True)
-        return {}, list(conf["formats"])
-    if old is None:
-        ours = [ws.exports / n for n in ("points.ply", "points.las", "points.laz", "points.e57", "model.glb",
-                                         "parts", "iiif", "deposit", "deposit.zip") if (ws.exports / n).exists()]
-        if ours:
-            raise InputError(f"export: {ours[0]} exists and no {RECORD} says how it was made; "
-                             "use --overwrite to replace it")
-        return {}, list(conf["formats"])
-    changed = differences(old, same, inputs)
-    if changed:
-        raise refuse("export", ws.exports, changed)
-    done = {f: old["files"][f] for f in conf["formats"] if f in old["files"] and f != "deposit"}
-    return done, [f for f in conf["formats"] if f not in done]
+        rerun.path.unlink(missing_ok=True)
+        return {}
+    rerun.plan(output_exists=any((ws.exports / n).exists() for n in OURS))
+    files = old.get("files") or {}
+    return {f: files[f] for f in requested if f in files and f != "deposit"}  # the deposit is rebuilt
 
 
-def _write_record(ws: Workspace, conf: dict, inputs: dict, written: dict[str, list[Path]]) -> None:
-    """Add the files written per format to WS/exports/export.json (see :func:`_rerun_plan`)."""
-    path = ws.exports / RECORD
-    old = read_json(path) if path.exists() else {}
-    files = dict(old.get("files") or {})
+def _save(ws: Workspace, rerun: Rerun, written: dict[str, list[Path]]) -> None:
+    """Add the files written per format to the record (see :func:`_rerun_plan`)."""
+    files = dict((rerun.saved() or {}).get("files") or {})
     for fmt, paths in written.items():
         files[fmt] = sorted(str(p.relative_to(ws.root)) for p in paths)
-    write_json(path, {**record({k: v for k, v in conf.items() if k != "formats"}, inputs), "files": files})
+    rerun.save(files=files)
 
 
 def _inputs(ws: Workspace) -> dict:
@@ -170,11 +165,11 @@ def write_las(path: Path, fields: dict, labels: dict, factor: float, compress: b
     return path
 
 
-def _part_meshes(ws: Workspace, model: dict, parts: list[str] | None, conf: dict):
+def _part_meshes(ws: Workspace, model: dict, cfg: ExportConfig):
     """(name, label_id, trimesh) per selected part: the model's meshes, built now where missing."""
     import trimesh
 
-    table, pts = model["parts"], model["points"]
+    table, pts, parts = model["parts"], model["points"], cfg.parts
     if parts:
         _selected(model, parts)  # validates the names
         table = table[table["name"].isin(parts) | table["label"].isin(parts)]
@@ -189,8 +184,7 @@ def _part_meshes(ws: Workspace, model: dict, parts: list[str] | None, conf: dict
             sel = pts["scalar_part"] == row.part_id
             xyz = np.stack([pts["x"], pts["y"], pts["z"]], 1)[sel]
             nrm = np.stack([pts["nx"], pts["ny"], pts["nz"]], 1)[sel]
-            mesh = part_mesh(xyz, nrm, model["manifest"]["voxel_size"], conf["poisson_depth"],
-                             conf["trim_quantile"])
+            mesh = part_mesh(xyz, nrm, model["manifest"]["voxel_size"], cfg.poisson_depth, cfg.trim_quantile)
             if mesh is None:
                 logger.warning("export: no mesh for part %s (%d points)", row.name, sel.sum())
                 continue
@@ -235,18 +229,18 @@ def _write_glb(ws: Workspace, meshes: list, model: dict, fields: dict, factor: f
     return ws.exports / "model.glb"
 
 
-def _writer(ws: Workspace, model: dict, conf: dict, sel: np.ndarray, files: dict):
+def _writer(ws: Workspace, model: dict, cfg: ExportConfig, sel: np.ndarray, files: dict):
     """fmt -> list of written paths, for the formats of the module doc; ``files``: the
     files per format exported so far (kept or written), which iiif and deposit read."""
-    units, scale, parts = conf["units"], conf["scale"], conf["parts"]
-    factor = UNITS[units] * scale
+    scale, parts = cfg.scale, cfg.parts
+    factor = UNITS[cfg.units] * scale
     fields = {k: v[sel] for k, v in model["points"].items()}
-    images = Path(conf["images"]) if conf["images"] else None
+    images = Path(cfg.images) if cfg.images else None
     cache = {}
 
     def meshes():
         if "meshes" not in cache:
-            cache["meshes"] = _part_meshes(ws, model, parts, conf)
+            cache["meshes"] = _part_meshes(ws, model, cfg)
         return cache["meshes"]
 
     def ply():
@@ -259,7 +253,7 @@ def _writer(ws: Workspace, model: dict, conf: dict, sel: np.ndarray, files: dict
         from .iiif import photos, write_iiif
         ids = None if not parts else set(model["parts"].loc[model["parts"]["name"].isin(parts)
                                                            | model["parts"]["label"].isin(parts), "part_id"])
-        return write_iiif(ws, model, ids, conf["iiif_base_url"], cache.get("photos") or photos(ws, images),
+        return write_iiif(ws, model, ids, cfg.iiif_base_url, cache.get("photos") or photos(ws, images),
                           ws.root / files["glb"][0])
 
     def check(todo: list[str]):
@@ -271,7 +265,7 @@ def _writer(ws: Workspace, model: dict, conf: dict, sel: np.ndarray, files: dict
     def deposit():
         from .deposit import write_deposit
         exported = [ws.root / p for fmt, paths in files.items() if fmt != "deposit" for p in paths]
-        return write_deposit(ws, model, exported, {k: v for k, v in conf.items() if k != "formats"}, images)
+        return write_deposit(ws, model, exported, {k: v for k, v in cfg.to_dict().items() if k != "formats"}, images)
 
     def e57():
         from .e57 import write_e57
@@ -284,45 +278,44 @@ def _writer(ws: Workspace, model: dict, conf: dict, sel: np.ndarray, files: dict
             "glb": lambda: [_write_glb(ws, meshes(), model, fields, factor)]}
 
 
-def main(conf: dict | None, workspace: Path, formats=None, parts: list[str] | None = None,
+def main(cfg: ExportConfig | dict | None, workspace: Path, formats=None, parts: list[str] | None = None,
          units: str | None = None, scale: float | None = None, overwrite: bool = False) -> list[Path]:
     """Write the requested ``formats`` (see the module doc) of the parts named in
-    ``parts`` (all when None) into ``WS/exports``; the keywords override ``conf``
+    ``parts`` (all when None) into ``WS/exports``; the keywords override ``cfg``
     (:class:`ExportConfig`). Formats already exported with the same options from the
     same model are kept; other options are refused unless ``overwrite``. ``iiif`` also
     writes ``glb`` (it links it). Returns the files of the requested formats (for iiif
     and deposit, the files and folders they consist of)."""
     given = {"formats": formats, "parts": parts, "units": units, "scale": scale}
-    conf = ExportConfig.resolve({**(conf or {}), **{k: v for k, v in given.items() if v is not None}})
+    cfg = ExportConfig.from_dict({**ExportConfig.from_dict(cfg).to_dict(),
+                                  **{k: v for k, v in given.items() if v is not None}})
     ws = Workspace(workspace)
-    if "3mf" in conf["formats"]:
+    if "3mf" in cfg.formats:
         try:
             import lxml  # noqa: F401  trimesh's 3MF writer needs it
         except ImportError:
             raise InputError("--format 3mf needs the lxml package (pip install lxml)") from None
     model = read_model(ws.model)
-    sel = _selected(model, conf["parts"])  # bad part names are refused before anything else
-    inputs = _inputs(ws)
-    requested = list(conf["formats"]) + (["glb"] if "iiif" in conf["formats"] and "glb" not in conf["formats"]
-                                         else [])
-    done, todo = _rerun_plan(ws, {**conf, "formats": requested}, inputs, overwrite)
+    sel = _selected(model, cfg.parts)  # bad part names are refused before anything else
+    rerun = _rerun(ws, cfg)
+    requested = list(cfg.formats) + (["glb"] if "iiif" in cfg.formats and "glb" not in cfg.formats else [])
+    done = _rerun_plan(ws, rerun, requested, overwrite)
+    todo = [f for f in requested if f not in done]
     if not todo:
         logger.info("export: %s is up to date (%s)", ws.exports, ", ".join(done))
-        return [ws.root / p for f in conf["formats"] for p in done.get(f, [])]
-    logger.info("export %s: formats=%s parts=%s units=%s scale=%g", ws.root, todo, conf["parts"],
-                conf["units"], conf["scale"])
-    old = read_json(ws.exports / RECORD) if (ws.exports / RECORD).exists() and not overwrite else {}
-    files = {f: list(p) for f, p in (old.get("files") or {}).items()}
-    writers, written = _writer(ws, model, conf, sel, files), {}
+        return [ws.root / p for f in cfg.formats for p in done.get(f, [])]
+    logger.info("export %s: formats=%s parts=%s units=%s scale=%g", ws.root, todo, cfg.parts, cfg.units, cfg.scale)
+    files = {f: list(p) for f, p in ((rerun.saved() or {}).get("files") or {}).items()}
+    writers, written = _writer(ws, model, cfg, sel, files), {}
     writers["check"](todo)
-    _write_record(ws, conf, inputs, {})  # before the first file: the files a killed export leaves are ours to redo
+    _save(ws, rerun, {})  # before the first file: the files a killed export leaves are ours to redo
     for fmt in sorted(todo, key=FORMATS.index):
         written[fmt] = writers[fmt]()
         files[fmt] = [str(p.relative_to(ws.root)) for p in written[fmt]]
         for p in written[fmt]:
             logger.info("export: wrote %s", p)
-        _write_record(ws, conf, inputs, {fmt: written[fmt]})  # each format recorded once complete
+        _save(ws, rerun, {fmt: written[fmt]})  # each format recorded once complete
     out = []
-    for f in conf["formats"]:
+    for f in cfg.formats:
         out += [ws.root / p for p in done.get(f, [])] + list(written.get(f, []))
     return out

@@ -165,13 +165,13 @@ def _project32(P: np.ndarray, view) -> np.ndarray:
 
 
 def bake(V: np.ndarray, F: np.ndarray, labels: np.ndarray, layout: np.ndarray, photos: list[Photo],
-         vertex_rgb: np.ndarray, visible: np.ndarray, conf: dict, levelling: bool = True,
+         vertex_rgb: np.ndarray, visible: np.ndarray, cfg, levelling: bool = True,
          blending: bool = True) -> Texture:
     """Texture atlas of faces F (M, 3) of vertices V (N, 3) textured from views
     ``labels`` (M,) (-1: unseen, coloured by ``vertex_rgb`` (N, 3), the fused cloud's
     colours). ``layout`` (M,) is the view whose projection gives each face's chart
     (= labels where seen); ``visible`` (M, L) bool says which views see a face (for
-    blending). With ``levelling``, ``conf["level_mode"]`` says how: per-photo gains
+    blending). With ``levelling``, ``cfg.level_mode`` says how: per-photo gains
     (:func:`view_gains`), the seam offsets of :func:`level`, or both; with
     ``blending`` faces at a seam are blended with the neighbouring patch's view
     (weight 1/2 at seam vertices, 0 at inner vertices)."""
@@ -192,10 +192,10 @@ def bake(V: np.ndarray, F: np.ndarray, labels: np.ndarray, layout: np.ndarray, p
         xy, _ = project(V[sv[s]], photos[j].view.K, photos[j].view.R, photos[j].view.t)
         uv_px[s] = xy
     uv_px[:, 0] += sl * (uv_px[:, 0].max() - uv_px[:, 0].min() + 16)  # keep views apart
-    vmap, cf, uv, (W, H), charts = _pack(uv_px, sf, conf["texture_size"], conf["padding"])
+    vmap, cf, uv, (W, H), charts = _pack(uv_px, sf, cfg.atlas_size, cfg.padding)
     t_pack = time.perf_counter() - t0
     # a square power-of-two atlas (mip-maps, older viewers): the packed area in its corner
-    T = conf["texture_size"]
+    T = cfg.atlas_size
     uv = uv * [W / T, H / T]
     W = H = T
     fid, bary = raster(uv, cf, W, H)
@@ -233,7 +233,7 @@ def bake(V: np.ndarray, F: np.ndarray, labels: np.ndarray, layout: np.ndarray, p
         img = read_rgb(photos[j].path).astype(np.float32)
         v = photos[j].view
         if need_s.any():
-            blur = cv2.GaussianBlur(img, (0, 0), conf["level_blur_px"])
+            blur = cv2.GaussianBlur(img, (0, 0), cfg.level_blur_px)
             xy, _ = project(V[sv[need_s]], v.K, v.R, v.t)
             s_col[need_s] = sample(blur, xy)
         for need, out, bg in ((need_t, own, own_bg), (need_p, other, other_bg)):
@@ -250,7 +250,7 @@ def bake(V: np.ndarray, F: np.ndarray, labels: np.ndarray, layout: np.ndarray, p
     g = np.zeros((len(sv), 3))
     gain = None
     t_level = 0.0
-    mode = conf["level_mode"]
+    mode = cfg.level_mode
     photo_s = sl < L
     if levelling and mode in ("view", "view+vertex"):
         t1 = time.perf_counter()
@@ -263,8 +263,8 @@ def bake(V: np.ndarray, F: np.ndarray, labels: np.ndarray, layout: np.ndarray, p
         logger.info("texture: view gains %.3f..%.3f", gain.min(), gain.max())
     if levelling and mode in ("vertex", "view+vertex"):
         t1 = time.perf_counter()
-        g = level(sv, sl, sf, np.where(photo_s[:, None], s_col, 0.0), conf["level_smooth"],
-                  robust=conf["level_robust"], valid=photo_s)
+        g = level(sv, sl, sf, np.where(photo_s[:, None], s_col, 0.0), cfg.level_smooth,
+                  robust=cfg.level_robust, valid=photo_s)
         g[~photo_s] = 0
         t_level += time.perf_counter() - t1
     g32 = g.astype(np.float32)
@@ -288,7 +288,7 @@ def bake(V: np.ndarray, F: np.ndarray, labels: np.ndarray, layout: np.ndarray, p
         col[has_p] = (1 - wb)[:, None] * col[has_p] + wb[:, None] * other_l
     image = np.zeros((H, W, 3), np.float32)
     image[hit] = col
-    image = pad(image, hit, conf["padding"] + 2)
+    image = pad(image, hit, cfg.padding + 2)
     image = np.clip(np.round(image), 0, 255).astype(np.uint8)
     info = {"charts": int(charts), "atlas": [W, H], "texels_used": float(hit.mean()),
             "texels_off_background": int(own_bg.sum()),

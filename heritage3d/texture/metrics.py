@@ -41,7 +41,7 @@ def ssim(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
     return float(s[mask].mean())
 
 
-def leave_one_out(ctx, conf: dict, vertex_rgb: np.ndarray, k: int, method: str, levelling: bool,
+def leave_one_out(ctx, cfg, vertex_rgb: np.ndarray, k: int, method: str, levelling: bool,
                   blending: bool, mask: np.ndarray | None = None) -> dict:
     """Texture ``ctx`` without view k (by ``method``, with or without levelling and
     blending), render it into view k and compare with photo k on the pixels where the
@@ -54,7 +54,7 @@ def leave_one_out(ctx, conf: dict, vertex_rgb: np.ndarray, k: int, method: str, 
     from .select import raycaster
 
     t0 = time.perf_counter()
-    tex, _ = texture_surface(ctx, conf, vertex_rgb, method, exclude=[k], levelling=levelling, blending=blending)
+    tex, _ = texture_surface(ctx, cfg, vertex_rgb, method, exclude=[k], levelling=levelling, blending=blending)
     seconds = time.perf_counter() - t0
     ph = ctx.photos[k]
     img, hit = render(tex, raycaster(ctx.V, ctx.F), ph.view)

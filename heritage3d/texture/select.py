@@ -62,7 +62,7 @@ def cast_view(scene, view: View, scale: float = 1.0) -> tuple[np.ndarray, np.nda
     return fid, ans["t_hit"].numpy(), ans["primitive_uvs"].numpy()
 
 
-def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[Photo], conf: dict) -> dict:
+def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[Photo], cfg) -> dict:
     """Visibility and quality of every (face, view) for faces F (M, 3) of vertices V and
     unit normals (M, 3). Occlusion: the surface's own depth map in each view (ray cast
     at up to ``visibility_max_size`` px) is compared with the depth of 4 points of the
@@ -92,7 +92,7 @@ def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[P
     kernel = log_kernel()
     for j, ph in enumerate(tqdm(photos, desc="texture: visibility", unit="view", leave=False)):
         v = ph.view
-        scale = min(1.0, conf["visibility_max_size"] / max(v.width, v.height))
+        scale = min(1.0, cfg.visibility_max_size / max(v.width, v.height))
         fid, z, _ = cast_view(scene, v, scale)
         h, w = fid.shape
         zbuf = np.where(fid >= 0, z, np.inf)
@@ -105,15 +105,15 @@ def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[P
         c = (normals * to_cam).sum(1) / np.linalg.norm(to_cam, axis=1)
         # a slanted face's depth changes across the pixel whose centre the buffer holds
         foot = 1.0 / (v.K[0, 0] * scale)
-        tol = conf["visibility_tolerance"] + 2 * foot / np.maximum(np.repeat(c, 4), 0.1)
+        tol = cfg.visibility_tolerance + 2 * foot / np.maximum(np.repeat(c, 4), 0.1)
         ok = inside & (zp <= zbuf[row, col] * (1 + tol))
         if ph.depth is not None and ph.depth.exists():
             mvs = cv2.resize(read_array(ph.depth), (w, h), interpolation=cv2.INTER_NEAREST)[row, col]
-            ok &= ~((mvs > 0) & (zp > mvs * (1 + conf["depth_tolerance"])))
+            ok &= ~((mvs > 0) & (zp > mvs * (1 + cfg.depth_tolerance)))
         if ph.mask is not None:
             from .masks import silhouette_background
 
-            band = max(1, round(conf["mask_band"] * scale))
+            band = max(1, round(cfg.mask_band * scale))
             ph.background = silhouette_background(fid >= 0, ph.mask, band)
             ok &= ~ph.background[row, col]
         share = ok.reshape(M, 4).mean(1)
@@ -131,7 +131,7 @@ def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[P
     return {"area": area, "cos": cos, "sharp": sharp, "share": shares}
 
 
-def data_cost(stats: dict, conf: dict, exclude: list[int] = ()) -> np.ndarray:
+def data_cost(stats: dict, cfg, exclude: list[int] = ()) -> np.ndarray:
     """(M, L) float32 data cost in [0, 1] (INVISIBLE where the view does not see the
     face): 1 - quality / best quality of the face, quality = projected area x cos(angle)
     x (sharpness relative to the face's sharpest view) ** ``sharpness_weight``. Only
@@ -140,12 +140,12 @@ def data_cost(stats: dict, conf: dict, exclude: list[int] = ()) -> np.ndarray:
     area, cos, sharp = stats["area"], stats["cos"], stats["sharp"]
     # visibility from the occlusion test alone: a sliver of 0.01 px is still seen, and
     # calling it unseen splits the patch around it
-    vis = (stats["share"] >= conf["min_share"]) & (cos >= conf["min_cos"]) & (area > 0)
+    vis = (stats["share"] >= cfg.min_share) & (cos >= cfg.min_cos) & (area > 0)
     if len(exclude):
         vis[:, list(exclude)] = False
     rel = sharp / np.maximum(np.where(vis, sharp, 0).max(1, keepdims=True), 1e-12)
-    q = np.where(vis, area * cos * np.clip(rel, 1e-3, 1) ** conf["sharpness_weight"], 0.0)
-    k = conf["views_per_face"]
+    q = np.where(vis, area * cos * np.clip(rel, 1e-3, 1) ** cfg.sharpness_weight, 0.0)
+    k = cfg.views_per_face
     if k and k < q.shape[1]:
         kth = -np.partition(-q, k - 1, axis=1)[:, k - 1:k]
         q = np.where(q >= kth, q, 0.0)

@@ -9,7 +9,8 @@
     photos/<i>.jpg      thumbnails of the registered photos (camera i in name order)
 
 and the report page ``WS/report/index.html`` (see report.py). Expected errors
-(no model, a non-empty ``out`` without overwrite, bad conf) are InputErrors.
+(no model, a non-empty ``out`` without overwrite, bad options) are InputErrors. A
+rerun keeps a viewer made the same way (its record: ``view.json`` in the folder).
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ from .. import logger
 from ..core.config import Config, setting
 from ..core.errors import InputError
 from ..core.io import atomic_dir
+from ..core.reruns import Rerun, file_record
 from ..core.workspace import Workspace
 
 ASSETS = Path(__file__).resolve().parent / "assets"
@@ -49,13 +51,7 @@ class ViewerConfig(Config, name="view"):
                              f"{self.photo_size}, {self.frustum_scale}")
 
 
-default_conf = ViewerConfig.defaults()  # derived, for reading only
-
-
-def checked(conf: dict | None) -> dict:
-    """``conf`` over the defaults (None values count as not given); unknown keys and
-    bad values are one-line InputErrors."""
-    return ViewerConfig.resolve({k: v for k, v in (conf or {}).items() if v is not None})
+RECORD = "view.json"  # in the viewer folder: the options and inputs it was made from
 
 
 def _viridis() -> list[int]:
@@ -77,39 +73,41 @@ def _photo(src: Path, dst: Path, size: int) -> bool:
     return bool(cv2.imwrite(str(dst), img, [cv2.IMWRITE_JPEG_QUALITY, 85]))
 
 
-def build(conf: dict, ws: Workspace, tmp: Path) -> dict:
-    """Write data.js and photos/ of workspace ``ws`` into ``tmp``; returns the stats."""
-    from ..core.colmap_io import read_views
-    from ..index import read_model
+def _points(model: dict, cfg: ViewerConfig, buffers: dict) -> tuple[dict, dict]:
+    """The decimated points into ``buffers`` (pos, rgb, conf); returns (the header's
+    ``points`` entry, part id -> label id)."""
     from . import data
 
-    t0 = time.perf_counter()
-    model = read_model(ws.model)
-    pts, parts, labels = model["points"], model["parts"], model["labels"]
+    pts, parts = model["points"], model["parts"]
     xyz = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64)
-    if len(xyz) == 0:
-        raise InputError(f"{ws.model / 'points.ply'}: the model has no points")
     part = pts["scalar_part"].astype(np.int64)
-    keep = data.decimate(part, int(conf["points"]))
+    keep = data.decimate(part, cfg.points)
     # contiguous per part, in random order within a part: any prefix of a part's range is a
     # uniform sample of it (the page draws prefixes while the camera moves)
     order = np.lexsort((np.random.default_rng(1).random(len(keep)), part[keep]))
     keep = keep[order]
     q, lo, step = data.quantize(xyz[keep])
-    rgb = np.stack([pts["red"], pts["green"], pts["blue"]], 1).astype(np.uint8)[keep]
-    conf_u8 = np.clip(np.rint(pts["scalar_confidence"][keep] * 255), 0, 255).astype(np.uint8)
+    buffers["pos"] = q
+    buffers["rgb"] = np.stack([pts["red"], pts["green"], pts["blue"]], 1).astype(np.uint8)[keep]
+    buffers["conf"] = np.clip(np.rint(pts["scalar_confidence"][keep] * 255), 0, 255).astype(np.uint8)
     kp = part[keep]
     starts = np.searchsorted(kp, np.unique(kp))
     ranges = {int(p): [int(s), int(c)] for p, s, c in
               zip(np.unique(kp), starts, np.diff(np.append(starts, len(kp))))}
-
-    rows = [{k: data.clean(v) for k, v in r.items()} for r in parts.to_dict("records")]
-    label_of = {r["part_id"]: r["label_id"] for r in rows}
+    label_of = dict(zip(parts["part_id"].astype(int), parts["label_id"].astype(int)))
     for pid in ranges:  # points of a part id missing from the table: show them as body
         if pid not in label_of:
             logger.warning("view: part id %d has points but no row in parts.csv", pid)
             label_of[pid] = 0
-    buffers: dict[str, object] = {"pos": q, "rgb": rgb, "conf": conf_u8}
+    voxel = float(model["manifest"].get("voxel_size") or 0) or float(np.linalg.norm(xyz.max(0) - xyz.min(0)) / 300)
+    return {"count": int(len(keep)), "total": int(len(xyz)), "lo": lo.tolist(), "step": step.tolist(),
+            "ranges": {str(k): v for k, v in ranges.items()}, "moving": cfg.moving_points,
+            "size": cfg.point_size * voxel * float(np.sqrt(len(xyz) / len(keep)))}, label_of
+
+
+def _meshes(ws: Workspace, rows: list[dict], buffers: dict) -> list[dict]:
+    """The part meshes of ``WS/model/meshes`` (quantized) into ``buffers``; returns their headers."""
+    from . import data
 
     meshes = []
     by_name = {r["name"]: r["part_id"] for r in rows}
@@ -126,40 +124,59 @@ def build(conf: dict, ws: Workspace, tmp: Path) -> dict:
         buffers[f"mesh_{i}_v"], buffers[f"mesh_{i}_f"] = qv, m[1].astype(np.uint32 if wide else np.uint16)
         meshes.append({"part_id": by_name[path.stem], "vertices": len(m[0]), "faces": len(m[1]),
                        "lo": mlo.tolist(), "step": mstep.tolist(), "index": "uint32" if wide else "uint16"})
+    return meshes
 
+
+def _cameras(ws: Workspace, views: dict, centroid, cfg: ViewerConfig, tmp: Path, buffers: dict) -> list[dict]:
+    """The camera frustums into ``buffers`` and the photo thumbnails into ``tmp/photos``."""
+    from . import data
+
+    cams = []
+    if not views:
+        return cams
+    buffers["cameras"] = data.frustums(views, centroid, cfg.frustum_scale)
+    if cfg.photo_size:
+        (tmp / "photos").mkdir()
+    for i, name in enumerate(tqdm(sorted(views), desc="view: photos", unit="photo", leave=False)):
+        photo = None
+        if cfg.photo_size and _photo(ws.images / name, tmp / "photos" / f"{i:04d}.jpg", cfg.photo_size):
+            photo = f"photos/{i:04d}.jpg"
+        cams.append({"name": name, "photo": photo, "width": views[name].width, "height": views[name].height})
+    return cams
+
+
+def build(cfg: ViewerConfig, ws: Workspace, tmp: Path) -> dict:
+    """Write data.js and photos/ of workspace ``ws`` into ``tmp``; returns the stats."""
+    from ..core.colmap_io import read_views
+    from ..index import read_model
+    from . import data
+
+    t0 = time.perf_counter()
+    model = read_model(ws.model)
+    pts = model["points"]
+    xyz = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64)
+    if len(xyz) == 0:
+        raise InputError(f"{ws.model / 'points.ply'}: the model has no points")
+    buffers: dict[str, object] = {}
+    points, label_of = _points(model, cfg, buffers)
+    rows = [{k: data.clean(v) for k, v in r.items()} for r in model["parts"].to_dict("records")]
+    meshes = _meshes(ws, rows, buffers)
     views = read_views(ws.sparse) if (ws.sparse / "images.bin").exists() \
         or (ws.sparse / "images.txt").exists() else {}
     centroid = xyz.mean(0)
     frame = data.statue_frame(ws.model / "frame.json", views, centroid)
-    cams = []
-    if views:
-        buffers["cameras"] = data.frustums(views, centroid, float(conf["frustum_scale"]))
-        if conf["photo_size"]:
-            (tmp / "photos").mkdir()
-        for i, name in enumerate(tqdm(sorted(views), desc="view: photos", unit="photo", leave=False)):
-            photo = None
-            if conf["photo_size"] and _photo(ws.images / name, tmp / "photos" / f"{i:04d}.jpg",
-                                             int(conf["photo_size"])):
-                photo = f"photos/{i:04d}.jpg"
-            cams.append({"name": name, "photo": photo, "width": views[name].width,
-                         "height": views[name].height})
-
+    cams = _cameras(ws, views, centroid, cfg, tmp, buffers)
     glb = ws.exports / "textured.glb"
     if glb.exists():
         buffers["glb"] = glb.read_bytes()
-
-    manifest = model["manifest"]
-    voxel = float(manifest.get("voxel_size") or 0) or float(np.linalg.norm(xyz.max(0) - xyz.min(0)) / 300)
     meta = {
         "version": 1,
         "workspace": ws.root.name,
         "units": "model units (metres for a metric or scaled model)",
-        "labels": {str(k): v for k, v in labels.items()},
+        "labels": {str(k): v for k, v in model["labels"].items()},
         "parts": rows,
         "part_label": {str(k): int(v) for k, v in label_of.items()},
-        "points": {"count": int(len(keep)), "total": int(len(xyz)), "lo": lo.tolist(), "step": step.tolist(),
-                   "ranges": {str(k): v for k, v in ranges.items()}, "moving": int(conf["moving_points"]),
-                   "size": float(conf["point_size"]) * voxel * float(np.sqrt(len(xyz) / len(keep)))},
+        "points": points,
         "meshes": meshes,
         "cameras": cams,
         "frame": frame,
@@ -167,7 +184,7 @@ def build(conf: dict, ws: Workspace, tmp: Path) -> dict:
         "viridis": _viridis(),
     }
     size = data.write_data_js(tmp / "data.js", meta, buffers)
-    stats = {"points": int(len(keep)), "total_points": int(len(xyz)), "meshes": len(meshes),
+    stats = {"points": points["count"], "total_points": points["total"], "meshes": len(meshes),
              "cameras": len(cams), "textured": glb.exists(), "data_bytes": size,
              "seconds": time.perf_counter() - t0}
     logger.info("view: %d of %d points, %d meshes, %d cameras, data.js %.1f MB", stats["points"],
@@ -175,16 +192,16 @@ def build(conf: dict, ws: Workspace, tmp: Path) -> dict:
     return stats
 
 
-def main(conf: dict | None, workspace: Path, out: Path | None = None, overwrite: bool = False,
-         report: bool = True) -> Path:
-    """Write the viewer of ``workspace``'s indexed model into ``out`` (default
-    ``WS/viewer``) and, with ``report``, the page ``WS/report/index.html``; returns
-    ``out/index.html``."""
-    conf = checked(conf)
-    ws = Workspace(workspace)
-    if not (ws.model / "manifest.json").exists():
-        raise InputError(f"{ws.model}: no indexed model in the workspace (run fuse first)")
-    out = Path(out) if out else ws.root / "viewer"
+def _inputs(ws: Workspace) -> dict:
+    """What a viewer shows: the model, and the textured mesh when there is one."""
+    out = {"model": file_record(ws.model / "manifest.json")}
+    if (ws.exports / "textured.glb").exists():
+        out["textured"] = file_record(ws.exports / "textured.glb")
+    return out
+
+
+def _check_out(ws: Workspace, out: Path, overwrite: bool) -> None:
+    """One-line errors for a viewer folder that must not be replaced."""
     r_out, r_ws = out.resolve(), ws.root.resolve()
     stages = {p.resolve() for p in (ws.dense, ws.segments, ws.keypoint_masks, ws.model, ws.exports, ws.report)}
     if r_out == r_ws or r_out in r_ws.parents or r_out in stages:
@@ -192,13 +209,33 @@ def main(conf: dict | None, workspace: Path, out: Path | None = None, overwrite:
                          "choose another --out")
     if out.exists() and overwrite and any(out.iterdir()) and not (out / MARKER).exists():
         raise InputError(f"{out}: not a heritage3d viewer folder; refusing to replace it with --overwrite")
-    with atomic_dir(out, overwrite) as tmp:
-        stats = build(conf, ws, tmp)
-        for name in ("index.html", "viewer.js", "viewer.css"):
-            shutil.copyfile(ASSETS / name, tmp / name)
-        shutil.copytree(ASSETS / "vendor" / "three", tmp / "three")
-    if report:
+
+
+def main(cfg: ViewerConfig | dict | None, workspace: Path, out: Path | None = None, overwrite: bool = False,
+         report: bool = True) -> Path:
+    """Write the viewer of ``workspace``'s indexed model into ``out`` (default
+    ``WS/viewer``) and, with ``report``, the page ``WS/report/index.html``; returns
+    ``out/index.html``. A viewer made with the same options from the same model (and
+    textured mesh) is kept; other options are refused unless ``overwrite``."""
+    cfg = ViewerConfig.from_dict(cfg)
+    ws = Workspace(workspace)
+    if not (ws.model / "manifest.json").exists():
+        raise InputError(f"{ws.model}: no indexed model in the workspace (run fuse first)")
+    out = Path(out) if out else ws.root / "viewer"
+    _check_out(ws, out, overwrite)
+    rerun = Rerun.of("view", out / RECORD, out, cfg, _inputs(ws))
+    if rerun.plan(overwrite, output_exists=(out / MARKER).exists()) == "same":
+        logger.info("view: %s is up to date (same options and model)", out)
+    else:
+        with atomic_dir(out, overwrite) as tmp:
+            stats = build(cfg, ws, tmp)
+            for name in ("index.html", "viewer.js", "viewer.css"):
+                shutil.copyfile(ASSETS / name, tmp / name)
+            shutil.copytree(ASSETS / "vendor" / "three", tmp / "three")
+            # the record inside the folder: it appears with the viewer, all at once
+            Rerun(rerun.stage, tmp / RECORD, out, rerun.config, rerun.inputs).save(stats=stats)
+        logger.info("view: wrote %s (%.1f s)", out / "index.html", stats["seconds"])
+    if report:  # rewritten each time: it shows the other stages' reports as they are now
         from .report import write_report
         write_report(ws, out / "index.html")
-    logger.info("view: wrote %s (%.1f s)", out / "index.html", stats["seconds"])
     return out / "index.html"

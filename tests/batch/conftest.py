@@ -76,7 +76,7 @@ def mtimes(folder: Path) -> dict[str, int]:
 
 
 def batch_args(manifest: Path, out: Path, conf: Path, *extra) -> list:
-    return ["batch", manifest, "-o", out, "--workers", 2, "--threads", 1, "--format", "ply", "--conf", conf, *extra]
+    return ["batch", manifest, "-o", out, "--workers", 2, "--threads", 1, "--format", "ply", "--config", conf, *extra]
 
 
 def kill_after_first_and_restart(args: list, out: Path, first_id: str, timeout: float = 240):

@@ -28,7 +28,7 @@ def run(tiny_scenes, tmp_path_factory) -> dict:
                  "annotations": tiny_scenes[0] / "gt" / "annotations.json", "period": "unknown"})
     manifest = write_manifest(root / "collection.csv", rows)
     conf = root / "conf.yaml"
-    conf.write_text("fuse: {meshes: false}\n")  # Poisson meshes are not what is tested here
+    conf.write_text("pipeline: {fuse: {meshes: false}}\n")  # Poisson meshes are not what is tested here
 
     first, second, snap = kill_after_first_and_restart(batch_args(manifest, out, conf), out, "statue_0")
     return {"root": root, "out": out, "manifest": manifest, "conf": conf, "first": first, "second": second,

@@ -23,7 +23,7 @@ def test_real_collection_killed_and_resumed(tmp_path):
                     "annotations": scenes[0] / "gt" / "annotations.json", "room": "R9"})
     manifest = write_manifest(tmp_path / "collection.csv", rows)
     conf = tmp_path / "conf.yaml"
-    conf.write_text(json.dumps({"reconstruct": FAST, "fuse": {"meshes": False}}))  # JSON is YAML
+    conf.write_text(json.dumps({"pipeline": {"reconstruct": FAST, "fuse": {"meshes": False}}}))  # JSON is YAML
     out = tmp_path / "out"
     first, second, snap = kill_after_first_and_restart(batch_args(manifest, out, conf), out, "real_0", 900)
     check_resumed(first, second, snap, out, "real_0")

@@ -6,9 +6,11 @@ from pathlib import Path
 
 import pytest
 
-from heritage3d.batch import Records, _resources, check_conf
+from heritage3d.batch import BatchConfig
+from heritage3d.batch.cluster import resources
+from heritage3d.batch.records import Records
 from heritage3d.batch.manifest import Statue
-from heritage3d.batch.tasks import error_line, stages_of
+from heritage3d.batch.tasks import Job, error_line, stages_of
 from heritage3d.core.errors import InputError
 
 
@@ -21,19 +23,19 @@ class _Client:
 
 
 def test_resources_only_those_the_cluster_declares():
-    conf = check_conf({"statue_memory": "4GB"})
+    conf = BatchConfig.from_dict({"statue_memory": "4GB"})
     mixed = _Client({"MEMORY": 16e9, "GPU": 1}, {"MEMORY": 3e9})
-    assert _resources(mixed, "segment", conf) == {"GPU": 1}
-    assert _resources(mixed, "reconstruct", conf) == {"MEMORY": 4e9}
-    assert _resources(mixed, "export", conf) is None
+    assert resources(mixed, "segment", conf) == {"GPU": 1}
+    assert resources(mixed, "reconstruct", conf) == {"MEMORY": 4e9}
+    assert resources(mixed, "export", conf) is None
     small = _Client({"MEMORY": 3e9})  # asking for more than any worker has would never run
-    assert _resources(small, "fuse", conf) == {"MEMORY": 3e9}
-    assert _resources(small, "segment", conf) is None
-    assert _resources(_Client({}, {}), "reconstruct", conf) is None
+    assert resources(small, "fuse", conf) == {"MEMORY": 3e9}
+    assert resources(small, "segment", conf) is None
+    assert resources(_Client({}, {}), "reconstruct", conf) is None
 
 
 def test_stages_of_a_statue():
-    job = {"model": Path("m.pth")}
+    job = Job(model=Path("m.pth"))
     assert stages_of(Statue("a", Path("x"), annotations=Path("a.json")), job) == \
         ["reconstruct", "fuse", "export", "catalogue"]
     assert stages_of(Statue("a", Path("x")), job) == ["reconstruct", "segment", "fuse", "export", "catalogue"]
@@ -75,7 +77,7 @@ def test_capture_stage_selects_frames_once(tmp_path):
     for i in range(6):
         cv2.imwrite(str(src / f"f{i}.jpg"), rng.integers(0, 255, (48, 64, 3), dtype=np.uint8))
     st = Statue("v1", None, video=src, annotations=tmp_path / "a.json")
-    job = {"model": None, "conf": {"capture": {"count": 4, "strategy": "nth"}}, "formats": ["ply"], "threads": 1}
+    job = Job(pipeline={"capture": {"count": 4, "strategy": "nth"}}, formats=["ply"], threads=1)
     rec = run_stage(st, str(tmp_path / "out"), "capture", job)
     assert rec["ok"], rec
     frames = images_of(st, tmp_path / "out" / "statues" / "v1")

@@ -11,7 +11,8 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from heritage3d.batch import check_conf, plan_cluster
+from heritage3d.batch import BatchConfig
+from heritage3d.batch.cluster import plan_cluster
 from heritage3d.batch.manifest import read_collection
 from heritage3d.cli import main as cli
 from heritage3d.core.errors import InputError
@@ -108,20 +109,20 @@ def test_catalogue_errors(tmp_path):
 
 def test_conf_checks():
     with pytest.raises(InputError, match="unknown option"):
-        check_conf({"wokers": 2})
+        BatchConfig.from_dict({"wokers": 2})
     with pytest.raises(InputError, match="batch: workers must be at least 1"):
-        check_conf({"workers": 0})
+        BatchConfig.from_dict({"workers": 0})
     with pytest.raises(InputError, match="unknown pipeline stage"):
-        check_conf({"pipeline": {"reconstrut": {}}})
+        BatchConfig.from_dict({"pipeline": {"reconstrut": {}}})
 
 
 def test_cluster_sized_to_cores_and_memory():
     gb = 2**30
     # 16 cores, 64 GB, 2 GB a statue: 16 one-thread workers; 8 GB a statue: 8 workers x 2 threads
-    assert plan_cluster(check_conf({}), cores=16, memory=64 * gb) == \
+    assert plan_cluster(BatchConfig.from_dict({}), cores=16, memory=64 * gb) == \
         {"workers": 16, "threads": 1, "memory_limit": 4 * gb}
-    assert plan_cluster(check_conf({"statue_memory": "8GiB"}), cores=16, memory=64 * gb) == \
+    assert plan_cluster(BatchConfig.from_dict({"statue_memory": "8GiB"}), cores=16, memory=64 * gb) == \
         {"workers": 8, "threads": 2, "memory_limit": 8 * gb}
-    assert plan_cluster(check_conf({"statue_memory": "8GiB"}), cores=2, memory=4 * gb)["workers"] == 1
-    assert plan_cluster(check_conf({"workers": 3, "memory_limit": "1GB"}), cores=12, memory=64 * gb) == \
+    assert plan_cluster(BatchConfig.from_dict({"statue_memory": "8GiB"}), cores=2, memory=4 * gb)["workers"] == 1
+    assert plan_cluster(BatchConfig.from_dict({"workers": 3, "memory_limit": "1GB"}), cores=12, memory=64 * gb) == \
         {"workers": 3, "threads": 4, "memory_limit": 10**9}

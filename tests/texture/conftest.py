@@ -3,7 +3,7 @@ three rings; parts: the cap above z = 0.3 m is ``face`` (part 1), the rest ``bod
 import numpy as np
 import pytest
 
-from heritage3d.texture import synthetic as S
+from heritage3d.testing import texture as S
 
 RADIUS, CAP_Z = 0.5, 0.3
 # exposure / white balance of each photo, for the seam tests (the known-answer test uses 1)

@@ -39,7 +39,8 @@ def run(*args):
 
 @pytest.fixture(scope="module")
 def glb(sphere_ws):
-    r = run("texture", sphere_ws.root, "--budget", "2000", "--texture-size", "256", "--views-per-face", "4")
+    r = run("texture", sphere_ws.root, "--budget", "2000", "--texture-size", "256", "--views-per-face", "4",
+            "--overwrite")
     assert r.exit_code == 0, r.output
     return sphere_ws.exports / "textured.glb"
 
@@ -76,11 +77,11 @@ def test_errors(sphere_ws, tmp_path):
     ws = tmp_path / "ws"
     shutil.copytree(sphere_ws.root, ws)
     (ws / "dense" / "images" / "view_003.png").unlink()
-    _one_line(run("texture", ws), "view_003.png", "photo missing")
+    _one_line(run("texture", ws, "--overwrite"), "view_003.png", "photo missing")
     img = np.zeros((100, 120, 3), np.uint8)
     cv2.imwrite(str(ws / "dense" / "images" / "view_003.png"), img)
-    _one_line(run("texture", ws), "view_003.png", "120x100", "240x180")
+    _one_line(run("texture", ws, "--overwrite"), "view_003.png", "120x100", "240x180")
     # original photos given but one is missing there
     photos = tmp_path / "photos"
     photos.mkdir()
-    _one_line(run("texture", sphere_ws.root, "--images", photos), "photo missing")
+    _one_line(run("texture", sphere_ws.root, "--images", photos, "--overwrite"), "photo missing")

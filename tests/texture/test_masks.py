@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from heritage3d.index import read_model
-from heritage3d.texture import Context, build_surface, check_conf, main, photos_of, texture_surface
-from heritage3d.texture import synthetic as S
+from heritage3d.texture import TextureConfig, Context, build_surface, main, photos_of, texture_surface
+from heritage3d.testing import texture as S
 from heritage3d.texture.atlas import render
 from heritage3d.texture.masks import attach_masks, silhouette_background
 from heritage3d.texture.select import cast_view, raycaster, read_rgb
@@ -60,10 +60,10 @@ def test_no_wall_colour_textures_the_statue(wall_ws):
     """Without masks the proud surface's outline takes the wall's green in some texels
     (measured, the atlas has > 50); with the statue masks at the outline, none of the
     atlas's texels is greenish."""
-    off = main({**CONF, "masks": "off"}, wall_ws.root)
+    off = main({**CONF, "masks": "off"}, wall_ws.root, overwrite=True)
     atlas_off = read_rgb(off.with_suffix(".png").with_name("textured.png"))
     assert greenish(atlas_off).sum() > 50
-    on = main(CONF, wall_ws.root)
+    on = main(CONF, wall_ws.root, overwrite=True)
     atlas = read_rgb(on.with_suffix(".png").with_name("textured.png"))
     assert greenish(atlas).sum() == 0
     from heritage3d.core.io import read_json
@@ -113,7 +113,7 @@ def _patch_ratio(ws, levelling: bool) -> tuple[np.ndarray, list | None]:
     """Mean colour ratio (3,) of the view-1 patch to the view-0 patch, each measured as
     texture / true colour (photo 0 is at gain 1) on the pixels of view 0 they cover,
     and the per-photo gains the levelling applied."""
-    conf = check_conf(CONF)
+    conf = TextureConfig.from_dict(CONF)
     photos, _ = photos_of(ws, None)
     V, F = build_surface(read_model(ws.model), conf)
     ctx = Context(V, F, photos, conf)

@@ -3,9 +3,9 @@ under its final name in between, and the rerun's mesh matches the uninterrupted 
 three processes that each texture the sphere."""
 from __future__ import annotations
 
+import json
 import shutil
 import signal
-import time
 
 import pandas as pd
 import pytest
@@ -18,17 +18,25 @@ def _glb(ws):
     return trimesh.load(ws / "exports" / "textured.glb", force="mesh")
 
 
+def _under_way(ws) -> bool:
+    """The record says the stage started and has not finished."""
+    try:
+        return json.loads((ws / "report" / "texture.json").read_text()).get("complete") is False
+    except (FileNotFoundError, ValueError):
+        return False
+
+
 def test_killed_texture_resumes_to_the_same_mesh(sphere_ws, tmp_path, killer):
     ref, ws = tmp_path / "ref", tmp_path / "ws"
     for w in (ref, ws):
         shutil.copytree(getattr(sphere_ws, "root", sphere_ws), w)
-    t = time.perf_counter()
+        shutil.rmtree(w / "exports", ignore_errors=True)  # the session's workspace: other modules texture it
+        (w / "report" / "texture.json").unlink(missing_ok=True)
     assert killer.run(["texture", "-w", ref]).returncode == 0
-    seconds = time.perf_counter() - t
-    code = killer.kill(["texture", "-w", ws], 0.7 * seconds, signal.SIGKILL)
+    code = killer.kill(["texture", "-w", ws], when=lambda: _under_way(ws), sig=signal.SIGKILL)
     assert code == -signal.SIGKILL, code  # killed before it finished
-    assert not (ws / "exports" / "textured.glb").exists() or len(_glb(ws).vertices) == len(_glb(ref).vertices)
-    r = killer.run(["texture", "-w", ws])
+    assert not (ws / "exports" / "textured.glb").exists()
+    r = killer.run(["texture", "-w", ws])  # the same options: redone, not refused
     assert r.returncode == 0, r.stderr
     a, b = _glb(ref), _glb(ws)
     # the atlas (xatlas) is not bit-reproducible between two uninterrupted runs either:

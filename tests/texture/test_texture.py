@@ -4,7 +4,7 @@ import pytest
 import trimesh
 
 from heritage3d.index import read_model
-from heritage3d.texture import Context, check_conf, main, photos_of, build_surface, texture_surface
+from heritage3d.texture import TextureConfig, Context, main, photos_of, build_surface, texture_surface
 from heritage3d.texture.atlas import render, seam_cost
 from heritage3d.texture.metrics import psnr
 from heritage3d.texture.select import raycaster, read_rgb
@@ -16,13 +16,13 @@ CONF = {"budget": 3000, "texture_size": 512}
 
 @pytest.fixture(scope="module")
 def textured(sphere_ws):
-    return main(CONF, sphere_ws.root)
+    return main(CONF, sphere_ws.root, overwrite=True)  # the session's workspace: other modules texture it too
 
 
 def test_known_colours_come_back(sphere_ws, textured):
     """Rendered into its cameras, the textured surface gives back the photos (the
     sphere's colour bands): PSNR >= 30 dB on the sphere's pixels of every view."""
-    conf = check_conf(CONF)
+    conf = TextureConfig.from_dict(CONF)
     model = read_model(sphere_ws.model)
     photos, source = photos_of(sphere_ws, None)
     assert source == "dense"
@@ -67,7 +67,7 @@ def test_outputs_and_parts(sphere_ws, textured):
 def test_mrf_and_levelling_beat_best_view_on_seams(gained_ws):
     """Photos with different exposures: best view per face makes many seams with colour
     steps; the MRF + levelling at least halves the summed seam colour jump."""
-    conf = check_conf(CONF)
+    conf = TextureConfig.from_dict(CONF)
     model = read_model(gained_ws.model)
     photos, _ = photos_of(gained_ws, None)
     V, F = build_surface(model, conf)

@@ -13,7 +13,7 @@ from ..core.colmap_io import View, pinhole_view, write_array, write_model
 from ..core.geometry import look_at
 from ..core.io import write_json, write_ply
 from ..core.workspace import Workspace
-from .select import cast_view, raycaster
+from ..texture.select import cast_view, raycaster
 
 
 def ring_views(center, radius: float, n: int, width: int, height: int, fov_deg: float = 40.0,
