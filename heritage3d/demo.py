@@ -20,9 +20,10 @@ from .synth import SynthConfig
 SCENE = SynthConfig(views=36, width=800, height=600, seed=0)
 
 
-def main(out: Path, model: Path | None = None, cache: Path | None = None, conf: dict | None = None) -> dict:
+def main(out: Path, model: Path | None = None, cache: Path | None = None, conf=None) -> dict:
     """Run the demo into ``out`` (``scene/`` and ``workspace/``), with ``conf`` the run's
-    options (:class:`heritage3d.pipeline.RunConfig`); returns the evaluation report."""
+    options (a :class:`heritage3d.pipeline.RunConfig` or its mapping); returns the
+    evaluation report."""
     from .evaluate import format_report, main as evaluate
     from .pipeline import run, summary
 
@@ -44,8 +45,13 @@ def main(out: Path, model: Path | None = None, cache: Path | None = None, conf: 
     print(summary(parts))
     print("\nAgainst the scene's ground truth (workspace/report/evaluate.json):")
     print(format_report(report))
-    from .texture import main as texture  # textured, part-labelled mesh for AR (ar budget)
-    print(f"Textured mesh: {texture({'images': scene / 'images'}, out / 'workspace')}")
+    from .texture import TextureConfig, main as texture  # textured, part-labelled mesh for AR (ar budget)
+    tex = TextureConfig(images=str(scene / "images"))
+    try:
+        glb = texture(tex, out / "workspace")
+    except ChangedOptions:  # the model was made anew: so is its texture
+        glb = texture(tex, out / "workspace", overwrite=True)
+    print(f"Textured mesh: {glb}")
     from .viewer import main as view  # last, so that it shows the textured mesh; rewritten each run
     print(f"\nViewer (open in a browser, no server needed): {view(None, out / 'workspace', overwrite=True)}")
     return report

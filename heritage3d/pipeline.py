@@ -2,28 +2,28 @@
 
 Every option of every stage is checked, and so is the segmenter checkpoint, before the
 first stage starts (:class:`RunConfig`: a section per stage). Resumable and honest about
-it: ``WS/report/run.json`` records each finished stage's options and inputs (sha256);
-a rerun skips a stage made with the same ones, and refuses, naming the changed keys,
-one made otherwise, unless ``overwrite`` (which redoes every stage). Fuse and export
-also check their own outputs' records (``WS/model/manifest.json``,
-``WS/exports/export.json``); export adds formats that are not there yet.
+it: ``WS/report/run.json`` (a :class:`~heritage3d.core.reruns.Rerun` record) holds the
+options, the inputs' sha256 and the finished stages; a rerun with the same ones skips
+the finished stages, one with others is refused, naming the changed keys, unless
+``overwrite`` (which redoes every stage). Each stage also checks its own output's
+record; export adds formats that are not there yet.
 """
 from __future__ import annotations
 
+import dataclasses
 import zipfile
 from pathlib import Path
-
 
 from . import logger
 from .core.config import Config, setting
 from .core.errors import InputError
 from .export import FORMATS, ExportConfig
 from .fuse.config import FuseConfig
-from .core.io import IMAGE_EXTS, read_json, write_json
+from .core.io import IMAGE_EXTS, read_json
 from .core.lock import locked
 from .prior import PriorConfig
 from .reconstruct.config import ReconstructConfig
-from .core.reruns import differences, file_record, files_record, refuse
+from .core.reruns import Rerun, file_record, files_record
 from .segment.config import PredictConfig
 from .core.workspace import Workspace
 
@@ -89,134 +89,172 @@ def _images_record(images: Path) -> dict:
     return files_record(images, files)
 
 
-def _plan(ws: Workspace, conf: dict, images: Path, model: Path | None, annotations: Path | None,
-          stages, overwrite: bool) -> dict[str, dict]:
-    """Each stage's record (outcome options and inputs) for this run; a stage recorded
-    with others refuses the run before anything starts (unless ``overwrite``)."""
-    plan = {"reconstruct": {"config": {**RunConfig.outcome(conf)["reconstruct"],
-                                       "mask_background": conf["mask_background"],
-                                       "mask_margin": conf["mask_margin"]},
-                            "inputs": {"images": _images_record(images)}},
-            "segment": {"config": {**PredictConfig.outcome(conf["segment"]), "prior": conf["use_prior"] and
-                                   PriorConfig.outcome(conf["prior"])},
-                        "inputs": {"model": file_record(model)} if model else {}},
-            "fuse": {"config": FuseConfig.outcome(conf["fuse"]),
-                     "inputs": {"annotations": file_record(annotations)} if annotations else {}}}
-    path = ws.report / RECORD
-    old = read_json(path) if path.exists() else {}
-    if not overwrite:
-        changed = [f"{stage}.{c}" for stage in stages if stage in plan and stage in old
-                   for c in differences(old[stage], plan[stage]["config"], plan[stage]["inputs"])]
-        if changed:
-            raise refuse("run", ws.root, changed)
-    return plan
+def _config(conf, **given) -> RunConfig:
+    """``conf`` (a :class:`RunConfig`, a mapping or None) with the ``given`` top-level
+    options that are not None over it, checked."""
+    base = RunConfig.from_dict(conf).to_dict()
+    return RunConfig.from_dict({**base, **{k: v for k, v in given.items() if v is not None}})
 
 
-def _done(ws: Workspace, stage: str, plan: dict) -> None:
-    path = ws.report / RECORD
-    old = read_json(path) if path.exists() else {}
-    write_json(path, {**old, stage: plan[stage]})
+def _check_inputs(cfg: RunConfig, images: Path, model, annotations, stages) -> None:
+    if model is not None and annotations is not None:
+        raise InputError("give --model or --annotations, not both")
+    if set(stages) - set(STAGES):
+        raise InputError(f"run: unknown stage(s) {', '.join(sorted(set(stages) - set(STAGES)))}")
+    if not Path(images).is_dir():
+        raise InputError(f"{images}: not a folder of images")
+    if annotations is not None and not Path(annotations).is_file():
+        raise InputError(f"{annotations}: annotations file not found")
+    if cfg.mask_background and annotations is not None:
+        raise InputError("--mask-background needs a segmenter (the statue class gives the mask), not --annotations")
+
+
+def _segmenter(cfg: RunConfig, model: Path | None, annotations: Path | None) -> Path | None:
+    """The checkpoint to segment with: ``model`` (checked), else the default segmenter
+    once trained (None until then: the prior alone), none with ``annotations``."""
+    if model is not None:
+        return check_model(model)
+    if annotations is not None:
+        return None
+    from .segment.default import cached_segmenter, segmenter
+    alone = cfg.use_prior and not cfg.mask_background  # the keypoint masks need the segmenter's statue
+    model = cached_segmenter() if alone else segmenter()
+    if model is None:
+        logger.warning("run: the default segmenter is not trained yet; the pose prior alone labels the "
+                       "photos (`heritage3d train-default` trains the segmenter once)")
+    else:
+        logger.info("run: segmenter %s (the default; --model to use another)", model)
+    return model
+
+
+def _inputs(images: Path, model: Path | None, annotations: Path | None) -> dict:
+    out = {"images": _images_record(images)}
+    if model is not None:
+        out["model"] = file_record(model)
+    if annotations is not None:
+        out["annotations"] = file_record(annotations)
+    return out
+
+
+def _rerun(ws: Workspace, cfg: RunConfig, inputs: dict) -> Rerun:
+    """Run's record, ``WS/report/run.json``: every stage's options but export's (export
+    keeps its own record, and more formats only add files), the inputs' digests and the
+    finished stages. Each stage's output has its own record too, so a workspace made by
+    the stage commands is no unexplained output here."""
+    options = {k: v for k, v in RunConfig.outcome(cfg.to_dict()).items() if k not in ("formats", "export")}
+    return Rerun("run", ws.report / RECORD, ws.root, options, inputs)
+
+
+class _Stages:
+    """One run's stages over a workspace, each skipped when the record lists it as
+    finished with these options and inputs (export is always asked: it adds formats)."""
+
+    def __init__(self, ws: Workspace, cfg: RunConfig, images: Path, model, annotations, overwrite: bool,
+                 rerun: Rerun, done: list[str]):
+        self.ws, self.cfg, self.images, self.model, self.annotations = ws, cfg, images, model, annotations
+        self.overwrite, self.rerun, self.done = overwrite, rerun, done
+        self.use_prior = cfg.use_prior and annotations is None
+
+    def finished(self, stage: str) -> None:
+        if stage not in self.done:
+            self.done.append(stage)
+        self.rerun.save(stages=self.done, complete=all(s in self.done for s in STAGES))
+
+    def skip(self, stage: str) -> bool:
+        if stage in self.done and not self.overwrite:
+            logger.info("run: %s done (same options and inputs), skipped", stage)
+            return True
+        return False
+
+    def segment(self, source: Path) -> Path:
+        from .segment.predict import main as predict
+        ws = self.ws
+        if self.overwrite or not (ws.segments / "segments.json").exists():
+            predict(dataclasses.replace(self.cfg.segment, overwrite=self.overwrite), self.model, source, ws.segments)
+        else:
+            logger.info("run: %s exists (same options), segment skipped", ws.segments)
+        return ws.segments
+
+    def run(self, stages) -> None:
+        from . import export, fuse
+        from .reconstruct import main as reconstruct
+
+        cfg, ws = self.cfg, self.ws
+        rcfg, segments = cfg.reconstruct, None
+        if cfg.mask_background:  # the photos' statue masks are needed before SfM
+            from .capture.masks import statue_masks
+            if "segment" in stages:
+                segments = self.segment(self.images)
+                masks = statue_masks(segments, ws.keypoint_masks, cfg.mask_margin, images=self.images, overwrite=True)
+            else:  # segmented by an earlier call
+                segments, masks = ws.segments, ws.keypoint_masks
+            rcfg = dataclasses.replace(rcfg, mask_dir=str(masks))
+        if "reconstruct" in stages and not self.skip("reconstruct"):
+            reconstruct(rcfg, self.images, ws.root, overwrite=self.overwrite)
+            self.finished("reconstruct")
+        prior = self.prior(stages, segments) if self.use_prior else None
+        if self.model is not None and segments is None:
+            segments = self.segment(ws.images) if "segment" in stages else ws.segments
+        if "segment" in stages:
+            self.finished("segment")
+        if "fuse" in stages and not ((ws.model / "manifest.json").exists() and self.skip("fuse")):
+            fuse.main(dataclasses.replace(cfg.fuse, prior=self.use_prior), ws.root, segments=segments,
+                      annotations=self.annotations, overwrite=self.overwrite, prior=prior)
+            self.finished("fuse")
+        if "export" in stages:  # export keeps what it made with these options and adds missing formats
+            export.main(dataclasses.replace(cfg.export, formats=cfg.formats,  # the run's photos: IIIF canvases
+                                            images=cfg.export.images or str(self.images)),  # and deposit EXIF
+                        ws.root, overwrite=self.overwrite)
+            self.finished("export")
+
+    def prior(self, stages, segments) -> Path:
+        """The pose prior (run in the segment stage); trains the default segmenter when
+        the prior alone cannot label the statue."""
+        prior = run_prior(self.ws, self.cfg.prior, self.overwrite) if "segment" in stages else self.ws.prior
+        if self.model is None and segments is None and not prior_is_enough(prior):
+            from .segment.default import segmenter
+            logger.warning("run: the pose prior found a figure in too few photos (%d of %d) to label the statue "
+                           "alone; training the default segmenter", *found_figures(prior))
+            self.model = segmenter()
+            self.rerun.inputs["model"] = file_record(self.model)
+        return prior
 
 
 @locked("run")
 def run(images: Path, workspace: Path, model: Path | None = None, annotations: Path | None = None,
-        conf: dict | None = None, formats=None, overwrite: bool = False,
+        conf: RunConfig | dict | None = None, formats=None, overwrite: bool = False,
         mask_background: bool | None = None, mask_margin: int | None = None, stages=STAGES):
     """Photos in ``images`` -> indexed model and exports in ``workspace``.
 
     Masks come from the segmenter checkpoint ``model`` (its predictions go to
     ``WS/segments``; neither given: the default segmenter, ``segment/default.py``) or
-    from COCO ``annotations`` of the images. ``conf`` is a :class:`RunConfig` mapping
-    (sections ``reconstruct``, ``segment``, ``fuse``, ``export``); ``formats``,
-    ``mask_background`` and ``mask_margin`` override its top-level keys.
+    from COCO ``annotations`` of the images. ``conf`` is a :class:`RunConfig` (or its
+    mapping: sections ``reconstruct``, ``segment``, ``fuse``, ``export``); ``formats``,
+    ``mask_background`` and ``mask_margin`` override its top-level options.
     ``mask_background`` segments the photos first and drops SfM keypoints off the
     statue. ``stages`` runs only those of :data:`STAGES` (the others must be complete;
-    ``heritage3d batch`` runs them as separate tasks). Returns the part table (pandas
-    DataFrame, one row per part instance, as in ``WS/model/parts.csv``), or None when the
-    model is not built yet."""
-    given = {"formats": formats, "mask_background": mask_background, "mask_margin": mask_margin}
-    conf = RunConfig.resolve({**(conf or {}), **{k: v for k, v in given.items() if v is not None}})
-    if model is not None and annotations is not None:
-        raise InputError("give --model or --annotations, not both")
-    if set(stages) - set(STAGES):
-        raise InputError(f"run: unknown stage(s) {', '.join(sorted(set(stages) - set(STAGES)))}")
+    ``heritage3d batch`` runs them as separate tasks). A rerun with the same options
+    and inputs skips the finished stages; other ones are refused, naming them, unless
+    ``overwrite`` (which redoes every stage). Returns the part table (pandas DataFrame,
+    one row per part instance, as in ``WS/model/parts.csv``), or None when the model is
+    not built yet."""
+    cfg = _config(conf, formats=formats, mask_background=mask_background, mask_margin=mask_margin)
+    _check_inputs(cfg, images, model, annotations, stages)
     images = Path(images)
-    if not images.is_dir():
-        raise InputError(f"{images}: not a folder of images")
-    if annotations is not None and not Path(annotations).is_file():
-        raise InputError(f"{annotations}: annotations file not found")
-    if conf["mask_background"] and annotations is not None:
-        raise InputError("--mask-background needs a segmenter (the statue class gives the mask), not --annotations")
-    use_prior = conf["use_prior"] and annotations is None
-    if model is not None:
-        model = check_model(model)
-    elif annotations is None:  # the default segmenter once trained; until then the prior alone
-        from .segment.default import cached_segmenter, segmenter
-        alone = use_prior and not conf["mask_background"]  # the keypoint masks need the segmenter's statue
-        model = cached_segmenter() if alone else segmenter()
-        if model is None:
-            logger.warning("run: the default segmenter is not trained yet; the pose prior alone labels the "
-                           "photos (`heritage3d train-default` trains the segmenter once, about 6 min)")
-        else:
-            logger.info("run: segmenter %s (the default; --model to use another)", model)
+    model = _segmenter(cfg, model, annotations)
     ws = Workspace(workspace)
-    plan = _plan(ws, conf, images, model, annotations, stages, overwrite)
+    rerun = _rerun(ws, cfg, _inputs(images, model, annotations))
+    # output_exists=False: the stages' outputs have their own records
+    done = [] if rerun.plan(overwrite, output_exists=False) == "run" else list(rerun.saved().get("stages") or [])
     ws.root.mkdir(parents=True, exist_ok=True)
     logger.info("run %s -> %s (model=%s, annotations=%s)", images, ws.root, model, annotations)
-
-    from . import export, fuse
+    rerun.save(stages=done, complete=False)  # before the first stage: a killed run resumes from it
+    _Stages(ws, cfg, images, model, annotations, overwrite, rerun, done).run(stages)
     from .index import read_model
-    from .reconstruct import main as reconstruct
-
-    def segment(source: Path) -> Path:
-        from .segment.predict import main as predict
-        if overwrite or not (ws.segments / "segments.json").exists():
-            predict({**conf["segment"], "overwrite": overwrite}, model, source, ws.segments)
-        else:
-            logger.info("run: %s exists (same options), segment skipped", ws.segments)
-        return ws.segments
-
-    rconf = dict(conf["reconstruct"])
-    segments = None
-    if conf["mask_background"]:  # the photos' statue masks are needed before SfM
-        from .capture.masks import statue_masks
-        if "segment" in stages:
-            segments = segment(images)
-            _done(ws, "segment", plan)
-            rconf["mask_dir"] = str(statue_masks(segments, ws.keypoint_masks, conf["mask_margin"], images=images,
-                                                 overwrite=True))
-        else:  # segmented by an earlier call
-            segments, rconf["mask_dir"] = ws.segments, str(ws.keypoint_masks)
-    if "reconstruct" in stages:
-        reconstruct(rconf, images, ws.root, overwrite=overwrite)
-        _done(ws, "reconstruct", plan)
-    prior = None
-    if use_prior:
-        prior = run_prior(ws, conf["prior"], overwrite) if "segment" in stages else ws.prior
-        if model is None and segments is None and not prior_is_enough(prior):
-            from .segment.default import segmenter
-            logger.warning("run: the pose prior found a figure in too few photos (%d of %d) to label the statue "
-                           "alone; training the default segmenter", *found_figures(prior))
-            model = segmenter()
-            plan["segment"]["inputs"] = {"model": file_record(model)}
-    if model is not None and segments is None:
-        if "segment" in stages:
-            segments = segment(ws.images)
-        else:
-            segments = ws.segments
-    if "segment" in stages:
-        _done(ws, "segment", plan)
-    if "fuse" in stages:
-        fuse.main({**conf["fuse"], "prior": use_prior}, ws.root, segments=segments, annotations=annotations,
-                  overwrite=overwrite, prior=prior)
-        _done(ws, "fuse", plan)
-    if "export" in stages:  # export keeps what it made with these options and adds missing formats
-        export.main({**conf["export"], "formats": conf["formats"], "images": conf["export"]["images"] or str(images)},
-                    ws.root, overwrite=overwrite)  # the run's photos: IIIF canvases and the deposit's EXIF
     return read_model(ws.model)["parts"] if (ws.model / "manifest.json").exists() else None
 
 
-def run_prior(ws: Workspace, conf: dict, overwrite: bool) -> Path:
+def run_prior(ws: Workspace, cfg: PriorConfig, overwrite: bool) -> Path:
     """The pose prior of the workspace's views into ``WS/prior`` (searched again where SfM
     puts the figure), unless it is there already (run's record says with which options)."""
     from .core.colmap_io import read_views
@@ -225,7 +263,7 @@ def run_prior(ws: Workspace, conf: dict, overwrite: bool) -> Path:
     if not overwrite and (ws.prior / "segments.json").exists():
         logger.info("run: %s exists (same options), prior skipped", ws.prior)
         return ws.prior
-    return prior(conf, ws.images, ws.prior, views=read_views(ws.sparse), overwrite=True)
+    return prior(cfg, ws.images, ws.prior, views=read_views(ws.sparse), overwrite=True)
 
 
 def found_figures(prior: Path) -> tuple[int, int]:

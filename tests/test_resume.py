@@ -49,18 +49,20 @@ def _undo(ws, stage: str) -> None:
     ``stage`` started would have left)."""
     order = [*RECONSTRUCT, "fuse", "export"]
     later = order[order.index(stage):]
-    run = read_json(ws / "report" / "run.json")
+    run = read_json(ws / "report" / "run.json")  # the run's record: its finished stages
+    undone = {"export"}
     if stage in RECONSTRUCT:
         state = read_json(ws / "report" / "stages.json")
         write_json(ws / "report" / "stages.json", {k: v for k, v in state.items() if k not in later})
-        run.pop("reconstruct")
+        undone.add("reconstruct")
         for p in (ws / "dense" / "stereo").rglob("*.bin"):
             if stage == "dense" or ".geometric." in p.name:
                 p.unlink()
     if "fuse" in later:
-        run.pop("fuse", None)
+        undone.add("fuse")
         shutil.rmtree(ws / "model")
     shutil.rmtree(ws / "exports")
+    run.update(stages=[s for s in run["stages"] if s not in undone], complete=False)
     write_json(ws / "report" / "run.json", run)
 
 

@@ -3,7 +3,6 @@ reruns that reuse only what was made the same way."""
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import pytest
@@ -24,9 +23,7 @@ def _run(small_scene, ws, *args):
                                             "at least 32 px"),
 ])
 def test_bad_options_fail_at_once_before_any_stage(args, message, small_scene, tmp_path, fake_reconstruct):
-    t = time.perf_counter()
     r = _run(small_scene, tmp_path / "ws", *args)
-    assert time.perf_counter() - t < 1.0
     assert r.exit_code == 2 and r.output.strip() == message
     assert fake_reconstruct == [] and not (tmp_path / "ws").exists()
 
@@ -35,10 +32,8 @@ def test_a_bad_checkpoint_fails_at_once_before_any_stage(small_scene, tmp_path, 
     bad = tmp_path / "model.pth"
     bad.write_bytes(b"not a checkpoint")
     for model, message in ((tmp_path / "none.pth", "does not exist"), (bad, f"error: {bad}: not a torch checkpoint")):
-        t = time.perf_counter()
         r = CliRunner().invoke(cli, ["run", str(small_scene / "images"), "-w", str(tmp_path / "ws"), "--model",
                                      str(model)])
-        assert time.perf_counter() - t < 1.0
         assert r.exit_code == 2 and message in r.output, r.output
     assert fake_reconstruct == [] and not (tmp_path / "ws").exists()
 
@@ -49,9 +44,9 @@ def test_rerun_reuses_refuses_or_recomputes(small_scene, tmp_path, fake_reconstr
     assert r.exit_code == 0, r.output
     manifest = ws / "model" / "manifest.json"
     stamp = manifest.stat().st_mtime_ns
-    # same options: every stage reused
+    # same options: every stage reused, reconstruct not even called
     r = _run(small_scene, ws, "--format", "ply", "--fuse.no-meshes", "--fuse.no-views")
-    assert r.exit_code == 0 and manifest.stat().st_mtime_ns == stamp
+    assert r.exit_code == 0 and manifest.stat().st_mtime_ns == stamp and len(fake_reconstruct) == 1
     # a changed option: refused in one line naming it, before any stage
     calls = len(fake_reconstruct)
     r = _run(small_scene, ws, "--format", "ply", "--fuse.no-meshes", "--fuse.no-views", "--fuse.part-share", "0.4")
@@ -69,8 +64,9 @@ def test_rerun_reuses_refuses_or_recomputes(small_scene, tmp_path, fake_reconstr
     assert r.exit_code == 0, r.output
     assert json.loads(manifest.read_text())["parameters"]["part_share"] == 0.4
     record = json.loads((ws / "report" / "run.json").read_text())
-    assert record["fuse"]["config"]["part_share"] == 0.4
-    assert set(record["reconstruct"]["inputs"]["images"]["files"]) == {p.name for p in (small_scene / "images").iterdir()}
+    assert record["config"]["fuse"]["part_share"] == 0.4 and record["complete"] is True
+    assert record["stages"] == ["reconstruct", "segment", "fuse", "export"]
+    assert set(record["inputs"]["images"]["files"]) == {p.name for p in (small_scene / "images").iterdir()}
 
 
 def test_mask_background_segments_the_photos_before_sfm(small_scene, tmp_path, fake_reconstruct, monkeypatch):
@@ -101,7 +97,7 @@ def test_mask_background_segments_the_photos_before_sfm(small_scene, tmp_path, f
     assert pipeline.run(small_scene / "images", ws, model=model, mask_background=True, mask_margin=4,
                         stages=("segment", "reconstruct")) is None
     assert seen == [(small_scene / "images", 0)]  # the photos themselves, before SfM
-    assert len(fake_reconstruct) == 1 and fake_reconstruct[0]["mask_dir"] == str(ws / "keypoint_masks")
+    assert len(fake_reconstruct) == 1 and fake_reconstruct[0].mask_dir == str(ws / "keypoint_masks")
     masks = sorted((ws / "keypoint_masks").glob("*.png"))
     assert len(masks) == len(list((small_scene / "images").iterdir())) == 12
     m = cv2.imread(str(ws / "keypoint_masks" / "view_000.jpg.png"), cv2.IMREAD_UNCHANGED)

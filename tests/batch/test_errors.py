@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import socket
-import time
 from pathlib import Path
 
 import cv2
@@ -79,16 +78,25 @@ def test_statue_id_must_be_a_folder_name(tmp_path):
     assert "not usable as a folder name" in _one_line_error(["batch", m, "-o", tmp_path / "out"])
 
 
-def test_scheduler_that_does_not_answer(folder_collection, tmp_path):
+def test_scheduler_that_does_not_answer(folder_collection, tmp_path, monkeypatch):
+    """The client waits --scheduler-timeout for the scheduler, then gives up in one line."""
+    import distributed
+
     with socket.socket() as s:  # a free port: nothing listens there
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     addr = f"tcp://127.0.0.1:{port}"
-    t = time.perf_counter()
+    timeouts, client = [], distributed.Client
+
+    def spy(*args, **kwargs):
+        timeouts.append(kwargs.get("timeout"))
+        return client(*args, **kwargs)
+
+    monkeypatch.setattr(distributed, "Client", spy)
     line = _one_line_error(["batch", folder_collection, "-o", tmp_path / "out", "--scheduler", addr,
                             "--scheduler-timeout", "2"])
     assert line == f"error: --scheduler {addr}: no Dask scheduler answered within 2 s"
-    assert time.perf_counter() - t < 30
+    assert timeouts == [2.0]
 
 
 def test_output_of_another_collection(folder_collection, tmp_path):
@@ -126,3 +134,34 @@ def test_cluster_sized_to_cores_and_memory():
     assert plan_cluster(BatchConfig.from_dict({"statue_memory": "8GiB"}), cores=2, memory=4 * gb)["workers"] == 1
     assert plan_cluster(BatchConfig.from_dict({"workers": 3, "memory_limit": "1GB"}), cores=12, memory=64 * gb) == \
         {"workers": 3, "threads": 4, "memory_limit": 10**9}
+
+
+def test_a_rerun_with_other_options_is_refused_naming_them(folder_collection, tmp_path):
+    """OUT/batch.json records the options that decide the statues' outputs: the same
+    ones pass (and the cluster's size is no change), others are refused before any
+    cluster starts, --overwrite clears what was made and passes."""
+    from heritage3d.batch.records import start
+    from heritage3d.core.errors import ChangedOptions
+
+    out = tmp_path / "out"
+    out.mkdir()
+    cfg = BatchConfig.from_dict({"formats": ["ply"], "pipeline": {"fuse": {"meshes": False}}})
+    start(out, folder_collection, cfg, None, overwrite=False)
+    start(out, folder_collection, BatchConfig.from_dict({**cfg.to_dict(), "workers": 3}), None, overwrite=False)
+    (out / "catalogue" / "statues").mkdir(parents=True)
+    (out / "catalogue" / "statues" / "apollo.parquet").write_text("made with ply")
+    line = _one_line_error(["batch", folder_collection, "-o", out, "--format", "las",
+                            "--config", _yaml(tmp_path, "pipeline: {fuse: {meshes: false}}")])
+    assert "formats (['ply'] -> ['las'])" in line and "--overwrite" in line
+    changed = BatchConfig.from_dict({**cfg.to_dict(), "pipeline": {"fuse": {"part_share": 0.4}}})
+    with pytest.raises(ChangedOptions, match=r"pipeline\.fuse\.part_share \(0\.3 -> 0\.4\)"):
+        start(out, folder_collection, changed, None, overwrite=False)
+    start(out, folder_collection, changed, None, overwrite=True)
+    assert not (out / "catalogue").exists()
+    start(out, folder_collection, changed, None, overwrite=False)  # recorded: the same now
+
+
+def _yaml(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "batch.yaml"
+    path.write_text(text + "\n")
+    return path
