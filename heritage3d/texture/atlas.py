@@ -69,7 +69,7 @@ def _texel_scale(uv_px: np.ndarray, faces: np.ndarray, size: int, padding: int) 
     """Texels per pixel that fill about 90 % of a size x size atlas with the charts of
     (uv_px (S, 2), faces (M, 3)): chart area scales with its square, the padding on
     both sides of the chart outlines linearly. xatlas's own estimate from a resolution
-    overshoots by half and costs two more packings (seconds each at 100 k faces)."""
+    overshoots and costs more packings, each a slow step on large meshes."""
     e1, e2 = uv_px[faces[:, 1]] - uv_px[faces[:, 0]], uv_px[faces[:, 2]] - uv_px[faces[:, 0]]
     area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
     e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), 1).astype(np.int64)

@@ -121,7 +121,7 @@ def write_obj(path: Path, positions: np.ndarray, uv: np.ndarray, parts: list, im
         lines.append(f"o {name}\ng {name}\nusemtl atlas")
         t = np.c_[uv[used][:, 0], 1.0 - uv[used][:, 1]]
         g = np.repeat(f + base, 3, axis=1)  # v/vt/vn share the index
-        # one C-level format per block: Python loops over 100 k lines take seconds
+        # one C-level format per block: a Python loop per line is slow on large meshes
         for fmt, arr in (("v %.6f %.6f %.6f", positions[used]), ("vt %.6f %.6f", t),
                          ("vn %.5f %.5f %.5f", n), ("f %d/%d/%d %d/%d/%d %d/%d/%d", g)):
             if len(arr):

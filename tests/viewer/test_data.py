@@ -204,3 +204,23 @@ def test_textured_glb_and_frame_are_used(model_ws, tmp_path):
     assert meta["textured"] is True and buf["glb"] == (ws / "exports" / "textured.glb").read_bytes()
     assert meta["frame"]["source"].endswith("frame.json") and meta["frame"]["up"] == [0, 0, 1]
     assert all(c["photo"] is None for c in meta["cameras"])   # no dense/images in this workspace
+
+
+def test_rerun_keeps_refuses_or_rebuilds(model_ws, tmp_path):
+    """view.json in the viewer folder records the options and the model: the same
+    rerun keeps the viewer, another option is refused naming it, --overwrite rebuilds."""
+    from heritage3d.core.errors import ChangedOptions
+    from heritage3d.viewer import main
+
+    out = tmp_path / "v"
+    main({"points": 2000}, model_ws, out=out, report=False)
+    stamp, count = (out / "data.js").stat().st_mtime_ns, read_data_js(out / "data.js")[0]["points"]["count"]
+    assert json.loads((out / "view.json").read_text())["config"]["points"] == 2000
+    main({"points": 2000, "photo_size": 480}, model_ws, out=out, report=False)  # the default given: the same
+    assert (out / "data.js").stat().st_mtime_ns == stamp
+    with pytest.raises(ChangedOptions, match=r"points \(2000 -> 3000\).*--overwrite"):
+        main({"points": 3000}, model_ws, out=out, report=False)
+    assert (out / "data.js").stat().st_mtime_ns == stamp
+    main({"points": 3000}, model_ws, out=out, overwrite=True, report=False)
+    assert read_data_js(out / "data.js")[0]["points"]["count"] > count  # rebuilt with the new budget
+    assert json.loads((out / "view.json").read_text())["config"]["points"] == 3000
