@@ -119,17 +119,18 @@ class _Stop:
 
 
 def test_workspace_is_w_everywhere_old_spellings_hidden(tmp_path):
-    """-w/--workspace on every command with a workspace; the positional WORKSPACE and
-    run's -o still work but are not shown."""
+    """-w/--workspace on every command with a workspace, the one spelling: export's old
+    positional WORKSPACE is refused."""
     for name in ("fuse", "export", "evaluate", "run", "adapt", "texture", "view", "reconstruct"):
         out = CliRunner().invoke(main, [name, "--help"]).output
         assert "-w, --workspace" in out, name
         assert "WORKSPACE" not in out.split("\n")[0] and " -o," not in out, name
     ws = tmp_path / "ws"
     ws.mkdir()
-    for argv in (["export", str(ws)], ["export", "-w", str(ws)]):  # same error: the workspace was taken
-        r = CliRunner().invoke(main, argv)
-        assert r.exit_code == 2 and "no indexed model" in r.output.lower() or "manifest" in r.output, r.output
+    r = CliRunner().invoke(main, ["export", "-w", str(ws)])
+    assert r.exit_code == 2 and "no indexed model" in r.output.lower() or "manifest" in r.output, r.output
+    r = CliRunner().invoke(main, ["export", str(ws)])
+    assert r.exit_code == 2 and "unexpected extra argument" in r.output, r.output
     r = CliRunner().invoke(main, ["export"])
     assert r.exit_code == 2 and "Missing option '-w'" in r.output
 

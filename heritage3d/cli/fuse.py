@@ -46,7 +46,7 @@ def fuse(workspace, segments, annotations, prior_dir, overwrite, conf):
 
 
 @click.command("export", short_help="Export the indexed model: PLY, LAS/LAZ, E57, STL/3MF, GLB, IIIF, deposit.")
-@workspace_option("Workspace with the indexed model (from fuse). [required]", positional=True)
+@workspace_option("Workspace with the indexed model (from fuse). [required]")
 @click.option("--overwrite", is_flag=True, help="Replace what an earlier export with other options wrote.")
 @configured(ExportConfig)
 def export(workspace, overwrite, conf):
@@ -68,7 +68,7 @@ def export(workspace, overwrite, conf):
 
 
 @click.command("evaluate", short_help="Compare the model with synth ground truth.")
-@workspace_option("Workspace with the indexed model (from fuse). [required]", positional=True)
+@workspace_option("Workspace with the indexed model (from fuse). [required]")
 @click.option("--gt", type=_dir, required=True, help="A `heritage3d synth` output folder (or its gt/).")
 @click.option("--json", "json_out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Report path (default WS/report/evaluate.json).")
@@ -82,7 +82,7 @@ def evaluate(workspace, gt, json_out, conf):
 
 @click.command("run", short_help="Photos -> indexed model and exports in one command (resumable).")
 @click.argument("images", type=_dir)
-@workspace_option("Workspace folder to write (created). [required]", exists=False, aliases=("-o",))
+@workspace_option("Workspace folder to write (created). [required]", exists=False)
 @click.option("--model", type=_file, default=None,
               help="Segmenter checkpoint (from `heritage3d train`); default: the default segmenter once "
                    "trained (`heritage3d train-default`), until then the pose prior alone.")

@@ -8,7 +8,7 @@ from .options import configured, workspace_option
 
 
 @click.command("texture", short_help="Textured, part-labelled mesh (GLB, OBJ) from the indexed model.")
-@workspace_option("Workspace with the indexed model (from fuse). [required]", positional=True)
+@workspace_option("Workspace with the indexed model (from fuse). [required]")
 @click.option("--overwrite", is_flag=True, help="Replace a textured mesh made with other options or another model.")
 @configured(TextureConfig)
 def texture(workspace, overwrite, conf):

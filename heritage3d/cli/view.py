@@ -11,7 +11,7 @@ from .options import configured, workspace_option
 
 
 @click.command("view", short_help="Write (and optionally serve) a browser viewer of the indexed model.")
-@workspace_option("Workspace with the indexed model (from fuse). [required]", positional=True, lock=False)
+@workspace_option("Workspace with the indexed model (from fuse). [required]", lock=False)
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="Viewer folder (default WS/viewer).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing viewer folder.")

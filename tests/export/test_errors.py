@@ -21,18 +21,18 @@ def one_line_error(args) -> str:
 
 def test_workspace_without_a_model(tmp_path):
     (tmp_path / "ws").mkdir()
-    msg = one_line_error(["export", str(tmp_path / "ws"), "--format", "iiif"])
+    msg = one_line_error(["export", "-w", str(tmp_path / "ws"), "--format", "iiif"])
     assert str(tmp_path / "ws" / "model") in msg and "run fuse first" in msg
 
 
 def test_export_before_fusion(ws, tmp_path):
     shutil.rmtree(ws / "model")  # reconstructed (dense/) but not fused
-    msg = one_line_error(["export", str(ws), "--format", "e57,deposit"])
+    msg = one_line_error(["export", "-w", str(ws), "--format", "e57,deposit"])
     assert "no indexed model (run fuse first)" in msg
 
 
 def test_unknown_format(ws):
-    msg = one_line_error(["export", str(ws), "--format", "e57,obj"])
+    msg = one_line_error(["export", "-w", str(ws), "--format", "e57,obj"])
     assert "unknown obj" in msg and "iiif" in msg and "deposit" in msg and "laz" in msg
     assert not (ws / "exports").exists()
 
@@ -50,12 +50,12 @@ def test_iiif_without_photos_of_the_label_maps_size(ws, tmp_path):
     for p in (ws / "dense" / "images").iterdir():
         shutil.copy(p, small / p.name)
     shutil.rmtree(ws / "dense" / "images")
-    msg = one_line_error(["export", str(ws), "--format", "iiif", "--images", str(small / "nothing")])
+    msg = one_line_error(["export", "-w", str(ws), "--format", "iiif", "--images", str(small / "nothing")])
     assert "--images is not a folder" in msg
     with pytest.raises(InputError, match=r"no photo view_000\.jpg of 320x240 px"):
         export.main(None, ws, formats=["iiif"])
 
 
 def test_bad_base_url(ws):
-    msg = one_line_error(["export", str(ws), "--format", "iiif", "--iiif-base-url", "exports/iiif"])
+    msg = one_line_error(["export", "-w", str(ws), "--format", "iiif", "--iiif-base-url", "exports/iiif"])
     assert "iiif-base-url must be an http(s) URL" in msg

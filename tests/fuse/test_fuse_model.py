@@ -149,7 +149,7 @@ def test_export_selected_parts(vote_ws, tmp_path):
 
 
 def test_cli_commands(vote_ws, small_scene, tmp_path):
-    r = CliRunner().invoke(cli, ["evaluate", str(vote_ws), "--gt", str(small_scene),
+    r = CliRunner().invoke(cli, ["evaluate", "-w", str(vote_ws), "--gt", str(small_scene),
                                  "--json", str(tmp_path / "e.json")])
     assert r.exit_code == 0, r.output
     assert "parts mIoU" in r.output and (tmp_path / "e.json").exists()

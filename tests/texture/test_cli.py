@@ -39,7 +39,7 @@ def run(*args):
 
 @pytest.fixture(scope="module")
 def glb(sphere_ws):
-    r = run("texture", sphere_ws.root, "--budget", "2000", "--texture-size", "256", "--views-per-face", "4",
+    r = run("texture", "-w", sphere_ws.root, "--budget", "2000", "--texture-size", "256", "--views-per-face", "4",
             "--overwrite")
     assert r.exit_code == 0, r.output
     return sphere_ws.exports / "textured.glb"
@@ -69,19 +69,19 @@ def _one_line(r, *words):
 def test_errors(sphere_ws, tmp_path):
     # a workspace without a fused model
     (tmp_path / "empty").mkdir()
-    _one_line(run("texture", tmp_path / "empty"), "no indexed model", "run fuse first")
+    _one_line(run("texture", "-w", tmp_path / "empty"), "no indexed model", "run fuse first")
     # a budget below 1000 faces, or not a budget
-    _one_line(run("texture", sphere_ws.root, "--budget", "999"), "--budget 999", "1000")
-    _one_line(run("texture", sphere_ws.root, "--budget", "phone"), "--budget")
+    _one_line(run("texture", "-w", sphere_ws.root, "--budget", "999"), "--budget 999", "1000")
+    _one_line(run("texture", "-w", sphere_ws.root, "--budget", "phone"), "--budget")
     # photos missing, or of another size than the cameras (named)
     ws = tmp_path / "ws"
     shutil.copytree(sphere_ws.root, ws)
     (ws / "dense" / "images" / "view_003.png").unlink()
-    _one_line(run("texture", ws, "--overwrite"), "view_003.png", "photo missing")
+    _one_line(run("texture", "-w", ws, "--overwrite"), "view_003.png", "photo missing")
     img = np.zeros((100, 120, 3), np.uint8)
     cv2.imwrite(str(ws / "dense" / "images" / "view_003.png"), img)
-    _one_line(run("texture", ws, "--overwrite"), "view_003.png", "120x100", "240x180")
+    _one_line(run("texture", "-w", ws, "--overwrite"), "view_003.png", "120x100", "240x180")
     # original photos given but one is missing there
     photos = tmp_path / "photos"
     photos.mkdir()
-    _one_line(run("texture", sphere_ws.root, "--images", photos, "--overwrite"), "photo missing")
+    _one_line(run("texture", "-w", sphere_ws.root, "--images", photos, "--overwrite"), "photo missing")

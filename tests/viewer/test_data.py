@@ -172,19 +172,19 @@ def test_cli_one_line_errors(model_ws, tmp_path):
 
     from heritage3d.cli import main as cli
 
-    r = CliRunner().invoke(cli, ["view", str(tmp_path)])
+    r = CliRunner().invoke(cli, ["view", "-w", str(tmp_path)])
     assert r.exit_code == 2 and r.output.strip().count("\n") == 0
     assert r.output.startswith("error: ") and "no indexed model" in r.output
     (tmp_path / "busy").mkdir()
     (tmp_path / "busy" / "f").write_text("x")
-    r = CliRunner().invoke(cli, ["view", str(model_ws), "--out", str(tmp_path / "busy")])
+    r = CliRunner().invoke(cli, ["view", "-w", str(model_ws), "--out", str(tmp_path / "busy")])
     assert r.exit_code == 2 and r.output.strip().count("\n") == 0 and "--overwrite" in r.output
-    r = CliRunner().invoke(cli, ["view", str(model_ws), "--out", str(tmp_path / "v"), "--host", "0.0.0.0"])
+    r = CliRunner().invoke(cli, ["view", "-w", str(model_ws), "--out", str(tmp_path / "v"), "--host", "0.0.0.0"])
     assert r.exit_code == 2 and r.output == "error: --port/--host: only with --serve\n"
-    r = CliRunner().invoke(cli, ["view", str(model_ws), "--out", str(tmp_path / "v"), "--points", "500"])
+    r = CliRunner().invoke(cli, ["view", "-w", str(model_ws), "--out", str(tmp_path / "v"), "--points", "500"])
     assert r.exit_code == 0, r.output
     assert f"wrote {tmp_path / 'v' / 'index.html'}" in r.output
-    r = CliRunner().invoke(cli, ["view", str(model_ws), "--out", str(tmp_path / "v"), "--overwrite"])
+    r = CliRunner().invoke(cli, ["view", "-w", str(model_ws), "--out", str(tmp_path / "v"), "--overwrite"])
     assert r.exit_code == 0, r.output
 
 

@@ -85,7 +85,7 @@ def test_port_in_use_is_an_input_error(served):
 def test_cli_serve_prints_url_and_answers(viewer_index, model_ws, tmp_path):
     """The real command in a subprocess: writes the viewer, prints the URL, serves it."""
     out = tmp_path / "v"
-    proc = subprocess.Popen([CLI, "view", str(model_ws), "--out", str(out),
+    proc = subprocess.Popen([CLI, "view", "-w", str(model_ws), "--out", str(out),
                              "--points", "2000", "--serve", "--port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
@@ -100,7 +100,7 @@ def test_cli_serve_prints_url_and_answers(viewer_index, model_ws, tmp_path):
         assert _get(served_url.replace("index.html", "three/LICENSE")).startswith(b"The MIT License")
         port = int(served_url.split(":")[2].split("/")[0])
         # a second server on that port: one line, exit 2, nothing written
-        r = subprocess.run([CLI, "view", str(model_ws), "--out",
+        r = subprocess.run([CLI, "view", "-w", str(model_ws), "--out",
                             str(tmp_path / "w"), "--serve", "--port", str(port)], capture_output=True, text=True)
         assert r.returncode == 2 and r.stderr.strip() == f"error: 127.0.0.1:{port}: port in use " \
                                                         "(choose another with --port)"
