@@ -164,6 +164,118 @@ def _project32(P: np.ndarray, view) -> np.ndarray:
     return h[:, :2] / h[:, 2:3]
 
 
+@dataclass
+class _Charts:
+    """The atlas layout of a bake: split vertices ``sv`` (S,) with their chart key ``sl``
+    (S,; view, or L + view for unseen faces) and faces ``sf`` (M, 3) into them; the
+    packed corners (``vmap``, ``uv``, ``cf``), the atlas side and chart count; and per
+    covered texel its face ``tf``, barycentric ``tb`` and 3D point ``P``."""
+    sv: np.ndarray
+    sl: np.ndarray
+    sf: np.ndarray
+    vmap: np.ndarray
+    uv: np.ndarray
+    cf: np.ndarray
+    size: int
+    charts: int
+    hit: np.ndarray
+    tf: np.ndarray
+    tb: np.ndarray
+    P: np.ndarray
+    t_pack: float
+
+
+def _layout(V, F, labels, layout, photos, cfg) -> _Charts:
+    """Split the surface into one chart per patch (its projection into its view), pack
+    the charts into a square power-of-two atlas (mip-maps, older viewers: the packed area
+    in its corner) and find the face and 3D point of every texel."""
+    import time
+
+    t0 = time.perf_counter()
+    seen = labels >= 0
+    chart = np.where(seen, labels, layout)
+    L = len(photos)
+    key = np.where(seen, chart, L + chart)  # unseen faces are their own patches: never levelled with photos
+    sv, sl, sf = _split(F, key)
+    sview = sl % L
+    uv_px = np.zeros((len(sv), 2))
+    for j in np.unique(sview):
+        s = sview == j
+        xy, _ = project(V[sv[s]], photos[j].view.K, photos[j].view.R, photos[j].view.t)
+        uv_px[s] = xy
+    uv_px[:, 0] += sl * (uv_px[:, 0].max() - uv_px[:, 0].min() + 16)  # keep views apart
+    T = cfg.atlas_size
+    vmap, cf, uv, (W, H), charts = _pack(uv_px, sf, T, cfg.padding)
+    t_pack = time.perf_counter() - t0
+    uv = uv * [W / T, H / T]
+    fid, bary = raster(uv, cf, T, T)
+    hit = fid >= 0
+    tf, tb = fid[hit], bary[hit]
+    V32 = V.astype(np.float32)
+    P = sum(V32[F[tf, k]] * tb[:, k:k + 1] for k in range(3))  # 3D point of each texel (float32)
+    return _Charts(sv, sl, sf, vmap, uv, cf, T, charts, hit, tf, tb, P, t_pack)
+
+
+def _partners(V, F, labels, visible, c: _Charts, L: int):
+    """Seam partner of each face (M,; -1 none): the most common other view among its
+    corners' copies, if it sees the face; and the blend weight (M, 3) of each corner
+    (1/2 at seam vertices, 0 inside)."""
+    M, seen = len(F), labels >= 0
+    partner, beta = np.full(M, -1), np.zeros((M, 3))
+    present = sparse.csr_matrix((np.ones(len(c.sv), bool), (c.sv, c.sl)), shape=(len(V), 2 * L))
+    votes = sum(present[F[:, k]].toarray().astype(np.int16) for k in range(3))
+    votes[:, L:] = 0  # unseen faces' pseudo-views do not blend
+    votes[seen, labels[seen]] = 0
+    votes[~seen] = 0
+    cand = votes.argmax(1)
+    ok = (votes[np.arange(M), cand] > 0) & visible[np.arange(M), np.minimum(cand, L - 1)]
+    partner[ok] = cand[ok]
+    for k in range(3):
+        beta[ok, k] = 0.5 * np.asarray(present[F[ok, k], cand[ok]]).ravel()
+    return partner, beta
+
+
+def _samples(V, labels, partner, photos, c: _Charts, cfg):
+    """Per split vertex the blurred photo colour (levelling) and per texel the colour of
+    its own view and of its seam partner's, with whether each is background at the
+    statue's outline (the mask's say); one photo at a time."""
+    L, tl, tp = len(photos), labels[c.tf], partner[c.tf]
+    s_col = np.zeros((len(c.sv), 3))
+    own, other = np.zeros((len(c.tf), 3), np.float32), np.zeros((len(c.tf), 3), np.float32)
+    own_bg, other_bg = np.zeros(len(c.tf), bool), np.zeros(len(c.tf), bool)
+    for j in range(L):
+        need_s, need_t, need_p = (c.sl == j), (tl == j), (tp == j)
+        if not (need_s.any() or need_t.any() or need_p.any()):
+            continue
+        img = read_rgb(photos[j].path).astype(np.float32)
+        v = photos[j].view
+        if need_s.any():
+            blur = cv2.GaussianBlur(img, (0, 0), cfg.level_blur_px)
+            xy, _ = project(V[c.sv[need_s]], v.K, v.R, v.t)
+            s_col[need_s] = sample(blur, xy)
+        for need, out, bg in ((need_t, own, own_bg), (need_p, other, other_bg)):
+            if need.any():
+                xy = _project32(c.P[need], v)
+                out[need] = sample(img, xy)
+                bg[need] = on_background(photos[j], xy)
+    return s_col, own, other, own_bg, other_bg
+
+
+def _seam_offsets(F, partner, g, c: _Charts, L: int):
+    """The partner's levelling offsets (M, 3, 3) at each face's corners: its copies of
+    those vertices (the face's own where the partner has none)."""
+    key = c.sv * 2 * L + c.sl
+    order = np.argsort(key)
+    gp = np.zeros((len(F), 3, 3))
+    pf = np.flatnonzero(partner >= 0)
+    for k in range(3):
+        want = F[pf, k] * 2 * L + partner[pf]
+        pos = np.clip(np.searchsorted(key[order], want), 0, len(key) - 1)
+        found = key[order][pos] == want
+        gp[pf, k] = np.where(found[:, None], g[order[pos]], g[c.sf[pf, k]])
+    return gp
+
+
 def bake(V: np.ndarray, F: np.ndarray, labels: np.ndarray, layout: np.ndarray, photos: list[Photo],
          vertex_rgb: np.ndarray, visible: np.ndarray, cfg, levelling: bool = True,
          blending: bool = True) -> Texture:
@@ -178,125 +290,53 @@ def bake(V: np.ndarray, F: np.ndarray, labels: np.ndarray, layout: np.ndarray, p
     import time
 
     t0 = time.perf_counter()
-    M = len(F)
-    seen = labels >= 0
-    chart = np.where(seen, labels, layout)
-    # unseen faces are their own patches (label L + view), so they never level with photos
     L = len(photos)
-    key = np.where(seen, chart, L + chart)
-    sv, sl, sf = _split(F, key)
-    sview = sl % L
-    uv_px = np.zeros((len(sv), 2))
-    for j in np.unique(sview):
-        s = sview == j
-        xy, _ = project(V[sv[s]], photos[j].view.K, photos[j].view.R, photos[j].view.t)
-        uv_px[s] = xy
-    uv_px[:, 0] += sl * (uv_px[:, 0].max() - uv_px[:, 0].min() + 16)  # keep views apart
-    vmap, cf, uv, (W, H), charts = _pack(uv_px, sf, cfg.atlas_size, cfg.padding)
-    t_pack = time.perf_counter() - t0
-    # a square power-of-two atlas (mip-maps, older viewers): the packed area in its corner
-    T = cfg.atlas_size
-    uv = uv * [W / T, H / T]
-    W = H = T
-    fid, bary = raster(uv, cf, W, H)
-    hit = fid >= 0
-    tf, tb = fid[hit], bary[hit]
-    V32 = V.astype(np.float32)
-    P = sum(V32[F[tf, k]] * tb[:, k:k + 1] for k in range(3))  # 3D point of each texel (float32)
-    tl = labels[tf]
-    # seam partner of each face: the most common other view among its corners' copies
-    K2 = 2 * L
-    partner = np.full(M, -1)
-    beta = np.zeros((M, 3))
-    if blending:
-        present = sparse.csr_matrix((np.ones(len(sv), bool), (sv, sl)), shape=(len(V), K2))
-        votes = sum(present[F[:, k]].toarray().astype(np.int16) for k in range(3))
-        votes[:, L:] = 0  # unseen faces' pseudo-views do not blend
-        votes[seen, labels[seen]] = 0
-        votes[~seen] = 0
-        cand = votes.argmax(1)
-        ok = (votes[np.arange(M), cand] > 0) & visible[np.arange(M), np.minimum(cand, L - 1)]
-        partner[ok] = cand[ok]
-        for k in range(3):
-            beta[ok, k] = 0.5 * np.asarray(present[F[ok, k], cand[ok]]).ravel()
-    # per split vertex colours (levelling) and texel samples, one photo at a time
-    s_col = np.zeros((len(sv), 3))
-    own = np.zeros((len(tf), 3), np.float32)
-    other = np.zeros((len(tf), 3), np.float32)
-    # texels whose photo pixel is background at the statue's outline (the mask's say)
-    own_bg, other_bg = np.zeros(len(tf), bool), np.zeros(len(tf), bool)
-    tp = partner[tf]
-    for j in range(L):
-        need_s, need_t, need_p = (sl == j), (tl == j), (tp == j)
-        if not (need_s.any() or need_t.any() or need_p.any()):
-            continue
-        img = read_rgb(photos[j].path).astype(np.float32)
-        v = photos[j].view
-        if need_s.any():
-            blur = cv2.GaussianBlur(img, (0, 0), cfg.level_blur_px)
-            xy, _ = project(V[sv[need_s]], v.K, v.R, v.t)
-            s_col[need_s] = sample(blur, xy)
-        for need, out, bg in ((need_t, own, own_bg), (need_p, other, other_bg)):
-            if need.any():
-                xy = _project32(P[need], v)
-                out[need] = sample(img, xy)
-                bg[need] = on_background(photos[j], xy)
-    unseen_t = tl < 0
+    c = _layout(V, F, labels, layout, photos, cfg)
+    partner, beta = _partners(V, F, labels, visible, c, L) if blending else (np.full(len(F), -1), np.zeros((len(F), 3)))
+    s_col, own, other, own_bg, other_bg = _samples(V, labels, partner, photos, c, cfg)
+    tf, tb, tl, tp = c.tf, c.tb, labels[c.tf], partner[c.tf]
     # an own texel on background takes the seam partner's photo if that sees statue there,
     # else the fused cloud's colour, like a face no photo sees
     swap = own_bg & (tp >= 0) & ~other_bg
-    cloud = unseen_t | (own_bg & ~swap)
+    cloud = (tl < 0) | (own_bg & ~swap)
     own[cloud] = (vertex_rgb[F[tf[cloud]]] * tb[cloud][..., None]).sum(1)
-    g = np.zeros((len(sv), 3))
-    gain = None
-    t_level = 0.0
-    mode = cfg.level_mode
-    photo_s = sl < L
-    if levelling and mode in ("view", "view+vertex"):
+    g, gain, t_level = np.zeros((len(c.sv), 3)), None, 0.0
+    photo_s, sview = c.sl < L, c.sl % L
+    if levelling and cfg.level_mode in ("view", "view+vertex"):
         t1 = time.perf_counter()
-        gain = view_gains(sv, sview, s_col, L, valid=photo_s).astype(np.float32)
+        gain = view_gains(c.sv, sview, s_col, L, valid=photo_s).astype(np.float32)
         seen_t, has_pt = (tl >= 0) & ~cloud, tp >= 0
         own[seen_t] *= gain[tl[seen_t]]
         other[has_pt] *= gain[tp[has_pt]]
         s_col[photo_s] *= gain[sview[photo_s]]
         t_level += time.perf_counter() - t1
         logger.info("texture: view gains %.3f..%.3f", gain.min(), gain.max())
-    if levelling and mode in ("vertex", "view+vertex"):
+    if levelling and cfg.level_mode in ("vertex", "view+vertex"):
         t1 = time.perf_counter()
-        g = level(sv, sl, sf, np.where(photo_s[:, None], s_col, 0.0), cfg.level_smooth,
+        g = level(c.sv, c.sl, c.sf, np.where(photo_s[:, None], s_col, 0.0), cfg.level_smooth,
                   robust=cfg.level_robust, valid=photo_s)
         g[~photo_s] = 0
         t_level += time.perf_counter() - t1
     g32 = g.astype(np.float32)
-    g_own = sum(g32[sf[tf, k]] * tb[:, k:k + 1] for k in range(3))
-    col = own + g_own
+    col = own + sum(g32[c.sf[tf, k]] * tb[:, k:k + 1] for k in range(3))
     has_p = tp >= 0
     if has_p.any():
-        # the partner's offsets at the face's seam corners: its copies of those vertices
-        key = sv * K2 + sl
-        order = np.argsort(key)
-        gp = np.zeros((M, 3, 3))
-        pf = np.flatnonzero(partner >= 0)
-        for k in range(3):
-            want = F[pf, k] * K2 + partner[pf]
-            pos = np.clip(np.searchsorted(key[order], want), 0, len(key) - 1)
-            found = key[order][pos] == want
-            gp[pf, k] = np.where(found[:, None], g[order[pos]], g[sf[pf, k]])
+        gp = _seam_offsets(F, partner, g, c, L)
         wb = np.where(other_bg[has_p], 0.0, (beta[tf[has_p]] * tb[has_p]).sum(1))
         wb[swap[has_p]] = 1.0
         other_l = other[has_p] + (gp[tf[has_p]] * tb[has_p][..., None]).sum(1)
         col[has_p] = (1 - wb)[:, None] * col[has_p] + wb[:, None] * other_l
-    image = np.zeros((H, W, 3), np.float32)
-    image[hit] = col
-    image = pad(image, hit, cfg.padding + 2)
-    image = np.clip(np.round(image), 0, 255).astype(np.uint8)
-    info = {"charts": int(charts), "atlas": [W, H], "texels_used": float(hit.mean()),
+    T = c.size
+    image = np.zeros((T, T, 3), np.float32)
+    image[c.hit] = col
+    image = np.clip(np.round(pad(image, c.hit, cfg.padding + 2)), 0, 255).astype(np.uint8)
+    info = {"charts": int(c.charts), "atlas": [T, T], "texels_used": float(c.hit.mean()),
             "texels_off_background": int(own_bg.sum()),
             "view_gains": None if gain is None else np.round(gain, 4).tolist(),
-            "seconds": {"pack": round(t_pack, 2), "level": round(t_level, 2),
+            "seconds": {"pack": round(c.t_pack, 2), "level": round(t_level, 2),
                         "bake": round(time.perf_counter() - t0, 2)}}
-    logger.info("texture: atlas %dx%d, %d charts, %.0f %% of texels used", W, H, charts, 100 * hit.mean())
-    return Texture(sv[vmap], uv, cf, image, labels.copy(), info)
+    logger.info("texture: atlas %dx%d, %d charts, %.0f %% of texels used", T, T, c.charts, 100 * c.hit.mean())
+    return Texture(c.sv[c.vmap], c.uv, c.cf, image, labels.copy(), info)
 
 
 def uv_at(tex: Texture, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
