@@ -62,6 +62,30 @@ def cast_view(scene, view: View, scale: float = 1.0) -> tuple[np.ndarray, np.nda
     return fid, ans["t_hit"].numpy(), ans["primitive_uvs"].numpy()
 
 
+def _unoccluded(ph: Photo, fid, z, zp, row, col, c, scale: float, cfg) -> np.ndarray:
+    """Which probes (depth ``zp`` at buffer pixels ``row``, ``col``) the surface's own
+    depth buffer (``fid``, ``z``), the MVS depth map and the statue mask let the view see;
+    sets ``ph.background`` from the mask."""
+    from ..core.colmap_io import read_array
+
+    h, w = fid.shape
+    zbuf = np.where(fid >= 0, z, np.inf)
+    # a slanted face's depth changes across the pixel whose centre the buffer holds
+    foot = 1.0 / (ph.view.K[0, 0] * scale)
+    tol = cfg.visibility_tolerance + 2 * foot / np.maximum(np.repeat(c, 4), 0.1)
+    ok = zp <= zbuf[row, col] * (1 + tol)
+    if ph.depth is not None and ph.depth.exists():
+        mvs = cv2.resize(read_array(ph.depth), (w, h), interpolation=cv2.INTER_NEAREST)[row, col]
+        ok &= ~((mvs > 0) & (zp > mvs * (1 + cfg.depth_tolerance)))
+    if ph.mask is not None:
+        from .masks import silhouette_background
+
+        band = max(1, round(cfg.mask_band * scale))
+        ph.background = silhouette_background(fid >= 0, ph.mask, band)
+        ok &= ~ph.background[row, col]
+    return ok
+
+
 def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[Photo], cfg) -> dict:
     """Visibility and quality of every (face, view) for faces F (M, 3) of vertices V and
     unit normals (M, 3). Occlusion: the surface's own depth map in each view (ray cast
@@ -77,7 +101,6 @@ def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[P
     back faces), ``area`` (projected area in photo pixels x share), ``cos`` (cosine of the viewing angle,
     >= 0), ``sharp`` (squared LoG response, the capture stage's sharpness kernel, of the
     photo around the face's centroid, 5x5 px mean)."""
-    from ..core.colmap_io import read_array
     from ..core.geometry import project
 
     scene = raycaster(V, F)
@@ -95,7 +118,6 @@ def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[P
         scale = min(1.0, cfg.visibility_max_size / max(v.width, v.height))
         fid, z, _ = cast_view(scene, v, scale)
         h, w = fid.shape
-        zbuf = np.where(fid >= 0, z, np.inf)
         uv, zp = project(probes, v.K, v.R, v.t)
         col = np.floor(uv[:, 0] * w / v.width).astype(np.int64)
         row = np.floor(uv[:, 1] * h / v.height).astype(np.int64)
@@ -103,19 +125,7 @@ def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[P
         col, row = np.clip(col, 0, w - 1), np.clip(row, 0, h - 1)
         to_cam = v.center - centroid
         c = (normals * to_cam).sum(1) / np.linalg.norm(to_cam, axis=1)
-        # a slanted face's depth changes across the pixel whose centre the buffer holds
-        foot = 1.0 / (v.K[0, 0] * scale)
-        tol = cfg.visibility_tolerance + 2 * foot / np.maximum(np.repeat(c, 4), 0.1)
-        ok = inside & (zp <= zbuf[row, col] * (1 + tol))
-        if ph.depth is not None and ph.depth.exists():
-            mvs = cv2.resize(read_array(ph.depth), (w, h), interpolation=cv2.INTER_NEAREST)[row, col]
-            ok &= ~((mvs > 0) & (zp > mvs * (1 + cfg.depth_tolerance)))
-        if ph.mask is not None:
-            from .masks import silhouette_background
-
-            band = max(1, round(cfg.mask_band * scale))
-            ph.background = silhouette_background(fid >= 0, ph.mask, band)
-            ok &= ~ph.background[row, col]
+        ok = inside & _unoccluded(ph, fid, z, zp, row, col, c, scale, cfg)
         share = ok.reshape(M, 4).mean(1)
         uvf = uv.reshape(M, 4, 2)[:, 1:]  # pulled corners: area x 0.64 of the face's
         a = 0.5 * np.abs(np.cross(uvf[:, 1] - uvf[:, 0], uvf[:, 2] - uvf[:, 0])) / 0.64

@@ -32,6 +32,34 @@ def _table(rows: list[dict], cols: list[str]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
+def _texture(ws: Workspace) -> str | None:
+    """The texture summary of ``report/texture.json``, or None."""
+    tex = ws.report / "texture.json"
+    if not tex.exists():
+        return None
+    t = read_json(tex)
+    gains = t.get("view_gains") or []
+    rows = {"faces": t.get("faces"), "patches": t.get("patches"), "photos": t.get("views"),
+            "photos with statue masks": t.get("masked_views"), "faces no photo sees": t.get("unseen_faces"),
+            "texels moved off the background": t.get("texels_off_background"),
+            "photo gains (min..max over channels)":
+                f"{min(map(min, gains)):.3f}..{max(map(max, gains)):.3f}" if gains else "-"}
+    glb = ws.exports / "textured.glb"
+    return _table([{"": k, "value": v} for k, v in rows.items()], ["", "value"]) + \
+        (f"<p><a href=\"{_rel(glb, ws.report)}\">textured.glb</a></p>" if glb.exists() else "")
+
+
+def _parts(ws: Workspace) -> str | None:
+    """The part table of ``model/parts.csv``, or None."""
+    parts = ws.model / "parts.csv"
+    if not parts.exists():
+        return None
+    import pandas as pd
+    table = pd.read_csv(parts)
+    return _table(table.to_dict("records"), list(table.columns)) + \
+        f"<p><a href=\"{_rel(parts, ws.report)}\">parts.csv</a></p>"
+
+
 def write_report(ws: Workspace, viewer: Path | None = None) -> Path:
     """Write ``WS/report/index.html`` (links are relative, so the workspace can move); returns it."""
     ws = Workspace(ws) if not isinstance(ws, Workspace) else ws
@@ -46,7 +74,7 @@ def write_report(ws: Workspace, viewer: Path | None = None) -> Path:
     viewer = Path(viewer) if viewer else ws.root / "viewer" / "index.html"
     section("3D viewer", f"<p><a href=\"{_rel(viewer, here)}\">open the viewer</a> "
                          f"({html.escape(str(viewer))})</p>" if viewer.exists() else None,
-            "no viewer yet (heritage3d view WS)")
+            "no viewer yet (heritage3d view -w WS)")
 
     sfm = here / "sfm.json"
     body = None
@@ -72,29 +100,8 @@ def write_report(ws: Workspace, viewer: Path | None = None) -> Path:
         f"<p>{len(pick)} of {len(previews)} photos; all in model/views/</p>" if pick else None,
         "no model/views (fuse with views on)")
 
-    tex = here / "texture.json"
-    body = None
-    if tex.exists():
-        t = read_json(tex)
-        gains = t.get("view_gains") or []
-        rows = {"faces": t.get("faces"), "patches": t.get("patches"), "photos": t.get("views"),
-                "photos with statue masks": t.get("masked_views"), "faces no photo sees": t.get("unseen_faces"),
-                "texels moved off the background": t.get("texels_off_background"),
-                "photo gains (min..max over channels)":
-                    f"{min(map(min, gains)):.3f}..{max(map(max, gains)):.3f}" if gains else "-"}
-        glb = ws.exports / "textured.glb"
-        body = _table([{"": k, "value": v} for k, v in rows.items()], ["", "value"]) + \
-            (f"<p><a href=\"{_rel(glb, here)}\">textured.glb</a></p>" if glb.exists() else "")
-    section("Texture", body, "no report/texture.json (heritage3d texture WS)")
-
-    parts = ws.model / "parts.csv"
-    body = None
-    if parts.exists():
-        import pandas as pd
-        table = pd.read_csv(parts)
-        body = _table(table.to_dict("records"), list(table.columns)) + \
-            f"<p><a href=\"{_rel(parts, here)}\">parts.csv</a></p>"
-    section("Part table", body, "no model/parts.csv (run fuse)")
+    section("Texture", _texture(ws), "no report/texture.json (heritage3d texture -w WS)")
+    section("Part table", _parts(ws), "no model/parts.csv (run fuse)")
 
     others = sorted(p.name for p in here.glob("*.json") if p.name != "sfm.json") if here.is_dir() else []
     if others:  # evaluate.json, texture.json, stages.json, ... written by other stages
