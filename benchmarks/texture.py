@@ -24,7 +24,6 @@ whole ``heritage3d texture WS --budget ar`` (surface, visibility, MRF, atlas, fi
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from pathlib import Path

@@ -7,7 +7,6 @@ from pathlib import Path
 import click
 
 from ..batch import BatchConfig
-from ..core.config import read_config_file
 from .options import configured
 
 

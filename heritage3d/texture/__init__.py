@@ -28,7 +28,7 @@ from .. import logger
 from ..core.errors import InputError
 from ..core.workspace import Workspace
 from ..core.reruns import Rerun, file_record
-from .config import BUDGETS, MIN_FACES, TextureConfig, budget
+from .config import TextureConfig
 
 def photos_of(ws: Workspace, images: Path | None) -> tuple[list, str]:
     """The photos to texture from (see the module doc) and which source was used."""
