@@ -119,3 +119,24 @@ def test_the_prior_labels_alone_only_where_it_found_the_figure_in_half_the_photo
     assert pipeline.prior_is_enough(prior(16, 32)) and pipeline.prior_is_enough(prior(32, 32))
     assert not pipeline.prior_is_enough(prior(3, 11))  # the plush kermit: the segmenter is trained
     assert not pipeline.prior_is_enough(prior(0, 9)) and not pipeline.prior_is_enough(tmp_path / "none")
+
+
+def test_a_stale_reconstruction_is_refused_not_reused(small_scene, tmp_path, fake_reconstruct):
+    """Another feature type, or another photo folder, on a workspace run before: one line
+    naming what changed, and no stage runs (the old cameras are never silently kept)."""
+    import shutil
+
+    ws = tmp_path / "ws"
+    assert _run(small_scene, ws, "--format", "ply", "--fuse.no-meshes", "--fuse.no-views").exit_code == 0
+    r = _run(small_scene, ws, "--format", "ply", "--fuse.no-meshes", "--fuse.no-views",
+             "--reconstruct.features", "xfeat")
+    assert r.exit_code == 2 and len(r.output.strip().splitlines()) == 1, r.output
+    assert "reconstruct.features ('auto' -> 'xfeat')" in r.output
+    other = tmp_path / "other"
+    shutil.copytree(small_scene / "images", other)
+    (other / "view_000.jpg").unlink()
+    r = CliRunner().invoke(cli, ["run", str(other), "-w", str(ws), "--annotations",
+                                 str(small_scene / "gt" / "annotations.json"), "--format", "ply",
+                                 "--fuse.no-meshes", "--fuse.no-views"])
+    assert r.exit_code == 2 and "input images" in r.output, r.output
+    assert len(fake_reconstruct) == 1
