@@ -9,6 +9,7 @@ and that nothing is recomputed; the seconds are reported here.
 from __future__ import annotations
 
 import argparse
+import shutil
 import socket
 import subprocess
 import sys
@@ -54,6 +55,7 @@ def main() -> None:
     col = root / "collection" / "a"
     col.mkdir(parents=True)
     (col / "p.jpg").write_bytes((scene / "images" / "view_000.jpg").read_bytes())
+    (col / "annotations.json").write_text("{}")  # masks given: the statue is to run, so the cluster is asked for
     ws = workspace_from_gt(scene, root / "ws")
     fuse.main({"meshes": False, "views": False}, ws, annotations=scene / "gt" / "annotations.json")
     export.main(None, ws, formats=["ply", "las"])
@@ -70,6 +72,7 @@ def main() -> None:
     for label, argv, expect in cases:
         rows.append([label, f"{_seconds(argv, args.repeat, expect):.2f}"])
         print(f"{label}: {rows[-1][1]} s")
+    shutil.rmtree(root, ignore_errors=True)
     if args.markdown:
         write_section("refusals", [f"Best of {args.repeat} runs, each a fresh `python -m heritage3d` process "
                                    "(imports included):", md_table(["command", "wall s"], rows)],
