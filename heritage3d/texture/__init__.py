@@ -250,8 +250,15 @@ def _texture(cfg: TextureConfig, ws: Workspace, model: dict, photos: list, sourc
     tex, times["selection"] = texture_surface(ctx, cfg, vertex_rgb)
     times["bake"] = time.perf_counter() - t - times["selection"]
     glb, written, parts, area = _write(ws, model, V, tex, ctx, face_part, times)
-    report = _report(ws, cfg, source, photos, masked, V, F, tex, ctx, parts, area, face_part, face_conf,
-                     written, times, t0)
+    per_part = {name: {"faces": int(len(f)), "area": area[pid],
+                       "mean_confidence": float(face_conf[face_part == pid].mean())} for pid, name, _, f in parts}
+    report = {"workspace": str(ws.root), "photos": source, "views": len(photos), "masked_views": masked,
+              "parameters": cfg.to_dict(), **_surface_report(V, F, tex, ctx), "parts": per_part,
+              "files": {p.name: p.stat().st_size for p in written}}
+    times["total"] = time.perf_counter() - t0
+    report["seconds"] = {k: round(v, 2) for k, v in times.items()}
+    logger.info("texture: %d faces, %d patches, seam cost %.0f, %.1f s -> %s", len(F), report["patches"],
+                report["seam_cost"], times["total"], glb)
     return glb, ctx, vertex_rgb, report
 
 
@@ -282,24 +289,10 @@ def _write(ws: Workspace, model: dict, V, tex, ctx: Context, face_part, times: d
     return glb, written, parts, area
 
 
-def _report(ws, cfg, source, photos, masked, V, F, tex, ctx, parts, area, face_part, face_conf, written, times,
-            t0) -> dict:
-    """What ``WS/report/texture.json`` reports beside the record: sizes, patches, seams, timings."""
+def _surface_report(V, F, tex, ctx: Context) -> dict:
+    """Sizes, patches, seams and the atlas figures of a textured surface (``texture.json``)."""
     from .atlas import patches, seam_cost
 
-    names = {pid: name for pid, name, *_ in parts}
-    seam = seam_cost(tex, V, F, ctx.adj, ctx.edges)
-    times["total"] = time.perf_counter() - t0
-    report = {"workspace": str(ws.root), "photos": source, "views": len(photos), "masked_views": masked,
-              "parameters": cfg.to_dict(), "vertices": int(len(V)), "faces": int(len(F)),
-              "unseen_faces": int((tex.labels < 0).sum()),
-              "views_used": int(len(set(tex.labels[tex.labels >= 0].tolist()))),
-              "patches": patches(F, ctx.adj, tex.labels), **seam, **tex.info,
-              "parts": {names.get(pid, str(pid)): {"faces": int(len(f)), "area": area[pid],
-                                                   "mean_confidence": float(face_conf[face_part == pid].mean())}
-                        for pid, _, _, f in parts},
-              "files": {p.name: p.stat().st_size for p in written},
-              "seconds": {k: round(v, 2) for k, v in times.items()}}
-    logger.info("texture: %d faces, %d patches, seam cost %.0f, %.1f s -> %s", len(F), report["patches"],
-                seam["seam_cost"], times["total"], written[0])
-    return report
+    return {"vertices": int(len(V)), "faces": int(len(F)), "unseen_faces": int((tex.labels < 0).sum()),
+            "views_used": int(len(set(tex.labels[tex.labels >= 0].tolist()))),
+            "patches": patches(F, ctx.adj, tex.labels), **seam_cost(tex, V, F, ctx.adj, ctx.edges), **tex.info}
