@@ -62,7 +62,31 @@ def cast_view(scene, view: View, scale: float = 1.0) -> tuple[np.ndarray, np.nda
     return fid, ans["t_hit"].numpy(), ans["primitive_uvs"].numpy()
 
 
-def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[Photo], conf: dict) -> dict:
+def _unoccluded(ph: Photo, fid, z, zp, row, col, c, scale: float, cfg) -> np.ndarray:
+    """Which probes (depth ``zp`` at buffer pixels ``row``, ``col``) the surface's own
+    depth buffer (``fid``, ``z``), the MVS depth map and the statue mask let the view see;
+    sets ``ph.background`` from the mask."""
+    from ..core.colmap_io import read_array
+
+    h, w = fid.shape
+    zbuf = np.where(fid >= 0, z, np.inf)
+    # a slanted face's depth changes across the pixel whose centre the buffer holds
+    foot = 1.0 / (ph.view.K[0, 0] * scale)
+    tol = cfg.visibility_tolerance + 2 * foot / np.maximum(np.repeat(c, 4), 0.1)
+    ok = zp <= zbuf[row, col] * (1 + tol)
+    if ph.depth is not None and ph.depth.exists():
+        mvs = cv2.resize(read_array(ph.depth), (w, h), interpolation=cv2.INTER_NEAREST)[row, col]
+        ok &= ~((mvs > 0) & (zp > mvs * (1 + cfg.depth_tolerance)))
+    if ph.mask is not None:
+        from .masks import silhouette_background
+
+        band = max(1, round(cfg.mask_band * scale))
+        ph.background = silhouette_background(fid >= 0, ph.mask, band)
+        ok &= ~ph.background[row, col]
+    return ok
+
+
+def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[Photo], cfg) -> dict:
     """Visibility and quality of every (face, view) for faces F (M, 3) of vertices V and
     unit normals (M, 3). Occlusion: the surface's own depth map in each view (ray cast
     at up to ``visibility_max_size`` px) is compared with the depth of 4 points of the
@@ -77,7 +101,6 @@ def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[P
     back faces), ``area`` (projected area in photo pixels x share), ``cos`` (cosine of the viewing angle,
     >= 0), ``sharp`` (squared LoG response, the capture stage's sharpness kernel, of the
     photo around the face's centroid, 5x5 px mean)."""
-    from ..core.colmap_io import read_array
     from ..core.geometry import project
 
     scene = raycaster(V, F)
@@ -92,10 +115,9 @@ def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[P
     kernel = log_kernel()
     for j, ph in enumerate(tqdm(photos, desc="texture: visibility", unit="view", leave=False)):
         v = ph.view
-        scale = min(1.0, conf["visibility_max_size"] / max(v.width, v.height))
+        scale = min(1.0, cfg.visibility_max_size / max(v.width, v.height))
         fid, z, _ = cast_view(scene, v, scale)
         h, w = fid.shape
-        zbuf = np.where(fid >= 0, z, np.inf)
         uv, zp = project(probes, v.K, v.R, v.t)
         col = np.floor(uv[:, 0] * w / v.width).astype(np.int64)
         row = np.floor(uv[:, 1] * h / v.height).astype(np.int64)
@@ -103,19 +125,7 @@ def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[P
         col, row = np.clip(col, 0, w - 1), np.clip(row, 0, h - 1)
         to_cam = v.center - centroid
         c = (normals * to_cam).sum(1) / np.linalg.norm(to_cam, axis=1)
-        # a slanted face's depth changes across the pixel whose centre the buffer holds
-        foot = 1.0 / (v.K[0, 0] * scale)
-        tol = conf["visibility_tolerance"] + 2 * foot / np.maximum(np.repeat(c, 4), 0.1)
-        ok = inside & (zp <= zbuf[row, col] * (1 + tol))
-        if ph.depth is not None and ph.depth.exists():
-            mvs = cv2.resize(read_array(ph.depth), (w, h), interpolation=cv2.INTER_NEAREST)[row, col]
-            ok &= ~((mvs > 0) & (zp > mvs * (1 + conf["depth_tolerance"])))
-        if ph.mask is not None:
-            from .masks import silhouette_background
-
-            band = max(1, round(conf["mask_band"] * scale))
-            ph.background = silhouette_background(fid >= 0, ph.mask, band)
-            ok &= ~ph.background[row, col]
+        ok = inside & _unoccluded(ph, fid, z, zp, row, col, c, scale, cfg)
         share = ok.reshape(M, 4).mean(1)
         uvf = uv.reshape(M, 4, 2)[:, 1:]  # pulled corners: area x 0.64 of the face's
         a = 0.5 * np.abs(np.cross(uvf[:, 1] - uvf[:, 0], uvf[:, 2] - uvf[:, 0])) / 0.64
@@ -131,7 +141,7 @@ def view_stats(V: np.ndarray, F: np.ndarray, normals: np.ndarray, photos: list[P
     return {"area": area, "cos": cos, "sharp": sharp, "share": shares}
 
 
-def data_cost(stats: dict, conf: dict, exclude: list[int] = ()) -> np.ndarray:
+def data_cost(stats: dict, cfg, exclude: list[int] = ()) -> np.ndarray:
     """(M, L) float32 data cost in [0, 1] (INVISIBLE where the view does not see the
     face): 1 - quality / best quality of the face, quality = projected area x cos(angle)
     x (sharpness relative to the face's sharpest view) ** ``sharpness_weight``. Only
@@ -140,12 +150,12 @@ def data_cost(stats: dict, conf: dict, exclude: list[int] = ()) -> np.ndarray:
     area, cos, sharp = stats["area"], stats["cos"], stats["sharp"]
     # visibility from the occlusion test alone: a sliver of 0.01 px is still seen, and
     # calling it unseen splits the patch around it
-    vis = (stats["share"] >= conf["min_share"]) & (cos >= conf["min_cos"]) & (area > 0)
+    vis = (stats["share"] >= cfg.min_share) & (cos >= cfg.min_cos) & (area > 0)
     if len(exclude):
         vis[:, list(exclude)] = False
     rel = sharp / np.maximum(np.where(vis, sharp, 0).max(1, keepdims=True), 1e-12)
-    q = np.where(vis, area * cos * np.clip(rel, 1e-3, 1) ** conf["sharpness_weight"], 0.0)
-    k = conf["views_per_face"]
+    q = np.where(vis, area * cos * np.clip(rel, 1e-3, 1) ** cfg.sharpness_weight, 0.0)
+    k = cfg.views_per_face
     if k and k < q.shape[1]:
         kth = -np.partition(-q, k - 1, axis=1)[:, k - 1:k]
         q = np.where(q >= kth, q, 0.0)

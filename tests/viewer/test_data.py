@@ -172,19 +172,19 @@ def test_cli_one_line_errors(model_ws, tmp_path):
 
     from heritage3d.cli import main as cli
 
-    r = CliRunner().invoke(cli, ["view", str(tmp_path)])
+    r = CliRunner().invoke(cli, ["view", "-w", str(tmp_path)])
     assert r.exit_code == 2 and r.output.strip().count("\n") == 0
     assert r.output.startswith("error: ") and "no indexed model" in r.output
     (tmp_path / "busy").mkdir()
     (tmp_path / "busy" / "f").write_text("x")
-    r = CliRunner().invoke(cli, ["view", str(model_ws), "--out", str(tmp_path / "busy")])
+    r = CliRunner().invoke(cli, ["view", "-w", str(model_ws), "--out", str(tmp_path / "busy")])
     assert r.exit_code == 2 and r.output.strip().count("\n") == 0 and "--overwrite" in r.output
-    r = CliRunner().invoke(cli, ["view", str(model_ws), "--out", str(tmp_path / "v"), "--host", "0.0.0.0"])
+    r = CliRunner().invoke(cli, ["view", "-w", str(model_ws), "--out", str(tmp_path / "v"), "--host", "0.0.0.0"])
     assert r.exit_code == 2 and r.output == "error: --port/--host: only with --serve\n"
-    r = CliRunner().invoke(cli, ["view", str(model_ws), "--out", str(tmp_path / "v"), "--points", "500"])
+    r = CliRunner().invoke(cli, ["view", "-w", str(model_ws), "--out", str(tmp_path / "v"), "--points", "500"])
     assert r.exit_code == 0, r.output
     assert f"wrote {tmp_path / 'v' / 'index.html'}" in r.output
-    r = CliRunner().invoke(cli, ["view", str(model_ws), "--out", str(tmp_path / "v"), "--overwrite"])
+    r = CliRunner().invoke(cli, ["view", "-w", str(model_ws), "--out", str(tmp_path / "v"), "--overwrite"])
     assert r.exit_code == 0, r.output
 
 
@@ -204,3 +204,23 @@ def test_textured_glb_and_frame_are_used(model_ws, tmp_path):
     assert meta["textured"] is True and buf["glb"] == (ws / "exports" / "textured.glb").read_bytes()
     assert meta["frame"]["source"].endswith("frame.json") and meta["frame"]["up"] == [0, 0, 1]
     assert all(c["photo"] is None for c in meta["cameras"])   # no dense/images in this workspace
+
+
+def test_rerun_keeps_refuses_or_rebuilds(model_ws, tmp_path):
+    """view.json in the viewer folder records the options and the model: the same
+    rerun keeps the viewer, another option is refused naming it, --overwrite rebuilds."""
+    from heritage3d.core.errors import ChangedOptions
+    from heritage3d.viewer import main
+
+    out = tmp_path / "v"
+    main({"points": 2000}, model_ws, out=out, report=False)
+    stamp, count = (out / "data.js").stat().st_mtime_ns, read_data_js(out / "data.js")[0]["points"]["count"]
+    assert json.loads((out / "view.json").read_text())["config"]["points"] == 2000
+    main({"points": 2000, "photo_size": 480}, model_ws, out=out, report=False)  # the default given: the same
+    assert (out / "data.js").stat().st_mtime_ns == stamp
+    with pytest.raises(ChangedOptions, match=r"points \(2000 -> 3000\).*--overwrite"):
+        main({"points": 3000}, model_ws, out=out, report=False)
+    assert (out / "data.js").stat().st_mtime_ns == stamp
+    main({"points": 3000}, model_ws, out=out, overwrite=True, report=False)
+    assert read_data_js(out / "data.js")[0]["points"]["count"] > count  # rebuilt with the new budget
+    assert json.loads((out / "view.json").read_text())["config"]["points"] == 3000
