@@ -48,7 +48,7 @@ keep, info = find_statue(xyz, nrm, label, views, [1], voxel)
 print("focus", focus, "seed", seed.sum(), info)
 st = xyz[keep]
 tree = cKDTree(st)
-conf = PropagateConfig.resolve({})
+conf = PropagateConfig()
 cams = photo_cameras(ws)
 (out / "probs").mkdir(parents=True, exist_ok=True)
 for v in views:

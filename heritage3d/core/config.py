@@ -5,10 +5,11 @@ A stage declares its options once::
     class FuseConfig(Config, name="fuse"):
         method: Literal["vote", "naive"] = setting("vote", "vote: occlusion-aware voting; naive: ...")
 
-and gets from :class:`Config`: :meth:`~Config.from_dict` (unknown keys are one-line
-errors naming them and listing the known ones; values are type-checked and coerced),
-:meth:`~Config.resolve` (what a stage's ``main`` calls on the ``conf`` it is given),
-:meth:`~Config.to_dict` and :meth:`~Config.digest` (the sha256 that reruns compare).
+and gets from :class:`Config`: :meth:`~Config.from_dict` (what a stage's ``main`` calls
+on the ``cfg`` it is given: an instance passes, a mapping or None becomes one; unknown
+keys are one-line errors naming them and listing the known ones; values are
+type-checked and coerced), :meth:`~Config.to_dict` and :meth:`~Config.digest` (the
+sha256 that reruns compare).
 ``heritage3d.cli.options`` generates the click options from the fields, with each
 field's doc as the help text, so the CLI and the config cannot drift apart.
 
@@ -186,10 +187,10 @@ class Config:
         return [f.name for f in dataclasses.fields(cls)]
 
     @classmethod
-    def from_dict(cls, data, where: str | None = None, extra: bool = False):
-        """An instance from a mapping. Unknown keys (unless ``extra``: keys of an
-        enclosing config pass through unchecked), wrong types and failed :meth:`check`
-        rules are one-line InputErrors prefixed with ``where`` (default: the stage name)."""
+    def from_dict(cls, data, where: str | None = None):
+        """An instance from a mapping (or None: the defaults; or an instance, checked
+        again). Unknown keys, wrong types and failed :meth:`check` rules are one-line
+        InputErrors prefixed with ``where`` (default: the stage name)."""
         where = where or cls.name
         if data is None:
             data = {}
@@ -200,7 +201,7 @@ class Config:
         data = {str(k).replace("-", "_"): v for k, v in data.items()}
         known = cls.option_names()
         unknown = sorted(set(data) - set(known))
-        if unknown and not extra:
+        if unknown:
             raise InputError(f"{where}: unknown option(s) {', '.join(unknown)} (known: {', '.join(known)})")
         hints = cls.type_hints()
         values = {k: coerce(v, hints[k], f"{where}: {k}") for k, v in data.items() if k in known}
@@ -210,17 +211,6 @@ class Config:
         except InputError as exc:
             raise InputError(f"{where}: {exc}") from None
         return obj
-
-    @classmethod
-    def resolve(cls, conf, extra: bool = False) -> dict:
-        """The full, checked configuration as a plain dict (what stage code indexes):
-        ``conf`` (None, a mapping or an instance) over the defaults. With ``extra``,
-        unknown keys are kept as they are (see :meth:`from_dict`)."""
-        obj = cls.from_dict(conf, extra=extra)
-        out = obj.to_dict()
-        if extra and conf:
-            out = {**{k: v for k, v in dict(conf).items() if k not in out}, **out}
-        return out
 
     def check(self) -> None:
         """Rules beyond the types; raise InputError (the field name first) to refuse."""
@@ -243,11 +233,6 @@ class Config:
             elif isinstance(tp, type) and issubclass(tp, Config) and isinstance(out.get(f.name), dict):
                 out[f.name] = tp.outcome(out[f.name])
         return out
-
-    @classmethod
-    def defaults(cls) -> dict:
-        """The default configuration as a plain dict (the stages' ``default_conf``)."""
-        return cls().to_dict()
 
 
 def doc_of(f: dataclasses.Field) -> str:

@@ -52,7 +52,7 @@ class FuseConfig(Config, name="fuse"):
                                        "(0..1; see docs/prior.md).")
 
     @classmethod
-    def from_dict(cls, data, where: str | None = None, extra: bool = False):
+    def from_dict(cls, data, where: str | None = None):
         """As :meth:`Config.from_dict`; the index options given beside fuse's go to ``index``."""
         if isinstance(data, cls):
             data = data.to_dict()
@@ -63,7 +63,7 @@ class FuseConfig(Config, name="fuse"):
             inner = inner.to_dict() if isinstance(inner, IndexConfig) else inner
             if moved and isinstance(inner, dict):
                 data["index"] = {**inner, **moved}
-        return super().from_dict(data, where, extra)
+        return super().from_dict(data, where)
 
     def to_dict(self) -> dict:
         """The options as a mapping, the index section's beside fuse's own (the spelling of
