@@ -148,9 +148,9 @@ class _Stop:
         raise _Stop.Raised()
 
 
-def test_workspace_is_w_everywhere_old_spellings_hidden(tmp_path):
+def test_workspace_is_w_everywhere_no_old_spellings(tmp_path):
     """-w/--workspace on every command with a workspace, the one spelling: export's old
-    positional WORKSPACE is refused."""
+    positional WORKSPACE (and adapt's) is refused."""
     for name in ("fuse", "export", "evaluate", "run", "adapt", "texture", "view", "reconstruct"):
         out = CliRunner().invoke(main, [name, "--help"]).output
         assert "-w, --workspace" in out, name
@@ -159,8 +159,9 @@ def test_workspace_is_w_everywhere_old_spellings_hidden(tmp_path):
     ws.mkdir()
     r = CliRunner().invoke(main, ["export", "-w", str(ws)])
     assert r.exit_code == 2 and "no indexed model" in r.output.lower() or "manifest" in r.output, r.output
-    r = CliRunner().invoke(main, ["export", str(ws)])
-    assert r.exit_code == 2 and "unexpected extra argument" in r.output, r.output
+    for name in ("export", "adapt"):
+        r = CliRunner().invoke(main, [name, str(ws)])
+        assert r.exit_code == 2 and "unexpected extra argument" in r.output, r.output
     r = CliRunner().invoke(main, ["export"])
     assert r.exit_code == 2 and "Missing option '-w'" in r.output
 

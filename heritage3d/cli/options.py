@@ -116,9 +116,6 @@ def _options(cls: type[Config], exclude: tuple[str, ...]):
             params.append(click.option(name, dest, type=ctype, multiple=True, default=None, help=_help(f)))
         else:
             params.append(click.option(name, dest, type=ctype, default=None, help=_help(f), metavar=_metavar(tp)))
-        for i, alias in enumerate(f.metadata.get("aliases", ())):
-            params.append(click.option(alias, f"{dest}__alias{i}", type=ctype, is_flag=is_bool, default=None,
-                                       hidden=True))
     return params
 
 
@@ -166,9 +163,6 @@ def configured(cls: type[Config], exclude: tuple[str, ...] = ()):
                 value = kwargs.pop(dest)
                 if isinstance(value, tuple):  # a repeatable (list) option
                     value = _joined(value)
-                for i in range(len(f.metadata.get("aliases", ()))):
-                    alias = kwargs.pop(f"{dest}__alias{i}", None)
-                    value = alias if value is None else value
                 if value is not None:
                     flat[prefix + f.name] = value
             kwargs["conf"] = load_conf(cls, kwargs.pop("config_file"), _nest(flat))
@@ -186,42 +180,22 @@ def configured(cls: type[Config], exclude: tuple[str, ...] = ()):
     return decorate
 
 
-class _HiddenArgument(click.Argument):
-    """A positional kept for old command lines, left out of the usage line."""
-
-    def get_usage_pieces(self, ctx):
-        return []
-
-
-def workspace_option(help: str = "Workspace folder.", exists: bool = True, aliases: tuple[str, ...] = (),
-                     positional: bool = False, lock: bool = True):
-    """``-w/--workspace`` (the one spelling), plus hidden old spellings: ``aliases`` such
-    as ``-o`` and, with ``positional``, a bare WORKSPACE argument. The command gets
-    ``workspace`` (a Path) and, with ``lock``, runs holding its writer lock
-    (:mod:`heritage3d.core.lock`: a second command on it is refused)."""
+def workspace_option(help: str = "Workspace folder.", exists: bool = True, lock: bool = True):
+    """``-w/--workspace``: the command gets ``workspace`` (a Path) and, with ``lock``, runs
+    holding its writer lock (:mod:`heritage3d.core.lock`: a second command on it is refused)."""
     ptype = click.Path(exists=exists, file_okay=False, path_type=Path)
 
     def decorate(fn):
         @functools.wraps(fn)
-        def wrapper(*args, **kwargs):
-            given = [v for v in (kwargs.pop("workspace"), kwargs.pop("workspace_positional", None),
-                                 *(kwargs.pop(f"workspace_alias{i}") for i in range(len(aliases))))
-                     if v is not None]
-            if not given:
+        def wrapper(*args, workspace, **kwargs):
+            if workspace is None:
                 raise click.UsageError("Missing option '-w' / '--workspace'.")
-            if len(set(given)) > 1:
-                raise InputError(f"-w/--workspace given twice: {', '.join(map(str, given))}")
             if not lock:
-                return fn(*args, workspace=given[0], **kwargs)
-            with workspace_lock(given[0], click.get_current_context().info_name):
-                return fn(*args, workspace=given[0], **kwargs)
+                return fn(*args, workspace=workspace, **kwargs)
+            with workspace_lock(workspace, click.get_current_context().info_name):
+                return fn(*args, workspace=workspace, **kwargs)
 
-        cmd = wrapper
-        for i, a in enumerate(aliases):
-            cmd = click.option(a, f"workspace_alias{i}", type=ptype, default=None, hidden=True)(cmd)
-        if positional:
-            cmd = click.argument("workspace_positional", cls=_HiddenArgument, type=ptype, required=False)(cmd)
-        return click.option("-w", "--workspace", "workspace", type=ptype, default=None, help=help)(cmd)
+        return click.option("-w", "--workspace", "workspace", type=ptype, default=None, help=help)(wrapper)
     return decorate
 
 

@@ -30,15 +30,13 @@ from typing import Any, ClassVar, Literal
 from .errors import InputError
 
 
-def setting(default, doc: str, *, cli: bool | str = True, option: str | None = None, aliases: tuple[str, ...] = (),
-            rerun: bool = True):
+def setting(default, doc: str, *, cli: bool | str = True, option: str | None = None, rerun: bool = True):
     """A config field: ``default``, its ``doc`` (the CLI help), ``cli=False`` for options
     that only a ``--config`` file sets (tuning constants), ``cli="flag"`` for a flag-only
     boolean, ``option`` the option's name when not the field's (``format`` for
-    ``formats``), ``aliases`` extra (hidden) option spellings such as ``--neighbors``, and
-    ``rerun=False`` for options that change how fast, not what, a stage computes
-    (threads, device): reruns do not compare them."""
-    meta = {"doc": doc, "cli": cli, "option": option, "aliases": tuple(aliases), "rerun": rerun}
+    ``formats``), and ``rerun=False`` for options that change how fast, not what, a
+    stage computes (threads, device): reruns do not compare them."""
+    meta = {"doc": doc, "cli": cli, "option": option, "rerun": rerun}
     if isinstance(default, (list, dict)):
         return field(default_factory=lambda d=default: json.loads(json.dumps(d)), metadata=meta)
     if isinstance(default, type) and issubclass(default, Config):

@@ -52,7 +52,7 @@ def test_adapt_without_a_model_is_one_line(anatomy_gt_ws, tmp_path):
     ws = copy_ws(anatomy_gt_ws, tmp_path / "ws")
     ckpt = tmp_path / "m.pth"
     ckpt.write_bytes(b"x")
-    r = CliRunner().invoke(cli, ["adapt", str(ws), "--model", str(ckpt), "--out", str(tmp_path / "run")])
+    r = CliRunner().invoke(cli, ["adapt", "-w", str(ws), "--model", str(ckpt), "--out", str(tmp_path / "run")])
     assert r.exit_code == 2 and "no indexed model (run fuse first)" in r.output
     with pytest.raises(InputError, match="unknown option"):
         adapt({"epoch": 3}, ws, ckpt, tmp_path / "run")
