@@ -12,6 +12,17 @@ from .. import logger
 TRIM_QUANTILE = 0.05  # part meshes: Poisson vertices of the lowest density share are trimmed
 
 
+def vertex_normals(V: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """(N, 3) area-weighted unit vertex normals of positions V (N, 3) and triangles T (M, 3);
+    vertices of zero-area neighbourhoods get +z."""
+    fn = np.cross(V[T[:, 1]] - V[T[:, 0]], V[T[:, 2]] - V[T[:, 0]])
+    n = np.zeros_like(V)
+    for k in range(3):
+        np.add.at(n, T[:, k], fn)
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.where(norm > 0, n / np.maximum(norm, 1e-30), [0.0, 0.0, 1.0])
+
+
 def screened_poisson(xyz: np.ndarray, normals: np.ndarray, spacing: float, depth: int | None = None,
                      max_depth: int = 9):
     """Screened Poisson surface (open3d) of points (N, 3) with outward normals (N, 3);

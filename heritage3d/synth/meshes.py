@@ -30,6 +30,7 @@ from .. import logger
 from ..core.errors import InputError
 from ..core.io import read_yaml
 from ..core.labels import BODY, LabelSchema
+from ..core.mesh import vertex_normals
 from .statue import Mesh, box
 
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off")
@@ -238,16 +239,6 @@ def label_triangles(V: np.ndarray, T: np.ndarray, rf: RegionFile, schema: LabelS
         labels[claim] = schema[r.label].id
         free &= ~inside
     return labels
-
-
-def vertex_normals(V: np.ndarray, T: np.ndarray) -> np.ndarray:
-    """(N, 3) area-weighted unit vertex normals (zero-area neighbourhoods get +z)."""
-    fn = np.cross(V[T[:, 1]] - V[T[:, 0]], V[T[:, 2]] - V[T[:, 0]])
-    n = np.zeros_like(V)
-    for k in range(3):
-        np.add.at(n, T[:, k], fn)
-    norm = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.where(norm > 0, n / np.maximum(norm, 1e-30), [0.0, 0.0, 1.0])
 
 
 @dataclass

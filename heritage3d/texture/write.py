@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from ..core.io import atomic_file
+from ..core.mesh import vertex_normals
 
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
 FLOAT, UINT32 = 5126, 5125
@@ -21,17 +22,6 @@ def png_bytes(image: np.ndarray) -> bytes:
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return buf.tobytes()
-
-
-def vertex_normals(P: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals (N, 3) of positions P (N, 3) and faces (M, 3)."""
-    c = np.cross(P[faces[:, 1]] - P[faces[:, 0]], P[faces[:, 2]] - P[faces[:, 0]])
-    n = np.zeros_like(P)
-    for k in range(3):
-        np.add.at(n, faces[:, k], c)
-    ln = np.linalg.norm(n, axis=1)
-    n = np.where(ln[:, None] > 0, n / np.maximum(ln, 1e-30)[:, None], [0.0, 0.0, 1.0])
-    return n.astype(np.float32)
 
 
 def split_parts(faces: np.ndarray, face_part: np.ndarray, names: dict[int, str]):
@@ -73,7 +63,7 @@ def write_glb(path: Path, positions: np.ndarray, uv: np.ndarray, parts: list, im
 
     for pid, name, used, f in parts:
         p = P[used]
-        n = vertex_normals(positions[used].astype(np.float64), f)
+        n = vertex_normals(positions[used].astype(np.float64), f).astype(np.float32)
         mesh = {"name": name, "primitives": [{
             "attributes": {"POSITION": add_accessor(p, "VEC3", FLOAT, ARRAY_BUFFER, True),
                            "NORMAL": add_accessor(n, "VEC3", FLOAT, ARRAY_BUFFER),
@@ -117,7 +107,7 @@ def write_obj(path: Path, positions: np.ndarray, uv: np.ndarray, parts: list, im
     lines = [f"# heritage3d texture: {sum(len(p[3]) for p in parts)} faces", f"mtllib {mtl.name}"]
     base = 1
     for pid, name, used, f in parts:
-        n = vertex_normals(positions[used].astype(np.float64), f)
+        n = vertex_normals(positions[used].astype(np.float64), f).astype(np.float32)
         lines.append(f"o {name}\ng {name}\nusemtl atlas")
         t = np.c_[uv[used][:, 0], 1.0 - uv[used][:, 1]]
         g = np.repeat(f + base, 3, axis=1)  # v/vt/vn share the index
