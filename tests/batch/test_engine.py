@@ -81,7 +81,7 @@ def test_capture_stage_selects_frames_once(tmp_path):
     rec = run_stage(st, str(tmp_path / "out"), "capture", job)
     assert rec["ok"], rec
     frames = images_of(st, tmp_path / "out" / "statues" / "v1")
-    names = sorted(p.name for p in frames.iterdir())
+    names = sorted(p.name for p in frames.iterdir() if not p.name.startswith("."))  # .frames.json: the record
     assert len(names) == 4 and set(names) <= {f"f{i}.jpg" for i in range(6)}
     stamp = {p.name: p.stat().st_mtime_ns for p in frames.iterdir()}
     assert run_stage(st, str(tmp_path / "out"), "capture", job)["ok"]
