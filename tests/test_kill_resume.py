@@ -120,3 +120,112 @@ def test_export_killed_between_its_files_resumes_to_the_uninterrupted_files(fuse
     before = {p: p.stat().st_mtime_ns for p in (ws / "exports").rglob("*") if p.is_file()}
     _rerun(killer, ["export", "-w", ws, *EXPORT])
     assert {p: p.stat().st_mtime_ns for p in (ws / "exports").rglob("*") if p.is_file()} == before
+
+
+# ---- reconstruct: SfM, dense stereo, depth filter ---------------------------------------------
+
+RECONSTRUCT = ["--features", "sift", "--max-num-features", "1024", "--neighbors", "5", "--best-k", "3",
+               "--filter-neighbors", "6", "--dense-max-size", "280"]
+
+
+@pytest.fixture(scope="module")
+def sfm_scene(tmp_path_factory) -> Path:
+    """24 views at 560x420: the smallest ring scene SIFT reconstructs reliably here."""
+    from heritage3d.synth import SynthConfig, main
+
+    return main(SynthConfig(views=24, width=560, height=420, seed=1, surface_points=5_000),
+                tmp_path_factory.mktemp("kill_sfm") / "scene")
+
+
+def _after(seconds: float, started):
+    """A kill predicate: ``seconds`` after ``started()`` first holds."""
+    import time
+
+    t0 = []
+
+    def when():
+        if not t0 and started():
+            t0.append(time.monotonic())
+        return bool(t0) and time.monotonic() - t0[0] >= seconds
+    return when
+
+
+def _rotation_errors_deg(est: dict, gt: dict) -> np.ndarray:
+    """Angular errors of the relative rotations R_i R_j^T of every pair of views (no
+    alignment needed: a similarity transform cancels in them)."""
+    names = sorted(est)
+    errs = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            d = (est[a].R @ est[b].R.T) @ (gt[a].R @ gt[b].R.T).T
+            errs.append(np.degrees(np.arccos(np.clip((np.trace(d) - 1) / 2, -1, 1))))
+    return np.asarray(errs)
+
+
+@pytest.mark.slow
+def test_reconstruct_killed_in_sfm_dense_and_filter_resumes_to_the_uninterrupted_result(sfm_scene, tmp_path,
+                                                                                         killer):
+    """One workspace killed three times: in SfM (at a seeded delay), in dense stereo (after
+    the k-th raw depth map) and in the filter (after the k-th filtered one), each time run
+    again. SfM is not bit-reproducible between two uninterrupted runs (pycolmap), so its
+    cameras are checked against the truth, within what an uninterrupted run gives; dense
+    and filter are deterministic given the cameras: a copy taken at the dense kill and run
+    through uninterrupted must give the same files byte for byte."""
+    from heritage3d.core.colmap_io import read_views
+    from heritage3d.core.workspace import Workspace
+
+    ws, ref = tmp_path / "ws", tmp_path / "ref"
+    args = ["reconstruct", sfm_scene / "images", "-w", ws, *RECONSTRUCT]
+    maps = Workspace(ws).stereo / "depth_maps"
+    n = len(list((sfm_scene / "images").iterdir()))
+    delay = float(np.random.default_rng(SEED).uniform(2.0, 8.0))
+    _killed(killer, args, _after(delay, lambda: ws.exists() and any(ws.iterdir())))
+    assert not maps.exists() or not any(maps.iterdir()), "killed after SfM"
+    k = _kth("dense", n)
+    _killed(killer, args, lambda: len(list(maps.glob("*.photometric.bin"))) >= k)
+    assert not list(maps.glob("*.geometric.bin")), "killed after dense"
+    shutil.copytree(ws, ref)
+    _rerun(killer, ["reconstruct", sfm_scene / "images", "-w", ref, *RECONSTRUCT])
+    k = _kth("filter", n)
+    _killed(killer, args, lambda: len(list(maps.glob("*.geometric.bin"))) >= k)
+    _rerun(killer, args)
+    assert killer.leftovers(ws) == [] and not (ws / ".heritage3d.core.lock").exists()
+    # SfM: the killed run's cameras are as good as an uninterrupted run's (tests/reconstruct)
+    est, gt = read_views(Workspace(ws).sparse), read_views(sfm_scene / "gt" / "sparse")
+    assert len(est) >= n - 1, f"{len(est)} of {n} views registered"
+    err = _rotation_errors_deg(est, gt)
+    assert np.median(err) < 0.5 and err.max() < 3.0, (np.median(err), err.max())
+    # dense and filter: byte for byte the uninterrupted result from the same cameras
+    assert _digests(Workspace(ws).dense) == _digests(Workspace(ref).dense)
+
+
+# ---- texture --------------------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_texture_killed_at_a_seeded_point_resumes_to_the_uninterrupted_mesh(fused, tmp_path, killer):
+    """Killed at a seeded share of an uninterrupted run's time. The atlas (xatlas) is not
+    bit-reproducible between two uninterrupted runs either (nor, on the statue, the
+    decimated surface: a face more or less): faces and vertices within 0.1 %, the same
+    files and part table."""
+    import time
+
+    import pandas as pd
+    import trimesh
+
+    ref, ws = tmp_path / "ref", tmp_path / "ws"
+    for w in (ref, ws):
+        shutil.copytree(fused, w)
+    t = time.monotonic()
+    _rerun(killer, ["texture", "-w", ref])
+    seconds = time.monotonic() - t
+    share = float(np.random.default_rng([SEED, 7]).uniform(0.4, 0.9))
+    _killed(killer, ["texture", "-w", ws], _after(share * seconds, lambda: True))
+    _rerun(killer, ["texture", "-w", ws])
+    a, b = (trimesh.load(w / "exports" / "textured.glb", force="mesh") for w in (ref, ws))
+    for x, y in ((a.faces, b.faces), (a.vertices, b.vertices)):
+        assert abs(len(x) - len(y)) <= 1e-3 * len(x), (len(x), len(y))
+    assert sorted(p.name for p in (ref / "exports").iterdir()) == sorted(p.name for p in (ws / "exports").iterdir())
+    pa, pb = (pd.read_csv(w / "model" / "parts.csv") for w in (ref, ws))
+    assert pa.drop(columns=[c for c in pa if c.startswith("texture")]).equals(
+        pb.drop(columns=[c for c in pb if c.startswith("texture")]))
+    assert killer.leftovers(ws) == [] and not (ws / ".heritage3d.core.lock").exists()
