@@ -1,0 +1,118 @@
+"""Bad photo sets, one row each (issue 30): two statues in every photo, and photos with no
+statue at all (an empty room). Rendered by synth with its statue replaced (two statues side
+by side; the statue shrunk to a speck under the floor), made fusion-ready from the exact
+cameras and depth (``workspace_from_gt``), and run through the commands as a user would.
+docs/reliability.md lists what each gives."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+HALF_GAP = 0.9  # m: each statue this far from the scene centre, plinths well apart
+ONE_STATUE_SPAN = 2.0  # m: wider than any procedural statue with its plinth and arms; two span over 2.5
+
+
+def _render(out: Path, kind: str, views: int) -> Path:
+    """The shared small scene's setting (320x240, seed 3) with ``kind``: "two" statues side
+    by side, or "none" (photos of the empty room)."""
+    from heritage3d import synth
+    from heritage3d.synth.render import Scene
+    from heritage3d.synth.statue import Mesh, build_statue, random_statue
+
+    real = synth.make_scene
+
+    def scene(rng, schema, *a, **k):
+        one, record = real(rng, schema, *a, **k)
+        s = one.statue
+        if kind == "two":
+            other = build_statue(random_statue(np.random.default_rng(99)), schema)
+            s.vertices, other.vertices = s.vertices - [HALF_GAP, 0, 0], other.vertices + [HALF_GAP, 0, 0]
+            statue = Mesh.concat([s, other])
+            record["top"] = max(record["top"], float(other.vertices[:, 2].max()))
+        else:
+            statue = Mesh(s.vertices * 1e-3 - [0, 0, 1.0], s.normals, s.triangles, s.labels)
+        return Scene(statue, one.material, one.room, one.room_kind, one.lighting, 7, one.room_palette,
+                     plinth_id=one.plinth_id), record
+
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(synth, "make_scene", scene)
+        return synth.main(synth.SynthConfig(views=views, width=320, height=240, seed=3, surface_points=5_000), out)
+
+
+@pytest.fixture(scope="module")
+def two_statues(tmp_path_factory) -> tuple[Path, Path]:
+    """(the rendered set, its GT workspace)."""
+    from heritage3d.testing.workspace import workspace_from_gt
+
+    root = tmp_path_factory.mktemp("two_statues")
+    scene = _render(root / "scene", "two", 12)
+    return scene, workspace_from_gt(scene, root / "ws")
+
+
+@pytest.fixture(scope="module")
+def empty_room(tmp_path_factory) -> tuple[Path, Path]:
+    from heritage3d.testing.workspace import workspace_from_gt
+
+    root = tmp_path_factory.mktemp("empty_room")
+    scene = _render(root / "scene", "none", 6)
+    return scene, workspace_from_gt(scene, root / "ws")
+
+
+def _errors(text: str) -> list[str]:
+    return [line for line in text.splitlines() if line.startswith("error: ")]
+
+
+def test_the_two_statue_set_shows_both_statues(two_statues):
+    """The fixture is what the row says: the views see two statues, one each side of x = 0."""
+    from heritage3d.core.io import read_ply
+
+    x = read_ply(two_statues[0] / "gt" / "points.ply")["x"]
+    assert (x < -0.3).mean() > 0.3 and (x > 0.3).mean() > 0.3 and x.max() - x.min() > 2.5
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "issue 30: fuse indexes two statues as one model, exit 0 and no warning: one body spanning both "
+    "(aabb_x 2.5 m), parts renamed face/face_2, plinth/plinth_2, and the hands' and legs' sides set from one "
+    "sagittal plane for both (1 left_hand and 3 right_hand, 1 left_leg and 3 right_leg)"))
+def test_fuse_of_two_statues_refuses_or_indexes_one_and_reports_the_other(two_statues, tmp_path, killer):
+    """Either one line naming the two statues and no model, or the largest statue indexed
+    alone with a warning that another was seen, and the count in the model's manifest."""
+    import shutil
+
+    scene, gt_ws = two_statues
+    ws = tmp_path / "ws"
+    shutil.copytree(gt_ws, ws)
+    r = killer.run(["fuse", "-w", ws, "--annotations", scene / "gt" / "annotations.json", "--no-views",
+                    "--no-meshes"])
+    assert "Traceback" not in r.stderr, r.stderr[-2000:]
+    if r.returncode != 0:  # refused
+        errors = _errors(r.stderr)
+        assert r.returncode == 2 and len(errors) == 1 and "statue" in errors[0], r.stderr[-2000:]
+        assert not (ws / "model").exists()
+        return
+    warnings = [line for line in r.stderr.splitlines() if "WARNING" in line and "statue" in line]
+    assert warnings, "two statues indexed without a word"
+    parts = pd.read_csv(ws / "model" / "parts.csv")
+    body = parts[parts["name"] == "body"].iloc[0]
+    assert body["aabb_x"] < ONE_STATUE_SPAN, f"the body spans both statues ({body['aabb_x']:.2f} m)"
+    assert "statues" in (ws / "model" / "manifest.json").read_text(), "the manifest does not record the other"
+
+
+def test_photos_of_an_empty_room_give_no_figure_and_fuse_refuses_them(empty_room, tmp_path, killer):
+    """A set with no statue: the prior finds no figure (a warning, no probabilities) and
+    fusing its folder is one line; no model is written."""
+    scene, ws = empty_room
+    prior = tmp_path / "prior"
+    r = killer.run(["prior", scene / "images", "--out", prior, "--threads", "1"])
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert "no human figure or face in any of the 6 photos" in r.stderr
+    assert json.loads((prior / "segments.json").read_text())["found"] == 0
+    r = killer.run(["fuse", "-w", ws, "--segments", prior])
+    errors = _errors(r.stderr)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert len(errors) == 1 and "no .npz probability files" in errors[0], errors
+    assert not (ws / "model").exists()
