@@ -84,15 +84,18 @@ def _same_segments(a: Path, b: Path) -> None:
 
 
 def test_prior_killed_while_it_writes_resumes_to_the_uninterrupted_output(small_scene, tmp_path, killer):
-    ref, out = tmp_path / "ref", tmp_path / "prior"
-    _rerun(killer, _prior_args(small_scene / "images", ref))
+    images, ref, out = tmp_path / "images", tmp_path / "ref", tmp_path / "prior"
+    images.mkdir()
+    for p in sorted((small_scene / "images").iterdir())[:6]:  # half the scene: the test's time
+        shutil.copy(p, images / p.name)
+    _rerun(killer, _prior_args(images, ref))
     found = len(list((ref / "probs").glob("*.npz")))
     assert found >= 2, "the prior found the figure in too few photos to kill it in between"
     k = _kth("prior", found)
-    _killed(killer, _prior_args(small_scene / "images", out),
+    _killed(killer, _prior_args(images, out),
             lambda: len(list(tmp_path.glob(".prior.tmp-*/probs/*.npz"))) >= k)
     assert not out.exists(), "a killed prior left a folder under its final name"
-    _rerun(killer, _prior_args(small_scene / "images", out))
+    _rerun(killer, _prior_args(images, out))
     _same_segments(ref, out)
     assert killer.leftovers(tmp_path) == []
 
