@@ -116,3 +116,49 @@ def test_photos_of_an_empty_room_give_no_figure_and_fuse_refuses_them(empty_room
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
     assert len(errors) == 1 and "no .npz probability files" in errors[0], errors
     assert not (ws / "model").exists()
+
+
+# ---- photos of two statues in one folder (slow: a reconstruct of 48 photos) ------------------
+
+RECONSTRUCT = ["--features", "sift", "--max-num-features", "1024", "--neighbors", "5", "--best-k", "3",
+               "--filter-neighbors", "6", "--dense-max-size", "280"]
+
+
+@pytest.fixture(scope="module")
+def mixed_folder(tmp_path_factory, killer):
+    """24 photos of each of two statues (the ring scene SfM needs, seeds 1 and 2) in one
+    folder, ``a_*`` and ``b_*``, reconstructed: (the folder, the workspace, the command's result)."""
+    import shutil
+
+    from heritage3d.synth import SynthConfig, main
+
+    root = tmp_path_factory.mktemp("mixed")
+    photos = root / "photos"
+    photos.mkdir()
+    for prefix, seed in (("a", 1), ("b", 2)):
+        scene = main(SynthConfig(views=24, width=560, height=420, seed=seed, surface_points=2_000), root / prefix)
+        for p in sorted((scene / "images").iterdir()):
+            shutil.copy(p, photos / f"{prefix}_{p.name}")
+    ws = root / "ws"
+    return photos, ws, killer.run(["reconstruct", photos, "-w", ws, *RECONSTRUCT], timeout=1800)
+
+
+def _registered(ws: Path) -> list[str]:
+    from heritage3d.core.colmap_io import read_views
+    from heritage3d.core.workspace import Workspace
+
+    return sorted(read_views(Workspace(ws).sparse))
+
+
+@pytest.mark.slow
+def test_a_folder_of_two_statues_reconstructs_one_and_reports_the_other(mixed_folder):
+    """One statue's photos are reconstructed; each photo of the other is reported
+    unregistered as "a separate group"."""
+    photos, ws, r = mixed_folder
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    names = _registered(ws)
+    kept = {n[0] for n in names}
+    assert len(kept) == 1, f"photos of both statues in one model: {names}"
+    other = sorted(p.name for p in photos.iterdir() if p.name[0] not in kept)
+    unreported = [n for n in other if f"{n} did not register" not in r.stderr]
+    assert not unreported and "(a separate group)" in r.stderr, unreported

@@ -3,8 +3,9 @@ same command again: the result equals an uninterrupted run's (issue 30).
 
 Every stage is driven through its command (``python -m heritage3d ...`` subprocesses,
 ``tests/conftest.py: killer``), so the tests hold whatever the stages' records look like
-inside. The kill point is drawn once from a fixed seed: the k-th output file of the stage
-to appear (k random), so the kill lands while the stage works, not before it starts.
+inside. The kill point is drawn once from a fixed seed: after the k-th output file of the
+stage appears (k random), so the kill lands while the stage works, not before it starts;
+where a stage's files appear only at its end (SfM, texture), a drawn delay.
 
 - default run: ``prior`` (the segment stage of ``run`` without a trained segmenter) and
   ``export``, on the shared small scene's GT workspace;
@@ -47,7 +48,7 @@ def _killed(killer, argv, when) -> None:
     assert code == -signal.SIGKILL, f"not killed while it worked (exit {code})"
 
 
-def _rerun(killer, argv) -> None:
+def _complete(killer, argv) -> None:
     r = killer.run(argv)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "Traceback" not in r.stderr
@@ -78,6 +79,7 @@ def _same_segments(a: Path, b: Path) -> None:
             assert sorted(x.files) == sorted(y.files), p.name
             for k in x.files:
                 np.testing.assert_array_equal(x[k], y[k], err_msg=f"{p.name}: {k}")
+    assert _digests(a / "preview") == _digests(b / "preview")
     drop = ("seconds",)
     ra, rb = read_json(a / "segments.json"), read_json(b / "segments.json")
     assert {k: v for k, v in ra.items() if k not in drop} == {k: v for k, v in rb.items() if k not in drop}
@@ -88,14 +90,14 @@ def test_prior_killed_while_it_writes_resumes_to_the_uninterrupted_output(small_
     images.mkdir()
     for p in sorted((small_scene / "images").iterdir())[:6]:  # half the scene: the test's time
         shutil.copy(p, images / p.name)
-    _rerun(killer, _prior_args(images, ref))
+    _complete(killer, _prior_args(images, ref))
     found = len(list((ref / "probs").glob("*.npz")))
     assert found >= 2, "the prior found the figure in too few photos to kill it in between"
     k = _kth("prior", found)
     _killed(killer, _prior_args(images, out),
             lambda: len(list(tmp_path.glob(".prior.tmp-*/probs/*.npz"))) >= k)
     assert not out.exists(), "a killed prior left a folder under its final name"
-    _rerun(killer, _prior_args(images, out))
+    _complete(killer, _prior_args(images, out))
     _same_segments(ref, out)
     assert killer.leftovers(tmp_path) == []
 
@@ -109,19 +111,19 @@ def test_export_killed_between_its_files_resumes_to_the_uninterrupted_files(fuse
     ref, ws = tmp_path / "ref", tmp_path / "ws"
     for w in (ref, ws):
         shutil.copytree(fused, w)
-    _rerun(killer, ["export", "-w", ref, *EXPORT])
+    _complete(killer, ["export", "-w", ref, *EXPORT])
     files = sorted((p for p in (ref / "exports").rglob("*") if p.is_file() and p.name != "export.json"),
                    key=lambda p: p.stat().st_mtime_ns)  # in the order export writes them
     assert len(files) >= 3, [p.name for p in files]
     k = _kth("export", len(files))
     first = [ws / p.relative_to(ref) for p in files[:k]]
     _killed(killer, ["export", "-w", ws, *EXPORT], lambda: all(p.exists() for p in first))
-    _rerun(killer, ["export", "-w", ws, *EXPORT])
+    _complete(killer, ["export", "-w", ws, *EXPORT])
     assert _digests(ws / "exports", skip=("export.json",)) == _digests(ref / "exports", skip=("export.json",))
     assert killer.leftovers(ws) == [] and not (ws / ".heritage3d.core.lock").exists()
     # the rerun after the resume finds everything done and rewrites nothing
     before = {p: p.stat().st_mtime_ns for p in (ws / "exports").rglob("*") if p.is_file()}
-    _rerun(killer, ["export", "-w", ws, *EXPORT])
+    _complete(killer, ["export", "-w", ws, *EXPORT])
     assert {p: p.stat().st_mtime_ns for p in (ws / "exports").rglob("*") if p.is_file()} == before
 
 
@@ -188,10 +190,10 @@ def test_reconstruct_killed_in_sfm_dense_and_filter_resumes_to_the_uninterrupted
     _killed(killer, args, lambda: len(list(maps.glob("*.photometric.bin"))) >= k)
     assert not list(maps.glob("*.geometric.bin")), "killed after dense"
     shutil.copytree(ws, ref)
-    _rerun(killer, ["reconstruct", sfm_scene / "images", "-w", ref, *RECONSTRUCT])
+    _complete(killer, ["reconstruct", sfm_scene / "images", "-w", ref, *RECONSTRUCT])
     k = _kth("filter", n)
     _killed(killer, args, lambda: len(list(maps.glob("*.geometric.bin"))) >= k)
-    _rerun(killer, args)
+    _complete(killer, args)
     assert killer.leftovers(ws) == [] and not (ws / ".heritage3d.core.lock").exists()
     # SfM: the killed run's cameras are as good as an uninterrupted run's (tests/reconstruct)
     est, gt = read_views(Workspace(ws).sparse), read_views(sfm_scene / "gt" / "sparse")
@@ -219,11 +221,11 @@ def test_texture_killed_at_a_seeded_point_resumes_to_the_uninterrupted_mesh(fuse
     for w in (ref, ws):
         shutil.copytree(fused, w)
     t = time.monotonic()
-    _rerun(killer, ["texture", "-w", ref])
+    _complete(killer, ["texture", "-w", ref])
     seconds = time.monotonic() - t
     share = float(np.random.default_rng([SEED, 7]).uniform(0.4, 0.9))
     _killed(killer, ["texture", "-w", ws], _after(share * seconds, lambda: True))
-    _rerun(killer, ["texture", "-w", ws])
+    _complete(killer, ["texture", "-w", ws])
     a, b = (trimesh.load(w / "exports" / "textured.glb", force="mesh") for w in (ref, ws))
     for x, y in ((a.faces, b.faces), (a.vertices, b.vertices)):
         assert abs(len(x) - len(y)) <= 1e-3 * len(x), (len(x), len(y))
