@@ -162,3 +162,13 @@ def test_a_folder_of_two_statues_reconstructs_one_and_reports_the_other(mixed_fo
     other = sorted(p.name for p in photos.iterdir() if p.name[0] not in kept)
     unreported = [n for n in other if f"{n} did not register" not in r.stderr]
     assert not unreported and "(a separate group)" in r.stderr, unreported
+
+
+@pytest.mark.slow
+def test_a_folder_of_two_statues_registers_the_kept_statue_as_its_own_folder_does(mixed_folder):
+    """The other statue's photos cost the kept one none of its own: alone, SfM registers
+    at least 23 of its 24 photos (tests/reconstruct)."""
+    photos, ws, r = mixed_folder
+    assert r.returncode == 0, r.stderr[-2000:]
+    names = _registered(ws)
+    assert len(names) >= 23, f"{len(names)} of the kept statue's 24 photos registered"
