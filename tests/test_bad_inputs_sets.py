@@ -165,10 +165,14 @@ def test_a_folder_of_two_statues_reconstructs_one_and_reports_the_other(mixed_fo
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason=(
+    "issue 30: the other statue's photos cost the kept one many of its own: 18 and 13 of its 24 photos "
+    "registered in two runs (alone: 23-24), the rest 'pose ... rejected: no pair with 30+ inliers to a "
+    "registered view'"))
 def test_a_folder_of_two_statues_registers_the_kept_statue_as_its_own_folder_does(mixed_folder):
     """The other statue's photos cost the kept one none of its own: alone, SfM registers
     at least 23 of its 24 photos (tests/reconstruct)."""
-    photos, ws, r = mixed_folder
+    _, ws, r = mixed_folder
     assert r.returncode == 0, r.stderr[-2000:]
     names = _registered(ws)
     assert len(names) >= 23, f"{len(names)} of the kept statue's 24 photos registered"

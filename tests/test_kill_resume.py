@@ -184,7 +184,11 @@ def test_reconstruct_killed_in_sfm_dense_and_filter_resumes_to_the_uninterrupted
     maps = Workspace(ws).stereo / "depth_maps"
     n = len(list((sfm_scene / "images").iterdir()))
     delay = float(np.random.default_rng(SEED).uniform(2.0, 8.0))
-    _killed(killer, args, _after(delay, lambda: ws.exists() and any(ws.iterdir())))
+
+    def started():  # SfM under way: the command wrote something besides its lock
+        return ws.exists() and any(not p.name.endswith(".lock") for p in ws.iterdir())
+
+    _killed(killer, args, _after(delay, started))
     assert not maps.exists() or not any(maps.iterdir()), "killed after SfM"
     k = _kth("dense", n)
     _killed(killer, args, lambda: len(list(maps.glob("*.photometric.bin"))) >= k)
