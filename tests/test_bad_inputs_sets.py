@@ -58,7 +58,7 @@ def empty_room(tmp_path_factory) -> tuple[Path, Path]:
     from heritage3d.testing.workspace import workspace_from_gt
 
     root = tmp_path_factory.mktemp("empty_room")
-    scene = _render(root / "scene", "none", 6)
+    scene = _render(root / "scene", "none", 12)
     return scene, workspace_from_gt(scene, root / "ws")
 
 
@@ -109,7 +109,7 @@ def test_photos_of_an_empty_room_give_no_figure_and_fuse_refuses_them(empty_room
     prior = tmp_path / "prior"
     r = killer.run(["prior", scene / "images", "--out", prior, "--threads", "1"])
     assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr[-2000:]
-    assert "no human figure or face in any of the 6 photos" in r.stderr
+    assert "no human figure or face in any of the 12 photos" in r.stderr
     assert json.loads((prior / "segments.json").read_text())["found"] == 0
     r = killer.run(["fuse", "-w", ws, "--segments", prior])
     errors = _errors(r.stderr)
