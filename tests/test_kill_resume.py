@@ -10,11 +10,10 @@ where a stage's files appear only at its end (SfM, texture), a drawn delay.
 - default run: ``prior`` (the segment stage of ``run`` without a trained segmenter) and
   ``export``, on the shared small scene's GT workspace;
 - slow: ``reconstruct`` (killed in SfM, in dense stereo and in the depth filter, one
-  workspace) and ``texture``.
+  workspace), ``texture`` and ``batch`` (the driver, with its Dask workers).
 
-``fuse`` (``tests/fuse/test_resume.py``), ``segment`` (``tests/segment/test_resume.py``),
-``run`` as a whole (``tests/test_resume.py``) and ``batch`` (``tests/batch``) have
-their own kill tests.
+``fuse`` (``tests/fuse/test_resume.py``), ``segment`` (``tests/segment/test_resume.py``)
+and ``run`` as a whole (``tests/test_resume.py``) have their own kill tests.
 """
 from __future__ import annotations
 
@@ -245,3 +244,63 @@ def test_texture_killed_at_a_seeded_point_resumes_to_the_uninterrupted_mesh(fuse
     assert pa.drop(columns=[c for c in pa if c.startswith("texture")]).equals(
         pb.drop(columns=[c for c in pb if c.startswith("texture")]))
     assert killer.leftovers(ws) == [] and not (ws / ".heritage3d.core.lock").exists()
+
+
+# ---- batch ----------------------------------------------------------------------------------
+
+def _batch_fixtures():
+    """tests/batch/conftest.py as a module: its tiny-collection helpers (seeded workspaces)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("batch_fixtures", Path(__file__).parent / "batch" / "conftest.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _collection(B, scenes, root: Path) -> tuple[list, Path]:
+    """(the batch command line, its output folder) of two tiny statues whose reconstruct is done."""
+    out = root / "out"
+    rows = []
+    for i, scene in enumerate(scenes):
+        B.seed_workspace(scene, out / "statues" / f"statue_{i}")
+        rows.append({"statue_id": f"statue_{i}", "images": scene / "images",
+                     "annotations": scene / "gt" / "annotations.json"})
+    conf = root / "conf.yaml"
+    conf.write_text("fuse: {meshes: false}\n")
+    return B.batch_args(B.write_manifest(root / "collection.csv", rows), out, conf), out
+
+
+@pytest.mark.slow
+def test_batch_killed_after_its_first_statue_resumes_to_the_uninterrupted_collection(tmp_path, killer):
+    """SIGKILL on the batch driver once its first statue is catalogued: its Dask workers
+    die with it, and the rerun finishes the collection as an uninterrupted batch does."""
+    import time
+
+    import psutil
+
+    B = _batch_fixtures()
+    scenes = [B.render(tmp_path / f"s{seed}", seed, 8, 256, 192) for seed in (11, 12)]
+    ref_args, ref = _collection(B, scenes, tmp_path / "ref")
+    _complete(killer, ref_args)
+    args, out = _collection(B, scenes, tmp_path / "killed")
+    workers = []
+
+    def first_done():
+        if (out / "catalogue" / "statues" / "statue_0.parquet").exists():
+            return True
+        for p in psutil.Process().children():  # the driver, then its workers
+            workers.extend(c for c in p.children(recursive=True) if c not in workers)
+        return False
+    _killed(killer, args, first_done)
+    time.sleep(10)  # a nanny notices its parent is gone within seconds
+    alive = [w for w in workers if w.is_running() and w.status() != psutil.STATUS_ZOMBIE]
+    assert workers and not alive, f"workers of the killed batch still run: {alive}"
+    _complete(killer, args)
+    for i in range(len(scenes)):
+        a, b = ref / "statues" / f"statue_{i}" / "model", out / "statues" / f"statue_{i}" / "model"
+        assert (a / "points.ply").read_bytes() == (b / "points.ply").read_bytes(), f"statue_{i}"
+        assert (a / "parts.csv").read_text() == (b / "parts.csv").read_text(), f"statue_{i}"
+    assert sorted(p.name for p in (ref / "catalogue" / "parts").iterdir()) == \
+        sorted(p.name for p in (out / "catalogue" / "parts").iterdir())
+    assert killer.leftovers(out / "statues") == []
