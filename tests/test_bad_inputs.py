@@ -73,7 +73,7 @@ def test_bad_input_gives_one_line_and_no_output(case, model_ws, tmp_path, one_li
     ws = _copy(model_ws, tmp_path)
     if change:
         change(ws)
-    one_line_error([args[0], "-w", ws, *args[1:]], message, absent=[ws / output, ws / ".heritage3d.core.lock"])
+    one_line_error([args[0], "-w", ws, *args[1:]], message, absent=[ws / output, ws / ".heritage3d.lock"])
 
 
 def test_run_with_a_model_and_annotations(small_scene, tmp_path, one_line_error):
@@ -126,4 +126,4 @@ def test_read_only_workspace(command, model_ws, small_scene, tmp_path, one_line_
     args = ["--format", "ply"] if command == "export" else ["--annotations", small_scene / "gt" / "annotations.json"]
     with _read_only(ws):
         one_line_error([command, "-w", ws, *args], f"{ws}: workspace is not writable (Read-only file system)",
-                       absent=[ws / ("exports" if command == "export" else "model"), ws / ".heritage3d.core.lock"])
+                       absent=[ws / ("exports" if command == "export" else "model"), ws / ".heritage3d.lock"])

@@ -121,7 +121,7 @@ def test_export_killed_between_its_files_resumes_to_the_uninterrupted_files(fuse
     _killed(killer, ["export", "-w", ws, *EXPORT], lambda: all(p.exists() for p in first))
     _complete(killer, ["export", "-w", ws, *EXPORT])
     assert _digests(ws / "exports", skip=("export.json",)) == _digests(ref / "exports", skip=("export.json",))
-    assert killer.leftovers(ws) == [] and not (ws / ".heritage3d.core.lock").exists()
+    assert killer.leftovers(ws) == [] and not (ws / ".heritage3d.lock").exists()
     # the rerun after the resume finds everything done and rewrites nothing
     before = {p: p.stat().st_mtime_ns for p in (ws / "exports").rglob("*") if p.is_file()}
     _complete(killer, ["export", "-w", ws, *EXPORT])
@@ -199,7 +199,7 @@ def test_reconstruct_killed_in_sfm_dense_and_filter_resumes_to_the_uninterrupted
     k = _kth("filter", n)
     _killed(killer, args, lambda: len(list(maps.glob("*.geometric.bin"))) >= k)
     _complete(killer, args)
-    assert not (ws / ".heritage3d.core.lock").exists()
+    assert not (ws / ".heritage3d.lock").exists()
     # SfM: the killed run's cameras are as good as an uninterrupted run's (tests/reconstruct)
     est, gt = read_views(Workspace(ws).sparse), read_views(sfm_scene / "gt" / "sparse")
     assert len(est) >= n - 1, f"{len(est)} of {n} views registered"
@@ -207,11 +207,7 @@ def test_reconstruct_killed_in_sfm_dense_and_filter_resumes_to_the_uninterrupted
     assert np.median(err) < 0.5 and err.max() < 3.0, (np.median(err), err.max())
     # dense and filter: byte for byte the uninterrupted result from the same cameras
     assert _digests(Workspace(ws).dense, temporary=True) == _digests(Workspace(ref).dense, temporary=True)
-    left = killer.leftovers(ws)
-    if left and all(p.name.count(".tmp-") == 2 for p in left):
-        pytest.xfail(f"issue 30: a filter killed while writing a map leaves {left[0].name}, never removed: "
-                     "dense/filter.py wraps write_array, itself atomic, in a second atomic_file")
-    assert left == []
+    assert killer.leftovers(ws) == []  # a killed map write leaves a temporary the rewrite clears
 
 
 # ---- texture --------------------------------------------------------------------------------
@@ -243,7 +239,7 @@ def test_texture_killed_at_a_seeded_point_resumes_to_the_uninterrupted_mesh(fuse
     pa, pb = (pd.read_csv(w / "model" / "parts.csv") for w in (ref, ws))
     assert pa.drop(columns=[c for c in pa if c.startswith("texture")]).equals(
         pb.drop(columns=[c for c in pb if c.startswith("texture")]))
-    assert killer.leftovers(ws) == [] and not (ws / ".heritage3d.core.lock").exists()
+    assert killer.leftovers(ws) == [] and not (ws / ".heritage3d.lock").exists()
 
 
 # ---- batch ----------------------------------------------------------------------------------

@@ -123,4 +123,4 @@ def test_run_killed_in_a_stage_resumes_to_the_uninterrupted_result(stage, sig, s
         if stage != "sfm":
             assert (ws / "exports" / name).read_bytes() == (reference / "exports" / name).read_bytes(), name
     assert (ws / "exports" / "model.glb").stat().st_size > 0
-    assert killer.leftovers(ws) == [] and not (ws / ".heritage3d.core.lock").exists()
+    assert killer.leftovers(ws) == [] and not (ws / ".heritage3d.lock").exists()

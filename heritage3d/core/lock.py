@@ -1,6 +1,6 @@
-"""One workspace, one writer: ``WS/.heritage3d.core.lock``.
+"""One workspace, one writer: ``WS/.heritage3d.lock``.
 
-A writing command holds an exclusive ``flock`` on ``WS/.heritage3d.core.lock`` while it runs;
+A writing command holds an exclusive ``flock`` on ``WS/.heritage3d.lock`` while it runs;
 the file names the holder (pid, host, command, start time, as JSON) so that a second
 command is refused with one line naming it. The kernel drops a ``flock`` when its process
 dies, so the lock file a killed command leaves behind is taken over when its pid is gone
@@ -27,7 +27,7 @@ from .. import logger
 from .errors import InputError
 from .io import pid_alive
 
-LOCK_NAME = ".heritage3d.core.lock"
+LOCK_NAME = ".heritage3d.lock"
 _held: dict[tuple[str, int], int] = {}  # (workspace, thread) -> nesting depth
 _held_guard = threading.Lock()
 
@@ -37,7 +37,7 @@ class WorkspaceBusy(InputError):
 
 
 def holder(root: Path) -> dict | None:
-    """What ``WS/.heritage3d.core.lock`` says about its writer (pid, host, command, started), or
+    """What ``WS/.heritage3d.lock`` says about its writer (pid, host, command, started), or
     None when there is no (readable) lock file."""
     try:
         data = json.loads((Path(root) / LOCK_NAME).read_text())

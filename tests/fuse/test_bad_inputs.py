@@ -143,7 +143,7 @@ def test_bad_input_gives_one_line_and_no_model(case, gt_ws, small_scene, tmp_pat
     setup, message = CASES[case]
     args = setup(_T(ws, tmp_path, small_scene))
     one_line_error(["fuse", "-w", ws, "--no-meshes", "--no-views", *args], message,
-                   absent=[ws / "model", ws / ".heritage3d.core.lock"])
+                   absent=[ws / "model", ws / ".heritage3d.lock"])
 
 
 def _gt_probs(scene, seg, names):

@@ -35,7 +35,7 @@ def test_enospc_at_the_nth_write_leaves_no_model(nth, gt_ws, small_scene, tmp_pa
     monkeypatch.setattr(index, "write_json", full(index.write_json))
     one_line_error(["fuse", "-w", ws, "--annotations", small_scene / "gt" / "annotations.json", "--no-meshes",
                     "--no-views"], "No space left on device (free space or fix the folder's permissions, then rerun)",
-                   absent=[ws / "model", ws / ".heritage3d.core.lock"])
+                   absent=[ws / "model", ws / ".heritage3d.lock"])
     assert [p for p in ws.iterdir() if p.name != "dense"] == []  # no temporary folder left either
 
 

@@ -50,7 +50,7 @@ def _kill_and_resume(gt_ws, small_scene, tmp_path, killer, same_model, reference
     assert (ws / "model" / "annotations.json").read_bytes() == (ref / "model" / "annotations.json").read_bytes()
     assert sorted(p.name for p in (ws / "model" / "views").iterdir()) == \
         sorted(p.name for p in (ref / "model" / "views").iterdir())
-    assert killer.leftovers(ws) == [] and not (ws / ".heritage3d.core.lock").exists()
+    assert killer.leftovers(ws) == [] and not (ws / ".heritage3d.lock").exists()
 
 
 def _writing_model(ws):

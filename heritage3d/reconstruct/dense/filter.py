@@ -134,10 +134,7 @@ def run_filter(cfg: ReconstructConfig, ws: Workspace, plan: dict[str, dict]) -> 
     def one(name: str) -> float:
         depth, normals, count = filter_view(maps[name], [maps[n] for n in plan[name]["filter_neighbors"]], cfg)
         for kind, arr in (("depth", depth), ("normal", normals), ("consistency", count)):
-            path = ws.stereo_map(kind, name)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            with atomic_file(path) as tmp:
-                write_array(arr, tmp)
+            write_array(arr, ws.stereo_map(kind, name))  # atomic itself: never nest it in atomic_file
         return float((depth > 0).mean())
 
     with ThreadPoolExecutor(cfg.threads) as pool:

@@ -330,9 +330,7 @@ def _depth_maps(cfg: ReconstructConfig, ws: Workspace, plan: dict[str, dict], na
     for name in names:
         p = plan[name]
         depth = estimate_view(frame(name), [frame(n) for n in p["neighbors"]], p, cfg, device)
-        ws.raw_depth_map(name).parent.mkdir(parents=True, exist_ok=True)
-        with atomic_file(ws.raw_depth_map(name)) as tmp:
-            write_array(depth, tmp)
+        write_array(depth, ws.raw_depth_map(name))  # atomic itself: never nest it in atomic_file
         if bar is not None:
             bar.update()
     return len(names)
