@@ -11,6 +11,7 @@ record; export adds formats that are not there yet.
 from __future__ import annotations
 
 import dataclasses
+import shutil
 import zipfile
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from .core.errors import InputError
 from .export import FORMATS, ExportConfig
 from .fuse.config import FuseConfig
 from .core.io import IMAGE_EXTS, read_json
-from .core.lock import locked
+from .core.lock import LOCK_NAME, locked
 from .prior import PriorConfig
 from .reconstruct.config import ReconstructConfig
 from .core.reruns import Rerun, file_record, files_record
@@ -246,10 +247,18 @@ def run(images: Path, workspace: Path, model: Path | None = None, annotations: P
     rerun = _rerun(ws, cfg, _inputs(images, model, annotations))
     # output_exists=False: the stages' outputs have their own records
     done = [] if rerun.plan(overwrite, output_exists=False) == "run" else list(rerun.saved().get("stages") or [])
+    fresh = not [p for p in ws.root.iterdir() if p.name != LOCK_NAME] if ws.root.exists() else True
     ws.root.mkdir(parents=True, exist_ok=True)
     logger.info("run %s -> %s (model=%s, annotations=%s)", images, ws.root, model, annotations)
     rerun.save(stages=done, complete=False)  # before the first stage: a killed run resumes from it
-    _Stages(ws, cfg, images, model, annotations, overwrite, rerun, done).run(stages)
+    try:
+        _Stages(ws, cfg, images, model, annotations, overwrite, rerun, done).run(stages)
+    except InputError:
+        if fresh and not rerun.saved().get("stages"):  # refused before any stage finished: leave nothing
+            for p in ws.root.iterdir():
+                if p.name != LOCK_NAME:
+                    shutil.rmtree(p) if p.is_dir() else p.unlink()
+        raise
     from .index import read_model
     return read_model(ws.model)["parts"] if (ws.model / "manifest.json").exists() else None
 

@@ -74,10 +74,6 @@ def test_the_two_statue_set_shows_both_statues(two_statues):
     assert (x < -0.3).mean() > 0.3 and (x > 0.3).mean() > 0.3 and x.max() - x.min() > 2.5
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "issue 30: fuse indexes two statues as one model, exit 0 and no warning: one body spanning both "
-    "(aabb_x 2.5 m), parts renamed face/face_2, plinth/plinth_2, and the hands' and legs' sides set from one "
-    "sagittal plane for both (1 left_hand and 3 right_hand, 1 left_leg and 3 right_leg)"))
 def test_fuse_of_two_statues_refuses_or_indexes_one_and_reports_the_other(two_statues, tmp_path, killer):
     """Either one line naming the two statues and no model, or the largest statue indexed
     alone with a warning that another was seen, and the count in the model's manifest."""

@@ -159,8 +159,9 @@ def test_workspace_is_w_everywhere_no_old_spellings(tmp_path):
     ws.mkdir()
     r = CliRunner().invoke(main, ["export", "-w", str(ws)])
     assert r.exit_code == 2 and "no indexed model" in r.output.lower() or "manifest" in r.output, r.output
-    for name in ("export", "adapt"):
-        r = CliRunner().invoke(main, [name, str(ws)])
+    (tmp_path / "m.pth").write_bytes(b"")
+    for args in (["export", str(ws)], ["adapt", str(ws), "--model", str(tmp_path / "m.pth"), "--out", str(tmp_path / "r")]):
+        r = CliRunner().invoke(main, args)
         assert r.exit_code == 2 and "unexpected extra argument" in r.output, r.output
     r = CliRunner().invoke(main, ["export"])
     assert r.exit_code == 2 and "Missing option '-w'" in r.output

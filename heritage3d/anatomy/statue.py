@@ -130,6 +130,28 @@ def grow_statue(xyz: np.ndarray, statue: np.ndarray, floor: np.ndarray, views, v
     return added, info
 
 
+def separate_statues(xyz: np.ndarray, voxel: float, link: float = 4.0, share: float = 0.25) -> list[np.ndarray]:
+    """The statues of a fused statue cloud (N, 3), largest first, as boolean masks (N,):
+    the 3D components (cells of ``link`` x the voxel, so that depth holes do not split a
+    statue) with at least ``share`` of the largest one's points and half its extent (a
+    loose fragment is neither). One mask of all the points when there is one statue."""
+    if len(xyz) == 0:
+        return [np.zeros(0, bool)]
+    comp = _coarse_components(xyz, link * voxel)
+    counts = np.bincount(comp)
+    order = np.argsort(-counts)
+
+    def extent(c):
+        p = xyz[comp == c]
+        return float(np.linalg.norm(p.max(0) - p.min(0)))
+
+    big = extent(order[0])
+    statues = [c for c in order if counts[c] >= share * counts[order[0]] and extent(c) >= 0.5 * big]
+    if len(statues) == 1:
+        return [np.ones(len(xyz), bool)]
+    return [comp == c for c in statues]
+
+
 def look_centre(views) -> np.ndarray:
     """The point (3,) nearest, in the least-squares sense, to every camera's optical axis
     (views: list of colmap_io.View): the spot the photographer kept in frame."""

@@ -7,6 +7,7 @@ import dataclasses
 import time
 from pathlib import Path
 
+from .. import logger
 from ..core.labels import LabelSchema
 from ..core.reruns import Rerun
 from ..index import LabelledCloud, build_model, remove_outliers
@@ -36,17 +37,34 @@ def anatomy(cfg: FuseConfig, fused: FusedCloud, cloud: LabelledCloud, schema: La
     return cloud, frame, sides
 
 
+def one_statue(cloud: LabelledCloud) -> tuple[LabelledCloud, list[dict]]:
+    """The cloud of its largest statue, and a record of every statue seen (points, centre,
+    kept): a model is one statue, so another one in the photos is left out with a warning
+    (its frame, sides and parts would mix with the first's)."""
+    from ..anatomy.statue import separate_statues
+
+    masks = separate_statues(cloud.xyz, cloud.voxel_size)
+    seen = [{"points": int(m.sum()), "centre": [round(float(x), 4) for x in cloud.xyz[m].mean(0)], "kept": i == 0}
+            for i, m in enumerate(masks) if m.any()]
+    if len(masks) > 1:
+        logger.warning("fuse: %d statues in the photos; the largest (%d points) is indexed, the other(s) "
+                       "(%s points) left out: fuse each statue's photos on their own", len(masks),
+                       seen[0]["points"], ", ".join(str(s["points"]) for s in seen[1:]))
+    return cloud.select(masks[0]), seen
+
+
 def write_model(cfg: FuseConfig, fused: FusedCloud, schema: LabelSchema, record: Rerun) -> Path:
     """The model folder ``record.output`` of ``fused``, with ``record`` as its manifest."""
     timings = dict(fused.timings)
     t = time.perf_counter()
     cloud, removed = remove_outliers(fused.cloud, cfg.index)
+    cloud, statues = one_statue(cloud)
     timings["outliers"] = time.perf_counter() - t
     t = time.perf_counter()
     cloud, frame, sides = anatomy(cfg, fused, cloud, schema)
     timings["anatomy"] = time.perf_counter() - t
     manifest = {"frame": frame.to_dict(), "sides": {"mode": fused.sides_mode, **(sides or {})},
-                "statue": fused.statue, "grown_statue": fused.grown, "parameters": cfg.to_dict(),
+                "statue": fused.statue, "statues": statues, "grown_statue": fused.grown, "parameters": cfg.to_dict(),
                 "views": fused.view_names, "views_without_masks": fused.missing,
                 "views_mirrored": fused.mirrored, "depth_pixels": fused.depth_pixels,
                 "outliers_removed": removed, "timings_s": timings}

@@ -182,7 +182,7 @@ def test_run_chains_the_stages_and_resumes(gt_ws, small_scene, tmp_path, fake_re
     pipeline.run(small_scene / "images", ws, annotations=small_scene / "gt" / "annotations.json",
                  conf={"fuse": {"meshes": False}}, formats=["ply"])
     assert (ws / "model" / "manifest.json").stat().st_mtime_ns == stamp  # same options: resumed, not redone
-    assert len(calls) == 2
+    assert len(calls) == 1  # run.json says reconstruct finished with these options: not called again
     assert "left_hand" in pipeline.summary(parts)
     with pytest.raises(InputError, match="not both"):  # without either, run uses the default segmenter
         pipeline.run(small_scene / "images", ws, model=small_scene / "x.pth",
