@@ -38,3 +38,24 @@ def test_part_only_masks_find_the_statue(anatomy_gt_ws, small_scene, tmp_path):
               annotations=ann, overwrite=True)
     assert _outside(ws, small_scene) > 0.5
     assert read_json(ws / "model" / "manifest.json")["statue"] is None
+
+
+def _column(rng, centre, n, height=1.8, radius=0.25):
+    """n points of an upright column (a statue's stand-in) at ``centre`` (x, y), metres."""
+    a, z = rng.uniform(0, 2 * np.pi, n), rng.uniform(0, height, n)
+    return np.column_stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a), z])
+
+
+def test_separate_statues_finds_two_apart_and_keeps_one_with_its_fragments():
+    from heritage3d.anatomy.statue import separate_statues
+
+    rng, voxel = np.random.default_rng(0), 0.02
+    one, other = _column(rng, (-0.9, 0), 20000), _column(rng, (0.9, 0), 15000)
+    masks = separate_statues(np.vstack([one, other]), voxel)
+    assert len(masks) == 2 and masks[0][:20000].all() and not masks[0][20000:].any()  # largest first
+    assert masks[1][20000:].all()
+    speck = rng.normal([0.9, 0, 0.5], 0.02, (800, 3))  # a loose fragment: neither large nor tall
+    gap = one.copy()
+    gap[gap[:, 2] > 1.0, 2] += 3 * voxel  # a depth hole across the statue, under link x voxel
+    masks = separate_statues(np.vstack([gap, speck]), voxel)
+    assert len(masks) == 1 and masks[0].all()
