@@ -38,6 +38,7 @@ from heritage3d.capture import FrameSource, MaskSource, choose, score_frames
 from heritage3d.core.colmap_io import read_views
 from heritage3d.core.geometry import relative_rotation_errors
 from heritage3d.core.io import read_json
+from heritage3d.core.workspace import Workspace
 from heritage3d.synth import SynthConfig, main as synth
 
 
@@ -139,8 +140,8 @@ def masking(data: Path, names: list[str], work: Path, off: float, dilate: list[i
         fuse.main(None, ws, annotations=ann_file, overwrite=True)
         rep = evaluate.main(None, ws, data)
         # semantic noise: fused points far from the statue surface, in the GT frame
-        _, (s, R, t) = camera_errors(read_views(ws / "sparse"), read_views(data / "gt" / "sparse"))
-        pts = read_ply(ws / "model" / "points.ply")
+        _, (s, R, t) = camera_errors(read_views(Workspace(ws).sfm), read_views(data / "gt" / "sparse"))
+        pts = read_ply(Workspace(ws).model / "points.ply")
         p = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64) @ (s * R).T + t
         g = read_ply(data / "gt" / "points.ply")
         gxyz = np.stack([g["x"], g["y"], g["z"]], 1).astype(np.float64)

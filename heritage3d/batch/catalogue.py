@@ -62,7 +62,7 @@ def write_statue(out: Path, statue, workspace: Path, masks: dict, runtime_s: flo
         else pd.read_csv(ws.model / "parts.csv")
     parts = parts.reindex(columns=PART_COLUMNS)
     parts.insert(0, "statue_id", statue.statue_id)
-    sfm = read_json(ws.report / "sfm.json") if (ws.report / "sfm.json").exists() else {}
+    sfm = read_json(ws.sfm_report) if ws.sfm_report.exists() else {}
     views = pd.DataFrame([{"statue_id": statue.statue_id, "name": n, **{k: v for k, v in s.items()
                                                                           if k != "neighbors"}}
                           for n, s in sorted(sfm.get("views", {}).items())],

@@ -55,7 +55,7 @@ def _capture(ws: Workspace, photos: Path | None, sfm: dict) -> dict:
 
     names = sorted(read_views(ws.sparse)) if (ws.sparse / "images.bin").exists() or \
         (ws.sparse / "images.txt").exists() else []
-    folders = [p for p in (photos, ws.root / "images", ws.images) if p is not None and Path(p).is_dir()]
+    folders = [p for p in (photos, ws.photo_copies, ws.images) if p is not None and Path(p).is_dir()]
     records = []
     for name in sorted(set(names) | set(image_names(Path(photos)) if photos else [])):
         src = next((Path(f) / name for f in folders if (Path(f) / name).is_file()), None)

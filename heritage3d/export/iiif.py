@@ -107,7 +107,7 @@ def photo_folders(ws: Workspace, images: Path | None) -> list[tuple[Path, set[st
     from ..core.colmap_io import read_views
     from ..core.views import photo_cameras
 
-    out = [(Path(p), None) for p in (images, ws.root / "images") if p is not None]
+    out = [(Path(p), None) for p in (images, ws.photo_copies) if p is not None]
     if ws.images.is_dir():
         cams = photo_cameras(ws)
         views = read_views(ws.sparse)

@@ -47,7 +47,7 @@ def photos_of(ws: Workspace, images: Path | None) -> tuple[list, str]:
         images = Path(images)
         if not images.is_dir():
             raise InputError(f"{images}: not a folder of photos")
-        orig = ws.root / "sparse"
+        orig = ws.sfm
         if (orig / "images.bin").exists():
             rec = pycolmap.Reconstruction(str(orig))
             distorted = set()
