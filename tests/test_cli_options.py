@@ -137,7 +137,8 @@ def test_run_config_sections_and_command_line_precedence(tmp_path, monkeypatch):
     r = CliRunner().invoke(main, ["run", str(tmp_path / "img"), "-w", str(tmp_path / "ws"), "--config", str(cfg)])
     assert r.exit_code == 2 and r.output.strip() == (
         f"error: {cfg}: fuse: unknown option(s) metod (known: "
-        + ", ".join(pipeline.FuseConfig.option_names()) + ")")
+        + ", ".join([n for n in pipeline.FuseConfig.option_names() if n != "index"]
+                    + pipeline.FuseConfig.flat_sections()[0][1].option_names()) + ")")
 
 
 class _Stop:

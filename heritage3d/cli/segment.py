@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from ..core.config import setting
+from ..core.config import Config, setting
 from ..core.errors import InputError
 from ..segment.config import EvaluateSegConfig, PredictConfig, TrainConfig
 from .options import configured
@@ -14,9 +14,11 @@ from .options import configured
 _PATH = click.Path(path_type=Path)
 
 
-class TrainJob(TrainConfig, name="train"):
-    """``train``'s options plus its paths, so that a --config file can hold a whole run."""
+class TrainJob(Config, name="train"):
+    """``train``'s options (its ``train`` section, spelt beside the paths) plus its paths,
+    so that a --config file can hold a whole run."""
 
+    train: TrainConfig = setting(TrainConfig, "Training options.", cli="flat")
     images: str | None = setting(None, "Folder of the photos named in the annotations (required).")
     annotations: str | None = setting(None, "COCO instances JSON for training: CVAT, Labelme, synth (required).")
     val_annotations: str | None = setting(None, "COCO JSON for validation (default: --val-split of the "
@@ -35,8 +37,7 @@ def train(conf):
     for k in ("images", "annotations", "out"):
         if not getattr(conf, k):
             raise InputError(f"train: --{k} is required (on the command line or in --config)")
-    cfg = TrainConfig.from_dict({k: v for k, v in conf.to_dict().items() if k in TrainConfig.option_names()})
-    model = stage.main(fine_tune_conf(cfg), Path(conf.images), Path(conf.annotations), Path(conf.out),
+    model = stage.main(fine_tune_conf(conf.train), Path(conf.images), Path(conf.annotations), Path(conf.out),
                        Path(conf.val_annotations) if conf.val_annotations else None)
     click.echo(f"wrote {model}")
 

@@ -196,13 +196,15 @@ class Config:
             data = data.to_dict()
         if not isinstance(data, dict):
             raise InputError(f"{where}: expected a mapping of option: value, got {type(data).__name__}")
-        data = {str(k).replace("-", "_"): v for k, v in data.items()}
-        known = cls.option_names()
+        data = cls._gather_flat({str(k).replace("-", "_"): v for k, v in data.items()})
+        known, flat = cls.option_names(), dict(cls.flat_sections())
         unknown = sorted(set(data) - set(known))
         if unknown:
-            raise InputError(f"{where}: unknown option(s) {', '.join(unknown)} (known: {', '.join(known)})")
-        hints = cls.type_hints()
-        values = {k: coerce(v, hints[k], f"{where}: {k}") for k, v in data.items() if k in known}
+            shown = [k for k in known if k not in flat] + [k for sec in flat.values() for k in sec.option_names()]
+            raise InputError(f"{where}: unknown option(s) {', '.join(unknown)} (known: {', '.join(shown)})")
+        hints = cls.type_hints()  # a flat section's options are named as the parent's
+        values = {k: coerce(v, hints[k], where if k in flat else f"{where}: {k}")
+                  for k, v in data.items() if k in known}
         obj = cls(**values)
         try:
             obj.check()
@@ -210,11 +212,35 @@ class Config:
             raise InputError(f"{where}: {exc}") from None
         return obj
 
+    @classmethod
+    def flat_sections(cls) -> list[tuple[str, type["Config"]]]:
+        """(name, config class) of the sections marked ``cli="flat"``: their options stand
+        beside their parent's, on the command line and in every mapping (fuse's index
+        options: ``--no-meshes``, ``{"meshes": False}``); the two sets share no name."""
+        hints = cls.type_hints()
+        return [(f.name, hints[f.name]) for f in cls.config_fields() if f.metadata.get("cli") == "flat"]
+
+    @classmethod
+    def _gather_flat(cls, data: dict) -> dict:
+        """``data`` with each flat section's keys moved into the section (a nested
+        ``{"index": {...}}`` is read too)."""
+        for name, section in cls.flat_sections():
+            moved = {k: data.pop(k) for k in section.option_names() if k in data}
+            if moved:
+                inner = data.get(name) or {}
+                inner = inner.to_dict() if isinstance(inner, Config) else inner
+                data[name] = {**inner, **moved} if isinstance(inner, dict) else inner
+        return data
+
     def check(self) -> None:
         """Rules beyond the types; raise InputError (the field name first) to refuse."""
 
     def to_dict(self) -> dict:
-        return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+        """The options as a mapping (flat sections' options beside this config's own)."""
+        out = {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+        for name, _ in self.flat_sections():
+            out = {**out.pop(name), **out}
+        return out
 
     def digest(self) -> str:
         return digest(self.to_dict())
@@ -224,6 +250,9 @@ class Config:
         """The keys of a resolved ``conf`` that decide a stage's output (``rerun=False``
         fields left out, sections recursed): what reruns compare and hash."""
         hints, out = cls.type_hints(), dict(conf)
+        for _, section in cls.flat_sections():
+            out = {k: v for k, v in out.items()
+                   if not any(f.name == k and not f.metadata.get("rerun", True) for f in section.config_fields())}
         for f in cls.config_fields():
             tp = hints[f.name]
             if not f.metadata.get("rerun", True):

@@ -51,26 +51,6 @@ class FuseConfig(Config, name="fuse"):
     prior_weight: float = setting(0.5, "The prior's weight against the other masks where it found a figure "
                                        "(0..1; see docs/prior.md).")
 
-    @classmethod
-    def from_dict(cls, data, where: str | None = None):
-        """As :meth:`Config.from_dict`; the index options given beside fuse's go to ``index``."""
-        if isinstance(data, cls):
-            data = data.to_dict()
-        if isinstance(data, dict):
-            data = {str(k).replace("-", "_"): v for k, v in data.items()}
-            moved = {k: data.pop(k) for k in IndexConfig.option_names() if k in data}
-            inner = data.get("index", {})
-            inner = inner.to_dict() if isinstance(inner, IndexConfig) else inner
-            if moved and isinstance(inner, dict):
-                data["index"] = {**inner, **moved}
-        return super().from_dict(data, where)
-
-    def to_dict(self) -> dict:
-        """The options as a mapping, the index section's beside fuse's own (the spelling of
-        the command line, config files and the rerun records)."""
-        out = super().to_dict()
-        return {**out.pop("index"), **out}
-
     def check(self):
         if not 0 <= self.prior_weight <= 1:
             raise InputError(f"prior_weight must be in [0, 1], got {self.prior_weight}")

@@ -58,6 +58,23 @@ def test_bad_values_are_one_line_errors(conf, message):
     assert str(e.value) == message
 
 
+class Outer(Config, name="outer"):
+    inner: Inner = setting(Inner, "A flat section.", cli="flat")
+    count: int = setting(1, "A count.")
+
+
+def test_a_flat_section_is_spelt_beside_its_parent():
+    o = Outer.from_dict({"size": "4", "count": 2})
+    assert o.inner.size == 4 and o.to_dict() == {"size": 4, "count": 2}
+    assert Outer.from_dict({"inner": {"size": 5}}).inner.size == 5 and Outer.from_dict(o.to_dict()) == o
+    with pytest.raises(InputError) as e:
+        Outer.from_dict({"size": "big"})
+    assert str(e.value) == "outer: size: expected an integer, got 'big'"
+    with pytest.raises(InputError) as e:
+        Outer.from_dict({"sise": 1})
+    assert str(e.value) == "outer: unknown option(s) sise (known: count, size)"
+
+
 def test_digest_changed_keys_and_outcome():
     a, b = Demo().to_dict(), Demo.from_dict({"share": 0.25, "inner": {"size": 4}}).to_dict()
     assert digest(a) == digest(Demo.from_dict(None).to_dict()) and digest(a) != digest(b)
