@@ -18,7 +18,6 @@ from typing import Literal
 import click
 
 from ..core.config import Config, _is_union, default_of, doc_of, read_config_file
-from ..core.errors import InputError
 from ..core.lock import workspace_lock
 
 COMMANDS: list = []  # this module adds no command

@@ -19,7 +19,6 @@ from tqdm import tqdm
 
 from ...core.colmap_io import read_array, read_views, write_array
 from ...core.geometry import normals_from_depth
-from ...core.io import atomic_file
 from ...core.workspace import Workspace
 from ..config import ReconstructConfig
 

@@ -28,7 +28,6 @@ from tqdm import tqdm
 
 from ...core.colmap_io import read_views, write_array
 from ...core.errors import InputError
-from ...core.io import atomic_file
 from ...core.workspace import Workspace
 from ..config import ReconstructConfig
 from .sweep import parabola, sweep_strip, top_k_sum
