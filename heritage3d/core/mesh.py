@@ -27,7 +27,9 @@ def screened_poisson(xyz: np.ndarray, normals: np.ndarray, spacing: float, depth
                      max_depth: int = 9):
     """Screened Poisson surface (open3d) of points (N, 3) with outward normals (N, 3);
     normals are estimated and oriented when some are missing (zero). ``depth`` None: one
-    octree cell per point ``spacing`` (scene units), clipped to 5..``max_depth``.
+    octree cell per point ``spacing`` (scene units), clipped to 5..``max_depth``. One
+    thread: open3d's threaded solve gives another surface on every run, and the same
+    cloud must give the same mesh and texture.
     -> (open3d TriangleMesh, per-vertex density (V,) float64, depth used)."""
     import open3d as o3d
 
@@ -42,7 +44,7 @@ def screened_poisson(xyz: np.ndarray, normals: np.ndarray, spacing: float, depth
     extent = float(np.max(xyz.max(0) - xyz.min(0)))
     depth = depth or int(np.clip(np.ceil(np.log2(max(extent / max(spacing, 1e-12), 2))), 5, max_depth))
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=depth)
+        mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=depth, n_threads=1)
     return mesh, np.asarray(dens), depth
 
 

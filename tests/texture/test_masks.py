@@ -135,8 +135,8 @@ def _patch_ratio(ws, levelling: bool) -> tuple[np.ndarray, list | None]:
 
 def test_levelling_two_photos_with_a_known_gain(two_photo_ws):
     """The levelling's gains undo the second photo's gain (1.25, 0.9, 1.1): gain 1 /
-    gain 0 = 1 / GAIN within 4 % (measured 0.2-2.5 %; the Poisson surface varies
-    between runs). On the rendered texture, unlevelled, the view-1 patch is off by GAIN
+    gain 0 = 1 / GAIN within 4 % (measured 1.3 %; the surface, and so the seam, is the
+    same on every run). On the rendered texture, unlevelled, the view-1 patch is off by GAIN
     within 4 % (misregistration of the oblique patch; measured 2.4 %); levelled, the
     patches agree within 7 % (measured 0-5 %) in every channel, where unlevelled the red
     channel is 20 % off or more."""
