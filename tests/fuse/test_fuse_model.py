@@ -114,7 +114,7 @@ def test_part_mesh_falls_back_to_the_convex_hull(monkeypatch):
 
     from heritage3d.core.mesh import part_mesh
 
-    def no_surface(pcd, depth):
+    def no_surface(pcd, **_):
         return o3d.geometry.TriangleMesh(), o3d.utility.DoubleVector()
 
     monkeypatch.setattr(o3d.geometry.TriangleMesh, "create_from_point_cloud_poisson", no_surface)
