@@ -163,7 +163,7 @@ def labels_sheet(ws: Path, images: Path, out: Path, height: int = 520) -> list[s
     schema colours over two photos, the rest of the photo dimmed, cropped to the statue."""
     from heritage3d.index import read_model
 
-    colours = {k: v["color"] for k, v in read_model(ws / "model")["labels"].items()}
+    colours = {k: v["color"] for k, v in read_model(ws / "model").labels.items()}
     maps = sorted((ws / "model" / "views").glob("*.png"))
     maps = [p for p in maps if not p.stem.endswith("_preview")]
     picked = [maps[0], maps[len(maps) // 2]] if len(maps) > 1 else maps

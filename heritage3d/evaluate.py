@@ -18,6 +18,7 @@ camera centres matched by image name); then
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 
 import numpy as np
@@ -31,6 +32,9 @@ from .core.geometry import relative_rotation_errors, rotation_angle_deg
 from .core.io import read_ply, write_json
 from .core.labels import BACKGROUND, BODY, load_schema
 from .core.workspace import Workspace
+
+if TYPE_CHECKING:
+    from .index import IndexedModel
 
 
 class EvaluateConfig(Config, name="evaluate"):
@@ -178,18 +182,18 @@ def _scored_parts(schema) -> list[int]:
     return [p.id for p in schema.parts if getattr(p, "in_statue", True)]
 
 
-def sides_3d(model: dict, gt_label: np.ndarray, nn_of_model: np.ndarray, near: np.ndarray, schema) -> dict:
+def sides_3d(model: IndexedModel, gt_label: np.ndarray, nn_of_model: np.ndarray, near: np.ndarray, schema) -> dict:
     """Anatomical side of each mirror-pair instance of the model against the GT: an
     instance is correct when most of its points (those within tau of the GT surface,
     nearest GT point's label) carry the GT label of its own side."""
     from .anatomy.frame import mirror_pairs
 
-    pts = model["points"]
+    pts = model.points
     pair_of = {}
     for a, b in mirror_pairs(schema):
         pair_of[a] = pair_of[b] = (a, b)
     rows = []
-    for _, r in model["parts"].iterrows():
+    for _, r in model.parts.iterrows():
         lab = int(r["label_id"])
         if lab not in pair_of:
             continue
@@ -220,7 +224,7 @@ def main(cfg: EvaluateConfig | dict | None, workspace: Path, gt: Path, out: Path
     schema = load_schema(cfg.labels)
     model = read_model(ws.model)
     cams, (s, R, t) = camera_errors(read_views(ws.sparse), read_views(gt_dir / "sparse"))
-    pts = model["points"]
+    pts = model.points
     pred = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64) @ (s * R).T + t
     g = read_ply(gt_dir / "points.ply")
     gxyz = np.stack([g["x"], g["y"], g["z"]], 1).astype(np.float64)
@@ -231,12 +235,12 @@ def main(cfg: EvaluateConfig | dict | None, workspace: Path, gt: Path, out: Path
     iou = iou_table(g["scalar_label"].astype(np.int64), pred_label, ids)
     parts = [iou[i] for i in _scored_parts(schema) if not np.isnan(iou[i])]
     d_pg, nn_pg = cKDTree(gxyz).query(pred, k=1)
-    report = {"workspace": str(ws.root), "gt": str(gt_dir), "method": (model["manifest"].get("config") or {}).get("method"),
+    report = {"workspace": str(ws.root), "gt": str(gt_dir), "method": (model.manifest.get("config") or {}).get("method"),
               "cameras": cams, "cloud": cloud,
               "labels_3d": {"iou": {schema.by_id[i].name: iou[i] for i in ids},
                             "miou_parts": float(np.mean(parts)) if parts else float("nan"),
                             "body_iou": iou[BODY]},
-              "masks_2d": masks_2d(model["manifest"], ws, gt_dir, schema),
+              "masks_2d": masks_2d(model.manifest, ws, gt_dir, schema),
               "views_2d": views_2d(ws, gt_dir, schema),
               "sides_3d": sides_3d(model, g["scalar_label"].astype(np.int64), nn_pg, d_pg < tau, schema),
               "points": int(len(pred)), "gt_points": int(len(gxyz))}

@@ -32,6 +32,7 @@ import platform
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import sparse
@@ -46,6 +47,9 @@ from .core.io import atomic_dir, read_json, read_ply, write_json, write_ply
 from .core.labels import BODY, LabelSchema
 from .core.mesh import mesh_stats, part_mesh
 from .core.reruns import Rerun
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 class IndexConfig(Config, name="index"):
@@ -363,15 +367,31 @@ def _check_format(model: Path, manifest) -> None:
                          f"{', '.join(missing)}); rerun fuse with --overwrite")
 
 
-def read_model(model: Path) -> dict:
-    """The model's points (dict of PLY fields), labels ({id: {name, color}}), parts
-    (DataFrame) and manifest."""
+@dataclass(frozen=True)
+class IndexedModel:
+    """An indexed model as read back from WS/model (see docs/formats.md)."""
+
+    points: dict
+    """The PLY fields of points.ply: name -> (N,) array (x, y, z, nx, ny, nz, red, green,
+    blue, scalar_label, scalar_part, scalar_confidence, ...)."""
+    labels: dict
+    """Label id -> {name, color} (labels.json)."""
+    parts: pd.DataFrame
+    """The part table (parts.csv), one row per part instance."""
+    manifest: dict
+    """manifest.json: how the model was made (config, frame, sides, statue, views, ...)."""
+
+
+def read_model(model: Path) -> IndexedModel:
+    """The indexed model in folder ``model`` (WS/model); InputError when there is none or
+    it was made by another heritage3d."""
     import pandas as pd
 
     model = Path(model)
     if not (model / "manifest.json").exists():
         raise InputError(f"{model}: no indexed model (run fuse first)")
-    _check_format(model, read_json(model / "manifest.json"))
-    return {"points": read_ply(model / "points.ply"),
-            "labels": {int(k): v for k, v in read_json(model / "labels.json").items()},
-            "parts": pd.read_csv(model / "parts.csv"), "manifest": read_json(model / "manifest.json")}
+    manifest = read_json(model / "manifest.json")
+    _check_format(model, manifest)
+    return IndexedModel(points=read_ply(model / "points.ply"),
+                        labels={int(k): v for k, v in read_json(model / "labels.json").items()},
+                        parts=pd.read_csv(model / "parts.csv"), manifest=manifest)

@@ -260,7 +260,7 @@ def run(images: Path, workspace: Path, model: Path | None = None, annotations: P
                     shutil.rmtree(p) if p.is_dir() else p.unlink()
         raise
     from .index import read_model
-    return read_model(ws.model)["parts"] if (ws.model / "manifest.json").exists() else None
+    return read_model(ws.model).parts if (ws.model / "manifest.json").exists() else None
 
 
 def run_prior(ws: Workspace, cfg: PriorConfig, overwrite: bool) -> Path:

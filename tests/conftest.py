@@ -82,7 +82,7 @@ def same_model():
 
     def check(a: Path, b: Path):
         assert (a / "model" / "points.ply").read_bytes() == (b / "model" / "points.ply").read_bytes()
-        pa, pb = read_model(a / "model")["parts"], read_model(b / "model")["parts"]
+        pa, pb = read_model(a / "model").parts, read_model(b / "model").parts
         mesh = ["mesh_area", "mesh_volume"]
         assert pa.drop(columns=mesh).equals(pb.drop(columns=mesh))
         np.testing.assert_allclose(pa["mesh_area"].to_numpy(float), pb["mesh_area"].to_numpy(float), rtol=0.05)

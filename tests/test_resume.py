@@ -92,7 +92,7 @@ def _close_models(a, b, rel=0.2):
     about 10 % on the smallest part, and may split a part into another instance)."""
     from heritage3d.index import read_model
 
-    pa, pb = (read_model(w / "model")["parts"].groupby("label_id")["points"].sum() for w in (a, b))
+    pa, pb = (read_model(w / "model").parts.groupby("label_id")["points"].sum() for w in (a, b))
     assert list(pa.index) == list(pb.index)
     for x, y in zip(pa, pb):
         assert abs(x - y) <= rel * max(x, y), (pa.to_dict(), pb.to_dict())

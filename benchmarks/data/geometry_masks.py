@@ -28,10 +28,10 @@ from heritage3d.core.workspace import Workspace
 
 surround, ws, out = Workspace(sys.argv[1]), Workspace(sys.argv[2]), Path(sys.argv[3])
 m = read_model(surround.model)
-p = m["points"]
+p = m.points
 xyz = np.stack([p["x"], p["y"], p["z"]], 1).astype(np.float64)
 nrm = np.stack([p["nx"], p["ny"], p["nz"]], 1).astype(np.float64)
-voxel = float(m["manifest"]["voxel_size"])
+voxel = float(m.manifest["voxel_size"])
 views = list(read_views(ws.sparse).values())
 # the point nearest all optical axes: sum over cameras of (I - d d^T)(x - c) = 0
 A, b = np.zeros((3, 3)), np.zeros(3)

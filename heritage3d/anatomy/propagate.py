@@ -165,16 +165,16 @@ def main(cfg: PropagateConfig | dict | None, workspace: Path) -> Path:
     ws = Workspace(workspace)
     model = read_model(ws.model)
     schema = load_schema(cfg.labels)
-    pts = model["points"]
+    pts = model.points
     xyz = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64)
     part = pts["scalar_part"].astype(np.int32)
     if not len(xyz):
         raise InputError(f"{ws.model}: the model has no points")
-    table = model["parts"].set_index("part_id")
+    table = model.parts.set_index("part_id")
     label_of = np.full(int(part.max()) + 1, BODY, np.uint8)
     for pid, row in table.iterrows():
         label_of[int(pid)] = int(row["label_id"])
-    voxel = float(model["manifest"]["voxel_size"])
+    voxel = float(model.manifest["voxel_size"])
     views = read_views(ws.sparse)
     if len(views) < 3:
         raise InputError(f"{ws.sparse}: {len(views)} registered views; labels are propagated to at least 3")

@@ -32,8 +32,8 @@ def fuse(workspace, segments, annotations, prior_dir, overwrite, conf):
 
     path = main(conf, workspace, segments=segments, annotations=annotations, overwrite=overwrite, prior=prior_dir)
     model = read_model(path)
-    click.echo(summary(model["parts"]))
-    frame, sides = model["manifest"].get("frame"), model["manifest"].get("sides") or {}
+    click.echo(summary(model.parts))
+    frame, sides = model.manifest.get("frame"), model.manifest.get("sides") or {}
     if frame:
         click.echo(f"frame: up from {frame['up_source']}, front from {frame['front_source']}")
     if sides.get("mode") == "3d":

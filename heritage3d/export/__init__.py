@@ -34,7 +34,7 @@ import numpy as np
 from .. import logger
 from ..core.config import Config, setting
 from ..core.errors import InputError
-from ..index import read_model
+from ..index import IndexedModel, read_model
 from ..core.io import atomic_file, write_ply
 from ..core.mesh import part_mesh
 from ..core.reruns import Rerun, file_record
@@ -118,9 +118,9 @@ def _inputs(ws: Workspace) -> dict:
     return out
 
 
-def _selected(model: dict, parts: list[str] | None) -> np.ndarray:
+def _selected(model: IndexedModel, parts: list[str] | None) -> np.ndarray:
     """Boolean mask of model points in the named parts (instance or label names)."""
-    pts, table = model["points"], model["parts"]
+    pts, table = model.points, model.parts
     if not parts:
         return np.ones(len(pts["x"]), bool)
     known = set(table["name"]) | set(table["label"])
@@ -165,11 +165,11 @@ def write_las(path: Path, fields: dict, labels: dict, factor: float, compress: b
     return path
 
 
-def _part_meshes(ws: Workspace, model: dict, cfg: ExportConfig):
+def _part_meshes(ws: Workspace, model: IndexedModel, cfg: ExportConfig):
     """(name, label_id, trimesh) per selected part: the model's meshes, built now where missing."""
     import trimesh
 
-    table, pts, parts = model["parts"], model["points"], cfg.parts
+    table, pts, parts = model.parts, model.points, cfg.parts
     if parts:
         _selected(model, parts)  # validates the names
         table = table[table["name"].isin(parts) | table["label"].isin(parts)]
@@ -184,7 +184,7 @@ def _part_meshes(ws: Workspace, model: dict, cfg: ExportConfig):
             sel = pts["scalar_part"] == row.part_id
             xyz = np.stack([pts["x"], pts["y"], pts["z"]], 1)[sel]
             nrm = np.stack([pts["nx"], pts["ny"], pts["nz"]], 1)[sel]
-            mesh = part_mesh(xyz, nrm, model["manifest"]["voxel_size"], cfg.poisson_depth, cfg.trim_quantile)
+            mesh = part_mesh(xyz, nrm, model.manifest["voxel_size"], cfg.poisson_depth, cfg.trim_quantile)
             if mesh is None:
                 logger.warning("export: no mesh for part %s (%d points)", row.name, sel.sum())
                 continue
@@ -207,7 +207,7 @@ def _write_meshes(ws: Workspace, meshes: list, fmt: str, factor: float) -> list[
     return written
 
 
-def _write_glb(ws: Workspace, meshes: list, model: dict, fields: dict, factor: float) -> Path:
+def _write_glb(ws: Workspace, meshes: list, model: IndexedModel, fields: dict, factor: float) -> Path:
     """``exports/model.glb``: part meshes in their label colours and the body as points."""
     import trimesh
 
@@ -216,7 +216,7 @@ def _write_glb(ws: Workspace, meshes: list, model: dict, fields: dict, factor: f
         m = mesh.copy()
         m.apply_scale(factor)
         m.visual = trimesh.visual.ColorVisuals(m, vertex_colors=np.tile(
-            [*model["labels"][lab]["color"], 255], (len(m.vertices), 1)).astype(np.uint8))
+            [*model.labels[lab]["color"], 255], (len(m.vertices), 1)).astype(np.uint8))
         scene.add_geometry(m, node_name=name, geom_name=name)
     body = fields["scalar_label"] == 0
     if body.any():
@@ -229,12 +229,12 @@ def _write_glb(ws: Workspace, meshes: list, model: dict, fields: dict, factor: f
     return ws.exports / "model.glb"
 
 
-def _writer(ws: Workspace, model: dict, cfg: ExportConfig, sel: np.ndarray, files: dict):
+def _writer(ws: Workspace, model: IndexedModel, cfg: ExportConfig, sel: np.ndarray, files: dict):
     """fmt -> list of written paths, for the formats of the module doc; ``files``: the
     files per format exported so far (kept or written), which iiif and deposit read."""
     scale, parts = cfg.scale, cfg.parts
     factor = UNITS[cfg.units] * scale
-    fields = {k: v[sel] for k, v in model["points"].items()}
+    fields = {k: v[sel] for k, v in model.points.items()}
     images = Path(cfg.images) if cfg.images else None
     cache = {}
 
@@ -251,8 +251,8 @@ def _writer(ws: Workspace, model: dict, cfg: ExportConfig, sel: np.ndarray, file
 
     def iiif():
         from .iiif import photos, write_iiif
-        ids = None if not parts else set(model["parts"].loc[model["parts"]["name"].isin(parts)
-                                                           | model["parts"]["label"].isin(parts), "part_id"])
+        ids = None if not parts else set(model.parts.loc[model.parts["name"].isin(parts)
+                                                           | model.parts["label"].isin(parts), "part_id"])
         return write_iiif(ws, model, ids, cfg.iiif_base_url, cache.get("photos") or photos(ws, images),
                           ws.root / files["glb"][0])
 
@@ -271,8 +271,8 @@ def _writer(ws: Workspace, model: dict, cfg: ExportConfig, sel: np.ndarray, file
         from .e57 import write_e57
         return [write_e57(ws.exports / "points.e57", ws, model, sel, scale)]  # E57 is in metres
     return {"check": check, "ply": ply, "iiif": iiif, "deposit": deposit, "e57": e57,
-            "las": lambda: [write_las(ws.exports / "points.las", fields, model["labels"], factor)],
-            "laz": lambda: [write_las(ws.exports / "points.laz", fields, model["labels"], factor, compress=True)],
+            "las": lambda: [write_las(ws.exports / "points.las", fields, model.labels, factor)],
+            "laz": lambda: [write_las(ws.exports / "points.laz", fields, model.labels, factor, compress=True)],
             "stl": lambda: _write_meshes(ws, meshes(), "stl", factor),
             "3mf": lambda: _write_meshes(ws, meshes(), "3mf", factor),
             "glb": lambda: [_write_glb(ws, meshes(), model, fields, factor)]}

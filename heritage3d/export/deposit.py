@@ -20,10 +20,15 @@ import datetime as dt
 import shutil
 import zipfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .. import __version__, logger
 from ..core.io import atomic_dir, atomic_file, image_names, read_json, write_json
 from ..core.workspace import Workspace
+
+if TYPE_CHECKING:
+    from ..index import IndexedModel
+
 
 MODEL_FILES = ("parts.csv", "labels.json", "manifest.json", "frame.json")
 REPORT_FILES = ("sfm.json", "stages.json", "evaluate.json", "texture.json")
@@ -68,13 +73,13 @@ def _capture(ws: Workspace, photos: Path | None, sfm: dict) -> dict:
             "cameras": sfm.get("cameras"), "camera_mode": (sfm.get("sfm") or {}).get("camera_mode")}
 
 
-def metadata(ws: Workspace, model: dict, export_conf: dict, photos: Path | None) -> dict:
+def metadata(ws: Workspace, model: IndexedModel, export_conf: dict, photos: Path | None) -> dict:
     """metadata.json of the deposit (capture, processing, accuracy, parts); see docs/formats.md."""
     rep = lambda n: read_json(ws.report / n) if (ws.report / n).exists() else None  # noqa: E731
-    sfm, manifest = rep("sfm.json") or {}, model["manifest"]
+    sfm, manifest = rep("sfm.json") or {}, model.manifest
     totals = sfm.get("totals") or {}
     frame = manifest.get("frame") or {}
-    table = model["parts"].astype(object).where(model["parts"].notna(), None)
+    table = model.parts.astype(object).where(model.parts.notna(), None)
     return {
         "format": "heritage3d deposit 1",
         "title": f"{ws.root.resolve().name}: semantically indexed 3D model of a statue",
@@ -131,7 +136,7 @@ def _payload(ws: Workspace, files: list[Path], meta: dict, tmp: Path) -> list[Pa
     return out
 
 
-def write_deposit(ws: Workspace, model: dict, export_files: list[Path], export_conf: dict,
+def write_deposit(ws: Workspace, model: IndexedModel, export_files: list[Path], export_conf: dict,
                   photos: Path | None) -> list[Path]:
     """Write WS/exports/deposit/ (a BagIt bag of ``export_files`` and the metadata) and
     WS/exports/deposit.zip (the bag, its folder at the top); returns their files."""

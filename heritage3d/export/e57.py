@@ -23,12 +23,17 @@ import datetime as dt
 import json
 import uuid
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .. import __version__
 from ..core.io import atomic_file, read_json
 from ..core.labels import BODY
+
+if TYPE_CHECKING:
+    from ..index import IndexedModel
+
 
 GPS_EPOCH = dt.datetime(1980, 1, 6, tzinfo=dt.timezone.utc)
 GPS_LEAP_S = 18  # GPS time runs ahead of UTC by the leap seconds since 1980 (18 since 2017)
@@ -155,14 +160,14 @@ def coordinate_metadata(model_dir: Path, factor: float) -> str:
     return json.dumps(meta, sort_keys=True)
 
 
-def write_e57(path: Path, ws, model: dict, sel: np.ndarray, factor: float) -> Path:
+def write_e57(path: Path, ws, model: IndexedModel, sel: np.ndarray, factor: float) -> Path:
     """``path``: the selected points (``sel`` (N,) bool of the model's) as one Data3D per part
     instance, the registered views as Images2D, the statue frame as coordinate metadata."""
     from pye57 import libe57
 
     from ..core.colmap_io import read_views
 
-    pts, table = model["points"], model["parts"]
+    pts, table = model.points, model.parts
     xyz = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64) * factor
     rgb = np.stack([pts["red"], pts["green"], pts["blue"]], 1)
     views = read_views(ws.sparse) if (ws.sparse / "images.bin").exists() or \

@@ -25,6 +25,7 @@ import json
 import re
 import shutil
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -34,6 +35,10 @@ from .. import __version__, logger
 from ..core.errors import InputError
 from ..core.io import atomic_dir, read_json
 from ..core.workspace import Workspace
+
+if TYPE_CHECKING:
+    from ..index import IndexedModel
+
 
 UPSAMPLE = 4  # outlines are traced on a 4x grid: vertices within 1/8 px of the pixel edges
 TOLERANCE_PX = 0.25  # polygon simplification (Douglas-Peucker), in photo pixels
@@ -195,7 +200,7 @@ def _links(manifest, base: str, ws_name: str) -> None:
                          "label": {"en": ["Part table of the 3D model (one row per part instance)"]}}]
 
 
-def build(ws: Workspace, model: dict, parts: set[int] | None, base: str, shown: dict[str, Path],
+def build(ws: Workspace, model: IndexedModel, parts: set[int] | None, base: str, shown: dict[str, Path],
           tmp: Path) -> dict:
     """Write the photos ``shown`` (see :func:`photos`) into ``tmp/images`` and return the
     manifest (JSON dict); ``parts``: the part ids to annotate (None = all)."""
@@ -204,8 +209,8 @@ def build(ws: Workspace, model: dict, parts: set[int] | None, base: str, shown: 
 
     base = base.rstrip("/")
     records, by_image = _instances(ws)
-    table = model["parts"].set_index("part_id", drop=False)
-    colors = {int(k): v["color"] for k, v in model["labels"].items()}
+    table = model.parts.set_index("part_id", drop=False)
+    colors = {int(k): v["color"] for k, v in model.labels.items()}
     name = ws.root.resolve().name
     manifest = Manifest(id=f"{base}/manifest.json", label={"en": [f"{name}: photos with the 3D model's parts"]},
                         summary={"en": [f"{len(records)} registered photos; every part of the indexed 3D model "
@@ -234,7 +239,7 @@ def build(ws: Workspace, model: dict, parts: set[int] | None, base: str, shown: 
     return json.loads(manifest.json())
 
 
-def write_iiif(ws: Workspace, model: dict, parts: set[int] | None, base: str, shown: dict[str, Path],
+def write_iiif(ws: Workspace, model: IndexedModel, parts: set[int] | None, base: str, shown: dict[str, Path],
                glb: Path) -> list[Path]:
     """WS/exports/iiif/ (see the module doc) of the photos ``shown`` (:func:`photos`),
     validated by loading it back with iiif-prezi3; ``glb``: the model.glb to link. Returns

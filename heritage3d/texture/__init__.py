@@ -22,6 +22,8 @@ from __future__ import annotations
 import dataclasses
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from .. import logger
@@ -29,6 +31,10 @@ from ..core.errors import InputError
 from ..core.workspace import Workspace
 from ..core.reruns import Rerun, file_record
 from .config import TextureConfig
+
+if TYPE_CHECKING:
+    from ..index import IndexedModel
+
 
 def photos_of(ws: Workspace, images: Path | None) -> tuple[list, str]:
     """The photos to texture from (see the module doc) and which source was used."""
@@ -147,16 +153,16 @@ def texture_surface(ctx: Context, cfg: TextureConfig, vertex_rgb: np.ndarray, me
     return tex, t_sel
 
 
-def build_surface(model: dict, cfg: TextureConfig) -> tuple[np.ndarray, np.ndarray]:
+def build_surface(model: IndexedModel, cfg: TextureConfig) -> tuple[np.ndarray, np.ndarray]:
     """The decimated, cleaned Poisson surface (V (N, 3), F (M, 3)) of a read model."""
     from .surface import decimate, poisson_surface
 
-    pts = model["points"]
+    pts = model.points
     xyz = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64)
     nrm = np.stack([pts["nx"], pts["ny"], pts["nz"]], 1).astype(np.float64)
     if len(xyz) < 100:
         raise InputError(f"model: only {len(xyz)} points, too few for a surface")
-    spacing = float(model["manifest"].get("voxel_size") or 0) or _spacing(xyz)
+    spacing = float(model.manifest.get("voxel_size") or 0) or _spacing(xyz)
     depth = cfg.poisson_depth
     if depth is None and cfg.faces is not None:
         # an octree of depth d over the extent E has cells of E / 2^d, and a surface of
@@ -225,7 +231,7 @@ def run(cfg: TextureConfig | dict | None, workspace: Path) -> tuple[Path, Contex
     return _texture(cfg, ws, model, *photos_of(ws, cfg.images))
 
 
-def _texture(cfg: TextureConfig, ws: Workspace, model: dict, photos: list, source: str):
+def _texture(cfg: TextureConfig, ws: Workspace, model: IndexedModel, photos: list, source: str):
     """The surface, view selection, atlas and files of :func:`run`."""
     from scipy.spatial import cKDTree
 
@@ -238,7 +244,7 @@ def _texture(cfg: TextureConfig, ws: Workspace, model: dict, photos: list, sourc
     times = {}
     V, F = build_surface(model, cfg)
     times["surface"] = time.perf_counter() - t0
-    pts = model["points"]
+    pts = model.points
     xyz = np.stack([pts["x"], pts["y"], pts["z"]], 1)
     face_part, face_conf = face_parts(V, F, xyz, pts["scalar_part"], cfg.label_neighbors)
     t = time.perf_counter()
@@ -262,13 +268,13 @@ def _texture(cfg: TextureConfig, ws: Workspace, model: dict, photos: list, sourc
     return glb, ctx, vertex_rgb, report
 
 
-def _write(ws: Workspace, model: dict, V, tex, ctx: Context, face_part, times: dict):
+def _write(ws: Workspace, model: IndexedModel, V, tex, ctx: Context, face_part, times: dict):
     """The GLB, the OBJ and the part table's texture columns; returns (glb, files, parts, area per part)."""
     from ..core.io import atomic_file
     from .write import png_bytes, split_parts, write_glb, write_obj
 
     t = time.perf_counter()
-    table = model["parts"]
+    table = model.parts
     names = dict(zip(table["part_id"].astype(int), table["name"]))
     parts = split_parts(tex.faces, face_part, names)  # faces keep their order through the atlas
     positions = V[tex.vmap]

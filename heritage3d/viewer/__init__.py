@@ -17,6 +17,7 @@ from __future__ import annotations
 import shutil
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 
 import numpy as np
@@ -28,6 +29,10 @@ from ..core.errors import InputError
 from ..core.io import atomic_dir
 from ..core.reruns import Rerun, file_record
 from ..core.workspace import Workspace
+
+if TYPE_CHECKING:
+    from ..index import IndexedModel
+
 
 ASSETS = Path(__file__).resolve().parent / "assets"
 MARKER = "data.js"  # a folder holding index.html + this is a viewer we may replace
@@ -73,12 +78,12 @@ def _photo(src: Path, dst: Path, size: int) -> bool:
     return bool(cv2.imwrite(str(dst), img, [cv2.IMWRITE_JPEG_QUALITY, 85]))
 
 
-def _points(model: dict, cfg: ViewerConfig, buffers: dict) -> tuple[dict, dict]:
+def _points(model: IndexedModel, cfg: ViewerConfig, buffers: dict) -> tuple[dict, dict]:
     """The decimated points into ``buffers`` (pos, rgb, conf); returns (the header's
     ``points`` entry, part id -> label id)."""
     from . import data
 
-    pts, parts = model["points"], model["parts"]
+    pts, parts = model.points, model.parts
     xyz = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64)
     part = pts["scalar_part"].astype(np.int64)
     keep = data.decimate(part, cfg.points)
@@ -99,7 +104,7 @@ def _points(model: dict, cfg: ViewerConfig, buffers: dict) -> tuple[dict, dict]:
         if pid not in label_of:
             logger.warning("view: part id %d has points but no row in parts.csv", pid)
             label_of[pid] = 0
-    voxel = float(model["manifest"].get("voxel_size") or 0) or float(np.linalg.norm(xyz.max(0) - xyz.min(0)) / 300)
+    voxel = float(model.manifest.get("voxel_size") or 0) or float(np.linalg.norm(xyz.max(0) - xyz.min(0)) / 300)
     return {"count": int(len(keep)), "total": int(len(xyz)), "lo": lo.tolist(), "step": step.tolist(),
             "ranges": {str(k): v for k, v in ranges.items()}, "moving": cfg.moving_points,
             "size": cfg.point_size * voxel * float(np.sqrt(len(xyz) / len(keep)))}, label_of
@@ -153,13 +158,13 @@ def build(cfg: ViewerConfig, ws: Workspace, tmp: Path) -> dict:
 
     t0 = time.perf_counter()
     model = read_model(ws.model)
-    pts = model["points"]
+    pts = model.points
     xyz = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64)
     if len(xyz) == 0:
         raise InputError(f"{ws.model / 'points.ply'}: the model has no points")
     buffers: dict[str, object] = {}
     points, label_of = _points(model, cfg, buffers)
-    rows = [{k: data.clean(v) for k, v in r.items()} for r in model["parts"].to_dict("records")]
+    rows = [{k: data.clean(v) for k, v in r.items()} for r in model.parts.to_dict("records")]
     meshes = _meshes(ws, rows, buffers)
     views = read_views(ws.sparse) if (ws.sparse / "images.bin").exists() \
         or (ws.sparse / "images.txt").exists() else {}
@@ -173,7 +178,7 @@ def build(cfg: ViewerConfig, ws: Workspace, tmp: Path) -> dict:
         "version": 1,
         "workspace": ws.root.name,
         "units": "model units (metres for a metric or scaled model)",
-        "labels": {str(k): v for k, v in model["labels"].items()},
+        "labels": {str(k): v for k, v in model.labels.items()},
         "parts": rows,
         "part_label": {str(k): int(v) for k, v in label_of.items()},
         "points": points,

@@ -170,6 +170,6 @@ def test_a_single_view_with_parts_gives_a_reported_one_sided_model(gt_ws, small_
         fuse.main({"meshes": False, "views": False}, ws, segments=_gt_probs(small_scene, tmp_path / "seg", names[:1]))
     assert "no masks for 11 of 12 views" in caplog.text
     model = read_model(ws / "model")
-    assert model["manifest"]["views_without_masks"] == names[1:]
-    parts = model["parts"]
+    assert model.manifest["views_without_masks"] == names[1:]
+    parts = model.parts
     assert set(parts["name"]) >= {"face", "body"} and (parts["views"] == 1).all()

@@ -77,7 +77,7 @@ def test_a_really_full_disk_gives_one_line_or_a_complete_model(gt_ws, small_scen
         shutil.copytree(gt_ws / "dense", ws / "dense")
         r = CliRunner().invoke(main, ["fuse", "-w", str(ws), *args])
         if r.exit_code == 0:
-            assert len(read_model(ws / "model")["points"]["x"]) == read_model(ref / "model")["manifest"]["points"]
+            assert len(read_model(ws / "model").points["x"]) == read_model(ref / "model").manifest["points"]
             outcomes.append("complete")
         else:
             one_line_error(["fuse", "-w", ws, *args], "No space left on device", absent=[ws / "model"])

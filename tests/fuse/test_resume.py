@@ -34,7 +34,7 @@ def _check_killed(ws):
     """After the kill: no model, or a complete one (it was renamed into place whole)."""
     if (ws / "model").exists():
         model = read_model(ws / "model")
-        assert len(model["points"]["x"]) == model["manifest"]["points"]
+        assert len(model.points["x"]) == model.manifest["points"]
 
 
 def _kill_and_resume(gt_ws, small_scene, tmp_path, killer, same_model, reference, sig, fraction=None, when=None):

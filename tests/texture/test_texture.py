@@ -58,7 +58,7 @@ def test_outputs_and_parts(sphere_ws, textured):
     obj = obj if isinstance(obj, trimesh.Trimesh) else trimesh.util.concatenate(list(obj.geometry.values()))
     assert obj.visual.uv is not None and obj.visual.material.image.size == (512, 512)
     assert len(obj.faces) == sum(len(g.faces) for g in scene.geometry.values())
-    parts = read_model(sphere_ws.model)["parts"].set_index("name")
+    parts = read_model(sphere_ws.model).parts.set_index("name")
     assert abs(parts.loc["face", "texture_area"] - face.area) < 1e-3 * face.area
     assert parts.loc["face", "texture_primitive"].startswith("exports/textured.glb#/meshes/")
     assert (sphere_ws.report / "texture.json").exists()

@@ -103,15 +103,15 @@ def test_viewer_data_matches_model(model_ws, tmp_path):
         assert (tmp_path / "v" / f).exists(), f
     meta, buf = read_data_js(tmp_path / "v" / "data.js")
     model = read_model(model_ws / "model")
-    n_total = len(model["points"]["x"])
+    n_total = len(model.points["x"])
     P = meta["points"]
-    assert P["total"] == n_total and 3000 <= P["count"] <= 3000 + 200 * len(model["parts"])
+    assert P["total"] == n_total and 3000 <= P["count"] <= 3000 + 200 * len(model.parts)
     q = np.frombuffer(buf["pos"], np.uint16).reshape(-1, 3)
     xyz = np.asarray(P["lo"]) + q * np.asarray(P["step"])
     assert len(q) == P["count"] and len(buf["rgb"]) == 3 * P["count"] and len(buf["conf"]) == P["count"]
     # every decoded point is a model point (to the quantisation step) of the part its range says
     from scipy.spatial import cKDTree
-    pts = model["points"]
+    pts = model.points
     mxyz = np.stack([pts["x"], pts["y"], pts["z"]], 1)
     d, i = cKDTree(mxyz).query(xyz)
     assert d.max() <= np.linalg.norm(P["step"])
@@ -126,7 +126,7 @@ def test_viewer_data_matches_model(model_ws, tmp_path):
     assert covered == P["count"]
     conf = np.frombuffer(buf["conf"], np.uint8) / 255
     assert np.abs(conf - pts["scalar_confidence"][i]).max() <= 0.5 / 255 + 1e-6
-    assert {r["name"] for r in meta["parts"]} == set(model["parts"]["name"])
+    assert {r["name"] for r in meta["parts"]} == set(model.parts["name"])
     # meshes: one per mesh file, decoded sizes as announced
     assert len(meta["meshes"]) == len(list((model_ws / "model" / "meshes").glob("*.ply"))) > 0
     import trimesh
