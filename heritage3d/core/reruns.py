@@ -41,6 +41,19 @@ def files_record(folder: Path, paths, **extra) -> dict:
             "files": {name(p): file_sha256(Path(p)) for p in sorted(paths, key=name)}}
 
 
+def unchanged_files(saved: dict | None, key: str) -> tuple[Path, set[str]] | None:
+    """(folder, the names whose bytes are still those recorded) of the :func:`files_record`
+    under input ``key`` of a saved record (None when there is none or the folder is gone):
+    where a later stage finds the very files an earlier one read."""
+    rec = ((saved or {}).get("inputs") or {}).get(key) or {}
+    folder = Path(rec["path"]) if rec.get("path") else None
+    if folder is None or not folder.is_dir():
+        return None
+    same = {n for n, sha in (rec.get("files") or {}).items()
+            if (folder / n).is_file() and file_sha256(folder / n) == sha}
+    return folder, same
+
+
 def record(conf: dict, inputs: dict) -> dict:
     """What an output records about how it was made (its config and inputs, with digests)."""
     return {"config": conf, "config_sha256": digest(conf), "inputs": inputs, "inputs_sha256": digest(inputs)}

@@ -57,13 +57,15 @@ def photo_record(path: Path) -> dict:
 def _capture(ws: Workspace, photos: Path | None, sfm: dict) -> dict:
     """The capture section: photos (EXIF), cameras and dates."""
     from ..core.colmap_io import read_views
+    from .iiif import photo_folders
 
     names = sorted(read_views(ws.sparse)) if (ws.sparse / "images.bin").exists() or \
         (ws.sparse / "images.txt").exists() else []
-    folders = [p for p in (photos, ws.photo_copies, ws.images) if p is not None and Path(p).is_dir()]
+    # the photos as taken (their EXIF) where they are found, else the undistorted copies
+    folders = [f for f in photo_folders(ws, photos) if f[0].is_dir()] + [(ws.images, None)]
     records = []
     for name in sorted(set(names) | set(image_names(Path(photos)) if photos else [])):
-        src = next((Path(f) / name for f in folders if (Path(f) / name).is_file()), None)
+        src = next((f / name for f, ok in folders if (ok is None or name in ok) and (f / name).is_file()), None)
         rec = photo_record(src) if src else {"name": name}
         records.append({**rec, "registered": name in names, "source": str(src.parent) if src else None})
     dates = sorted(r["datetime_original"] for r in records if r.get("datetime_original"))

@@ -107,12 +107,17 @@ def side_of(label: str) -> str | None:
 
 def photo_folders(ws: Workspace, images: Path | None) -> list[tuple[Path, set[str] | None]]:
     """Where the photos may be, in order, each with the names it may serve (None: all):
-    ``images``, the upright copies in WS/images, then WS/dense/images for the views that
-    are the photos themselves (pinhole, same size: propagation drew their label maps there)."""
+    ``images``, the upright copies in WS/images, the folder reconstruct read (those of its
+    photos that are unchanged since), then WS/dense/images for the views that are the
+    photos themselves (pinhole, same size: propagation drew their label maps there)."""
     from ..core.colmap_io import read_views
+    from ..core.reruns import unchanged_files
     from ..core.views import photo_cameras
 
     out = [(Path(p), None) for p in (images, ws.photo_copies) if p is not None]
+    saved = read_json(ws.reconstruct_record) if ws.reconstruct_record.is_file() else None
+    if (recorded := unchanged_files(saved, "photos")) is not None:
+        out.append(recorded)
     if ws.images.is_dir():
         cams = photo_cameras(ws)
         views = read_views(ws.sparse)

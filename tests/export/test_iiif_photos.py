@@ -43,3 +43,24 @@ def test_distorted_cameras_need_the_original_photos(ws, tmp_path):
     export.main({"images": str(photos)}, ws, formats=["las", "iiif"])
     shown = ws / "exports" / "iiif" / "images" / "view_000.jpg"
     assert shown.read_bytes() == (photos / "view_000.jpg").read_bytes()
+
+
+def test_the_photos_reconstruct_read_serve_while_they_are_unchanged(ws, tmp_path):
+    """Without --images the canvases show the photos of the folder reconstruct recorded
+    (report/stages.json), but only those whose bytes still match the record."""
+    from heritage3d.core.io import write_json
+    from heritage3d.core.reruns import files_record
+
+    distort(ws)
+    photos = tmp_path / "photos"
+    shutil.copytree(ws / "dense" / "images", photos)
+    names = sorted(p.name for p in photos.iterdir())
+    (ws / "report").mkdir()
+    write_json(ws / "report" / "stages.json", {"stage": "reconstruct", "inputs": {
+        "photos": files_record(photos, [photos / n for n in names])}})
+    export.main(None, ws, formats=["iiif"])
+    shown = ws / "exports" / "iiif" / "images"
+    assert all((shown / n).read_bytes() == (photos / n).read_bytes() for n in names)
+    (photos / "view_000.jpg").write_bytes((photos / "view_001.jpg").read_bytes())  # changed since
+    with pytest.raises(InputError, match=r"no photo view_000\.jpg"):
+        export.main(None, ws, formats=["iiif"], overwrite=True)
