@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import subprocess
 import sys
 import zipfile
@@ -46,30 +45,12 @@ def export(ws: Path, images: Path | None) -> float:
     return time.perf_counter() - t
 
 
-def polygons_of(svg: str) -> list[np.ndarray]:
-    """The closed sub-paths (K, 2) of the one <path d="M x,y L ... Z"> of an SvgSelector."""
-    (d,) = re.findall(r'<path[^>]* d="([^"]+)"', svg)
-    return [np.array(re.findall(r"(-?\d+(?:\.\d+)?),(-?\d+(?:\.\d+)?)", s), float)
-            for s in d.split("Z") if s.strip()]
-
-
-def fill(polys: list[np.ndarray], w: int, h: int) -> np.ndarray:
-    """(h, w) bool: pixel centres inside the polygons (even-odd rule)."""
-    from matplotlib.path import Path as MPath
-
-    jj, ii = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
-    centres = np.stack([jj.ravel(), ii.ravel()], 1)
-    inside = np.zeros(w * h, bool)
-    for p in polys:
-        inside ^= MPath(p).contains_points(centres)
-    return inside.reshape(h, w)
-
-
 def check_iiif(ws: Path) -> dict:
     """Canvases, annotated vs visible parts and polygon IoUs of WS/exports/iiif/manifest.json."""
     from iiif_prezi3 import Manifest
 
     from heritage3d.core.colmap_io import read_views
+    from heritage3d.testing.svg import fill, polygons_of
 
     manifest = json.loads((ws / "exports" / "iiif" / "manifest.json").read_text())
     Manifest(**manifest)  # raises when it is not a valid Presentation 3 manifest

@@ -4,7 +4,6 @@ polygon rasterises to the propagated label map (IoU >= 0.9)."""
 from __future__ import annotations
 
 import json
-import re
 
 import cv2
 import numpy as np
@@ -14,28 +13,9 @@ import pytest
 from heritage3d import export
 from heritage3d.core.colmap_io import read_views
 from heritage3d.export.iiif import outlines, raster
+from heritage3d.testing.svg import fill, polygons_of
 
 BASE = "http://127.0.0.1:8123/iiif/"
-
-
-def polygons_of(svg: str) -> list[np.ndarray]:
-    """The sub-paths of the <path d="M x,y L ... Z ..."> in an SVG selector (parsed here, not
-    with the package's parser)."""
-    (d,) = re.findall(r'<path[^>]* d="([^"]+)"', svg)
-    subs = [s for s in d.split("Z") if s.strip()]
-    return [np.array(re.findall(r"(-?\d+(?:\.\d+)?),(-?\d+(?:\.\d+)?)", s), float) for s in subs]
-
-
-def fill(polys: list[np.ndarray], w: int, h: int) -> np.ndarray:
-    """Pixels whose centre lies inside the polygons (even-odd), by matplotlib's point test."""
-    from matplotlib.path import Path as MPath
-
-    jj, ii = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
-    centres = np.stack([jj.ravel(), ii.ravel()], 1)
-    inside = np.zeros(w * h, bool)
-    for p in polys:
-        inside ^= MPath(p).contains_points(centres)
-    return inside.reshape(h, w)
 
 
 @pytest.fixture
