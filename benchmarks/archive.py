@@ -11,8 +11,9 @@ does) and reads every file back with a reader other than the one that wrote it:
   laz      laspy + lazrs: points and classes against the LAS file, and the size ratio
   deposit  bagit validates the bag; zipfile tests the zip
 
-    python benchmarks/archive.py -w WS [--images PHOTOS] [--markdown [FILE]]
+    python benchmarks/archive.py -w WS [-w WS ...] [--markdown [FILE]]
 
+The photos for the IIIF canvases are found as ``export`` finds them (docs/formats.md).
 ``--markdown [FILE]`` writes the figures into the ``archive`` section of FILE (default
 docs/benchmarks.md). The export's files are kept in WS/exports.
 """
@@ -33,13 +34,11 @@ from _markdown import add_markdown_arg, md_table, write_section
 FORMATS = "las,iiif,e57,laz,deposit"
 
 
-def export(ws: Path, images: Path | None) -> float:
+def export(ws: Path) -> float:
     """Run the export CLI into ``ws`` (other options refused, so --overwrite); seconds taken."""
     import time
 
     cmd = [sys.executable, "-m", "heritage3d", "export", "-w", str(ws), "--format", FORMATS, "--overwrite"]
-    if images:
-        cmd += ["--images", str(images)]
     t = time.perf_counter()
     subprocess.run(cmd, check=True)
     return time.perf_counter() - t
@@ -123,8 +122,10 @@ def check_deposit(ws: Path) -> dict:
     zips = sorted((ws / "exports").glob("*.zip"))
     with zipfile.ZipFile(zips[0]) as z:
         zip_ok, zip_files = z.testzip() is None, len(z.namelist())
+    photos = json.loads((folder / "data" / "metadata.json").read_text())["capture"]["photos"]
     return {"bag": folder.name, "valid": valid, "payload": len(bag.payload_entries()), "zip": zips[0].name,
-            "zip_ok": zip_ok, "zip_files": zip_files, "zip_bytes": zips[0].stat().st_size}
+            "zip_ok": zip_ok, "zip_files": zip_files, "zip_bytes": zips[0].stat().st_size,
+            "photos": len(photos), "dated": sum(bool(p.get("datetime_original")) for p in photos)}
 
 
 def report(ws: Path, seconds: float) -> list[str]:
@@ -146,23 +147,23 @@ def report(ws: Path, seconds: float) -> list[str]:
         ["deposit (bagit validates it)",
          f"bag `{d['bag']}` {'valid' if d['valid'] else 'INVALID'}, {d['payload']} payload files; "
          f"`{d['zip']}` {'tests clean' if d['zip_ok'] else 'CORRUPT'} in zipfile, {d['zip_files']} files, "
-         f"{d['zip_bytes'] * mb:.1f} MB"],
+         f"{d['zip_bytes'] * mb:.1f} MB; metadata.json: {d['dated']} of {d['photos']} photos with an EXIF date"],
     ]
-    return [f"Workspace `{ws.name}`: `heritage3d export --format {FORMATS}` {seconds:.1f} s wall.",
+    return [f"`{ws}`: `heritage3d export --format {FORMATS}` {seconds:.1f} s wall.",
             md_table(["format", "read back"], rows)]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("-w", "--workspace", type=Path, required=True, help="a fused workspace (heritage3d run)")
-    ap.add_argument("--images", type=Path, help="the original photos, for the IIIF canvases")
+    ap.add_argument("-w", "--workspace", type=Path, action="append", required=True,
+                    help="a fused workspace (heritage3d run); repeat for more")
     add_markdown_arg(ap)
     args = ap.parse_args()
-    body = report(args.workspace, export(args.workspace, args.images))
+    body = [part for ws in args.workspace for part in report(ws, export(ws))]
     print("\n\n".join(body))
     if args.markdown:
-        write_section("archive", body, title=f"Archive exports ({args.workspace.name})",
-                      path=args.markdown, notes=args.markdown_note)
+        write_section("archive", body, title="Archive exports read back", path=args.markdown,
+                      notes=args.markdown_note)
 
 
 if __name__ == "__main__":
