@@ -63,6 +63,8 @@ class IndexConfig(Config, name="index"):
     min_part_share: float = setting(0.005, "Part instances with fewer than this share of the statue's points "
                                            "(plinth excluded) are fragments: they join the label around them.")
     min_part_points: int = setting(30, "... and so are instances with fewer points than this.")
+    loose_gap: float = setting(0.05, "Pieces with fewer than min_part_share of the statue's points, farther "
+                                     "than this share of its size from it, are dropped as loose specks.")
     meshes: bool = setting(True, "Build a watertight mesh per part instance.")
     mesh_body: bool = setting(False, "Also mesh the body (slow on large models).")
 
@@ -71,6 +73,8 @@ class IndexConfig(Config, name="index"):
             raise InputError(f"min_part_share must be in [0, 1), got {self.min_part_share}")
         if self.instance_gap < 0:
             raise InputError(f"instance_gap must be >= 0, got {self.instance_gap}")
+        if self.loose_gap < 0:
+            raise InputError(f"loose_gap must be >= 0, got {self.loose_gap}")
 
 
 @dataclass

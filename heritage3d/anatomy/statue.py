@@ -152,6 +152,31 @@ def separate_statues(xyz: np.ndarray, voxel: float, link: float = 4.0, share: fl
     return [comp == c for c in statues]
 
 
+def loose_specks(xyz: np.ndarray, voxel: float, share: float, gap: float, link: float = 4.0) -> np.ndarray:
+    """(N,) bool: the loose specks of one statue's cloud (N, 3): 3D components (cells of
+    ``link`` x the voxel) with fewer than ``share`` of its points that lie farther than
+    ``gap`` x the largest component's extent from it (stray depth on the ground, a bird).
+    A small piece near the statue (a hand beyond a depth hole) is no speck."""
+    from scipy.spatial import cKDTree
+
+    out = np.zeros(len(xyz), bool)
+    if len(xyz) == 0:
+        return out
+    comp = _coarse_components(xyz, link * voxel)
+    counts = np.bincount(comp)
+    main = comp == np.argmax(counts)
+    reach = gap * float(np.linalg.norm(xyz[main].max(0) - xyz[main].min(0)))
+    small = np.flatnonzero(counts < share * len(xyz))
+    if not len(small):
+        return out
+    tree = cKDTree(xyz[main])
+    for c in small:
+        sel = comp == c
+        if np.isinf(tree.query(xyz[sel], distance_upper_bound=reach)[0]).all():
+            out |= sel
+    return out
+
+
 def look_centre(views) -> np.ndarray:
     """The point (3,) nearest, in the least-squares sense, to every camera's optical axis
     (views: list of colmap_io.View): the spot the photographer kept in frame."""

@@ -10,7 +10,7 @@ from pathlib import Path
 from .. import logger
 from ..core.labels import LabelSchema
 from ..core.reruns import Rerun
-from ..index import LabelledCloud, build_model, remove_outliers
+from ..index import IndexConfig, LabelledCloud, build_model, remove_outliers
 from .cloud import FusedCloud
 from .config import FuseConfig
 
@@ -37,11 +37,12 @@ def anatomy(cfg: FuseConfig, fused: FusedCloud, cloud: LabelledCloud, schema: La
     return cloud, frame, sides
 
 
-def one_statue(cloud: LabelledCloud) -> tuple[LabelledCloud, list[dict]]:
-    """The cloud of its largest statue, and a record of every statue seen (points, centre,
-    kept): a model is one statue, so another one in the photos is left out with a warning
-    (its frame, sides and parts would mix with the first's)."""
-    from ..anatomy.statue import separate_statues
+def one_statue(cloud: LabelledCloud, cfg: IndexConfig) -> tuple[LabelledCloud, list[dict], int]:
+    """The cloud of its largest statue without loose specks, a record of every statue seen
+    (points, centre, kept), and the specks' point count: a model is one statue, so another
+    one in the photos is left out with a warning (its frame, sides and parts would mix
+    with the first's)."""
+    from ..anatomy.statue import loose_specks, separate_statues
 
     masks = separate_statues(cloud.xyz, cloud.voxel_size)
     seen = [{"points": int(m.sum()), "centre": [round(float(x), 4) for x in cloud.xyz[m].mean(0)], "kept": i == 0}
@@ -50,7 +51,9 @@ def one_statue(cloud: LabelledCloud) -> tuple[LabelledCloud, list[dict]]:
         logger.warning("fuse: %d statues in the photos; the largest (%d points) is indexed, the other(s) "
                        "(%s points) left out: fuse each statue's photos on their own", len(masks),
                        seen[0]["points"], ", ".join(str(s["points"]) for s in seen[1:]))
-    return cloud.select(masks[0]), seen
+    cloud = cloud.select(masks[0])
+    specks = loose_specks(cloud.xyz, cloud.voxel_size, cfg.min_part_share, cfg.loose_gap)
+    return cloud.select(~specks), seen, int(specks.sum())
 
 
 def write_model(cfg: FuseConfig, fused: FusedCloud, schema: LabelSchema, record: Rerun) -> Path:
@@ -58,7 +61,7 @@ def write_model(cfg: FuseConfig, fused: FusedCloud, schema: LabelSchema, record:
     timings = dict(fused.timings)
     t = time.perf_counter()
     cloud, removed = remove_outliers(fused.cloud, cfg.index)
-    cloud, statues = one_statue(cloud)
+    cloud, statues, specks = one_statue(cloud, cfg.index)
     timings["outliers"] = time.perf_counter() - t
     t = time.perf_counter()
     cloud, frame, sides = anatomy(cfg, fused, cloud, schema)
@@ -67,6 +70,6 @@ def write_model(cfg: FuseConfig, fused: FusedCloud, schema: LabelSchema, record:
                 "statue": fused.statue, "statues": statues, "grown_statue": fused.grown, "parameters": cfg.to_dict(),
                 "views": fused.view_names, "views_without_masks": fused.missing,
                 "views_mirrored": fused.mirrored, "depth_pixels": fused.depth_pixels,
-                "outliers_removed": removed, "timings_s": timings}
+                "outliers_removed": removed, "loose_points_removed": specks, "timings_s": timings}
     return build_model(cfg.index, cloud, schema, record.output, record, manifest,
                        files={"frame.json": frame.to_dict()}, overwrite=True)
