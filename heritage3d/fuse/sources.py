@@ -144,12 +144,12 @@ class SegmentSource(MaskSource):
     kind = "segments"
     nearest = False
 
-    def __init__(self, path: Path, schema: LabelSchema):
+    def __init__(self, path: Path, schema: LabelSchema, allow_empty: bool = False):
         self.path, self.schema = Path(path), schema
         if not (self.path / "probs").is_dir():
             raise InputError(f"{self.path}: no probs/ folder (run segment first)")
         self.stems = {p.stem: p for p in (self.path / "probs").glob("*.npz")}
-        if not self.stems:
+        if not self.stems and not allow_empty:
             raise InputError(f"{self.path / 'probs'}: no .npz probability files")
 
     def raw(self, view: View) -> np.ndarray | None:
@@ -182,13 +182,15 @@ class PriorSource(MaskSource):
     The prior knows figures, not plinths: its background share is split between
     background and the parts outside the statue (a plinth) as the other source splits
     them. Views where the prior found nothing take the other source alone; without
-    another source, the prior alone (and those views give no votes)."""
+    another source, the prior alone (and those views give no votes); a prior that found
+    nothing in any view (a statue that is no human figure) leaves the other source alone."""
 
     kind = "segments+prior"
     nearest = False
 
     def __init__(self, prior: Path, other: MaskSource | None, schema: LabelSchema, weight: float):
-        self.prior, self.other, self.weight = SegmentSource(prior, schema), other, float(weight)
+        self.prior = SegmentSource(prior, schema, allow_empty=other is not None)
+        self.other, self.weight = other, float(weight)
         self.path = other.path if other is not None else self.prior.path
         self.kind = f"{other.kind}+prior" if other is not None else "prior"
         classes = classes_of(schema)

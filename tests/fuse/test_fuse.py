@@ -348,3 +348,23 @@ def test_prior_source_combines_by_weight_and_splits_background_like_the_segmente
     np.testing.assert_allclose(p.sum(0), 1, atol=0.01)
     other = pinhole_view("b.jpg", 10, 10, 2, 1, np.eye(3), np.zeros(3), 4, 2)
     np.testing.assert_allclose(src.probs(other), SegmentSource(tmp_path / "seg", schema).probs(other))
+
+
+def test_a_prior_that_found_no_figure_leaves_the_segmenter_alone(tmp_path):
+    """A prior folder without one .npz (no human figure in any photo: a Buddha) gives the
+    segmenter's probabilities unchanged; without a segmenter it is still refused."""
+    from heritage3d.core.colmap_io import pinhole_view
+    from heritage3d.core.errors import InputError
+    from heritage3d.fuse.sources import PriorSource, SegmentSource
+
+    schema = load_schema(None)
+    ids = [255, 0, *schema.part_ids]
+    seg = np.zeros((len(ids), 2, 4), np.uint8)
+    seg[ids.index(0)] = 255
+    _npz(tmp_path / "seg", "a", seg, ids)
+    (tmp_path / "prior" / "probs").mkdir(parents=True)
+    view = pinhole_view("a.jpg", 10, 10, 2, 1, np.eye(3), np.zeros(3), 4, 2)
+    alone = SegmentSource(tmp_path / "seg", schema)
+    np.testing.assert_array_equal(PriorSource(tmp_path / "prior", alone, schema, 0.5).probs(view), alone.probs(view))
+    with pytest.raises(InputError, match="no .npz probability files"):
+        PriorSource(tmp_path / "prior", None, schema, 0.5)
