@@ -129,7 +129,7 @@ def evaluate(name: str, ws: Path, holdout: int, masks=None) -> list[str]:
     print(f"MRF + levelling vs best view: PSNR {m[1] - b[1]:+.2f} dB (target >= +1), "
           f"seam cost x{m[3] / max(b[3], 1e-9):.2f} (target <= 0.5)")
     return [f"**{name}**: {rep['views']} views, {rep['faces']} faces (`--budget ar`), atlas "
-            f"{rep['parameters']['texture_size']}²; `heritage3d texture --budget ar` {t_ar:.1f} s wall, "
+            f"{rep['atlas'][0]}²; `heritage3d texture --budget ar` {t_ar:.1f} s wall, "
             f"{c_ar:.1f} s CPU, GLB {os.path.getsize(glb) / 1e6:.2f} MB. Leave-one-view-out over views "
             f"{held.tolist()}:",
             md_table(["method", "LOO PSNR", "exposure-matched", "LOO SSIM", "seam cost", "seam edges", "mean jump",

@@ -16,6 +16,9 @@ from ..core.views import fit_to_view
 from ..core.workspace import Workspace
 
 
+MIN_STATUE_SHARE = 1e-3  # a mask with less of the photo than this found no statue there
+
+
 def masks_folder(ws: Workspace, masks: str) -> Path | None:
     """The folder to read statue masks from (``masks``: ``auto`` = WS/segments when it
     has probabilities, else the model's label maps WS/model/views; ``off``; or a
@@ -37,7 +40,9 @@ def masks_folder(ws: Workspace, masks: str) -> Path | None:
 def statue_mask(folder: Path, photo, camera=None) -> np.ndarray | None:
     """(H, W) bool statue pixels of ``photo`` (a texture Photo, its view at the photo's
     size), warped from the original photo with its pycolmap ``camera`` when the photo
-    is an undistorted view; None when its file is missing. From a segments folder:
+    is an undistorted view; None when its file is missing or it holds (almost) no statue
+    pixel: a segmenter that missed the statue there says nothing about its outline,
+    and would cut the whole outline band out of that photo. From a segments folder:
     background probability < 0.5 in ``probs/<stem>.npz``; from WS/model/views: the
     label map ``<stem>.png`` is not background (255)."""
     stem = Path(photo.name).stem
@@ -56,7 +61,8 @@ def statue_mask(folder: Path, photo, camera=None) -> np.ndarray | None:
             return None
         statue = (labels != BACKGROUND).astype(np.float32)
     fitted = fit_to_view(statue[None].astype(np.float32), photo.view, camera, nearest=False, what=str(path))[0]
-    return fitted >= 0.5
+    mask = fitted >= 0.5
+    return mask if mask.mean() >= MIN_STATUE_SHARE else None
 
 
 def attach_masks(ws: Workspace, photos: list, masks: str) -> int:
@@ -74,7 +80,8 @@ def attach_masks(ws: Workspace, photos: list, masks: str) -> int:
         n += ph.mask is not None
     logger.info("texture: statue masks of %d of %d photos from %s", n, len(photos), folder)
     if n < len(photos):
-        logger.warning("texture: %d of %d photos have no statue mask in %s (depth test only there)",
+        logger.warning("texture: %d of %d photos have no statue mask in %s, or one without the statue "
+                       "(depth test only there)",
                        len(photos) - n, len(photos), folder)
     return n
 

@@ -93,6 +93,26 @@ def test_masks_fit_the_photos(wall_ws):
         assert (ph.mask == (fid >= 0)).mean() > 0.99
 
 
+def test_a_mask_without_the_statue_is_no_mask(wall_ws, tmp_path):
+    """A photo whose segmenter found no statue (background 1 everywhere) gets no mask (the
+    depth test alone there), not an outline band cut out of it; the others keep theirs."""
+    import shutil
+
+    from heritage3d.core.labels import BACKGROUND, load_probs
+
+    seg = tmp_path / "seg"
+    shutil.copytree(wall_ws.segments, seg)
+    first = sorted((seg / "probs").glob("*.npz"))[0]
+    probs, ids = load_probs(first)
+    probs = np.zeros(probs.shape, np.uint8)
+    probs[list(ids).index(BACKGROUND)] = 255
+    np.savez_compressed(first, probs=probs, label_ids=ids.astype(np.int32))
+    photos, _ = photos_of(wall_ws, None)
+    assert attach_masks(wall_ws, photos, str(seg)) == 7
+    assert [ph.mask is None for ph in photos].count(True) == 1
+    assert next(ph for ph in photos if ph.mask is None).name.rsplit(".", 1)[0] == first.stem
+
+
 GAIN = np.array([1.25, 0.9, 1.1])
 
 
