@@ -1,6 +1,6 @@
 """Statue masks of the photos for texturing: the segment stage's statue probability
-(``SEG/probs/<stem>.npz``, 1 - background), or else the model's own labels rendered
-into the photos (``WS/model/views``), fitted to each photo's camera. Used at the
+(``SEG/probs/<stem>.npz``, 1 - background), or where it has none for a photo the model's
+own labels rendered into it (``WS/model/views``), fitted to each photo's camera. Used at the
 surface's silhouette only, where a mesh a little larger than the statue would
 otherwise take sky, grass or another object's colour."""
 from __future__ import annotations
@@ -19,22 +19,21 @@ from ..core.workspace import Workspace
 MIN_STATUE_SHARE = 1e-3  # a mask with less of the photo than this found no statue there
 
 
-def masks_folder(ws: Workspace, masks: str) -> Path | None:
-    """The folder to read statue masks from (``masks``: ``auto`` = WS/segments when it
-    has probabilities, else the model's label maps WS/model/views; ``off``; or a
-    segments folder), or None."""
+def masks_folders(ws: Workspace, masks: str) -> list[Path]:
+    """The folders to read statue masks from, in order of preference (``masks``: ``auto``
+    = WS/segments when it has probabilities, then the model's label maps WS/model/views;
+    ``off``: none; or one segments folder)."""
     from ..core.errors import InputError
 
     if masks == "off":
-        return None
+        return []
     if masks == "auto":
-        if (ws.segments / "probs").is_dir():
-            return ws.segments
-        return ws.model / "views" if (ws.model / "views").is_dir() else None
+        return [f for f, ok in ((ws.segments, (ws.segments / "probs").is_dir()),
+                                (ws.model / "views", (ws.model / "views").is_dir())) if ok]
     path = Path(masks)
     if not (path / "probs").is_dir():
         raise InputError(f"{path}: no probs/ folder (a segments folder of heritage3d segment)")
-    return path
+    return [path]
 
 
 def statue_mask(folder: Path, photo, camera=None) -> np.ndarray | None:
@@ -66,23 +65,23 @@ def statue_mask(folder: Path, photo, camera=None) -> np.ndarray | None:
 
 
 def attach_masks(ws: Workspace, photos: list, masks: str) -> int:
-    """Set ``photo.mask`` (H, W) bool of each photo from the folder chosen by ``masks``
-    (see :func:`masks_folder`); returns how many photos got one."""
+    """Set ``photo.mask`` (H, W) bool of each photo from the first folder of
+    :func:`masks_folders` that has one for it; returns how many photos got one."""
     from ..core.views import photo_cameras
 
-    folder = masks_folder(ws, masks)
-    if folder is None:
+    folders = masks_folders(ws, masks)
+    if not folders:
         return 0
     cams = photo_cameras(ws)
     n = 0
     for ph in photos:
-        ph.mask = statue_mask(folder, ph, cams.get(ph.name))
+        ph.mask = next((m for f in folders if (m := statue_mask(f, ph, cams.get(ph.name))) is not None), None)
         n += ph.mask is not None
-    logger.info("texture: statue masks of %d of %d photos from %s", n, len(photos), folder)
+    where = " or ".join(str(f) for f in folders)
+    logger.info("texture: statue masks of %d of %d photos from %s", n, len(photos), where)
     if n < len(photos):
         logger.warning("texture: %d of %d photos have no statue mask in %s, or one without the statue "
-                       "(depth test only there)",
-                       len(photos) - n, len(photos), folder)
+                       "(depth test only there)", len(photos) - n, len(photos), where)
     return n
 
 

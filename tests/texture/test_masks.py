@@ -94,23 +94,31 @@ def test_masks_fit_the_photos(wall_ws):
 
 
 def test_a_mask_without_the_statue_is_no_mask(wall_ws, tmp_path):
-    """A photo whose segmenter found no statue (background 1 everywhere) gets no mask (the
-    depth test alone there), not an outline band cut out of it; the others keep theirs."""
+    """A photo whose segmenter found no statue (background 1 everywhere) gets no mask from
+    that folder (the depth test alone there), not an outline band cut out of it; the
+    others keep theirs. With ``auto`` it takes the model's label map instead."""
     import shutil
 
     from heritage3d.core.labels import BACKGROUND, load_probs
+    from heritage3d.core.workspace import Workspace
 
-    seg = tmp_path / "seg"
-    shutil.copytree(wall_ws.segments, seg)
+    ws = Workspace(tmp_path / "ws")
+    shutil.copytree(wall_ws.root, ws.root)
+    seg = ws.segments
     first = sorted((seg / "probs").glob("*.npz"))[0]
     probs, ids = load_probs(first)
     probs = np.zeros(probs.shape, np.uint8)
     probs[list(ids).index(BACKGROUND)] = 255
     np.savez_compressed(first, probs=probs, label_ids=ids.astype(np.int32))
-    photos, _ = photos_of(wall_ws, None)
-    assert attach_masks(wall_ws, photos, str(seg)) == 7
+    photos, _ = photos_of(ws, None)
+    assert attach_masks(ws, photos, str(seg)) == 7
     assert [ph.mask is None for ph in photos].count(True) == 1
-    assert next(ph for ph in photos if ph.mask is None).name.rsplit(".", 1)[0] == first.stem
+    missed = next(ph for ph in photos if ph.mask is None)
+    assert missed.name.rsplit(".", 1)[0] == first.stem
+    assert (ws.model / "views" / f"{first.stem}.png").exists()
+    assert attach_masks(ws, photos, "auto") == 8
+    fid, _, _ = cast_view(raycaster(*sphere()), missed.view)
+    assert (missed.mask == (fid >= 0)).mean() > 0.97  # the model's labels: the statue's outline
 
 
 GAIN = np.array([1.25, 0.9, 1.1])
