@@ -204,7 +204,11 @@ def main(cfg: TextureConfig | dict | None, workspace: Path, overwrite: bool = Fa
     ws = Workspace(workspace)
     model = read_model(ws.model)  # no model: the one-line error before the record is read
     rerun = _rerun(ws, cfg)
-    if rerun.plan(overwrite, output_exists=rerun.output.exists()) == "same" and rerun.saved().get("complete"):
+    plan = rerun.plan(overwrite, output_exists=rerun.output.exists())
+    saved = rerun.saved() or {}
+    # the record is in WS/report: files deleted since are made again, not reported as there
+    files = saved.get("files") or {}
+    if plan == "same" and saved.get("complete") and files and all((ws.exports / f).exists() for f in files):
         logger.info("texture: %s is up to date (same options and model)", rerun.output)
         return rerun.output
     photos = photos_of(ws, cfg.images)  # bad photos: refused before the record changes

@@ -43,3 +43,14 @@ def test_a_killed_texture_is_redone_not_refused(sphere_ws, tmp_path):
     stamp = glb.stat().st_mtime_ns
     assert main(CONF, ws) == glb and glb.stat().st_mtime_ns != stamp
     assert read_json(record)["complete"] is True
+
+
+def test_deleted_texture_files_are_made_again(sphere_ws, tmp_path):
+    """The record lives in WS/report: with textured.glb (or its atlas) deleted by hand, the
+    same command makes the files again instead of reporting them up to date."""
+    ws = tmp_path / "ws"
+    shutil.copytree(sphere_ws.root, ws)
+    glb = main(CONF, ws, overwrite=True)
+    for name in ("textured.glb", "textured.png"):
+        (ws / "exports" / name).unlink()
+        assert main(CONF, ws) == glb and (ws / "exports" / name).exists()
