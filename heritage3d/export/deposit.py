@@ -61,8 +61,9 @@ def _capture(ws: Workspace, photos: Path | None, sfm: dict) -> dict:
 
     names = sorted(read_views(ws.sparse)) if (ws.sparse / "images.bin").exists() or \
         (ws.sparse / "images.txt").exists() else []
-    # the photos as taken (their EXIF) where they are found, else the undistorted copies
-    folders = [f for f in photo_folders(ws, photos) if f[0].is_dir()] + [(ws.images, None)]
+    # the photos as taken (their EXIF) where they are found, else the copies
+    folders = [f for f in photo_folders(ws, photos) if f[0].is_dir()]
+    folders = sorted(folders, key=lambda f: f[0] == ws.photo_copies) + [(ws.images, None)]  # originals first
     records = []
     for name in sorted(set(names) | set(image_names(Path(photos)) if photos else [])):
         src = next((f / name for f, ok in folders if (ok is None or name in ok) and (f / name).is_file()), None)

@@ -122,6 +122,18 @@ def load_upright(path: Path, max_size: int = 0) -> Image.Image:
     return im
 
 
+def upright_exif(im: Image.Image) -> Image.Exif:
+    """The EXIF of an upright copy made by :func:`load_upright`: the photo's own (camera,
+    date, exposure: what an archive's record of the photo needs), without the orientation
+    (already applied) and with the pixel size of the copy."""
+    exif = im.getexif()
+    exif.pop(EXIF_ORIENTATION, None)
+    sub = exif.get_ifd(EXIF_IFD)
+    if EXIF_PIXEL_X in sub or EXIF_PIXEL_Y in sub:
+        sub[EXIF_PIXEL_X], sub[EXIF_PIXEL_Y] = im.size
+    return exif
+
+
 def prepare(images: Path, names: list[str], infos: dict[str, PhotoInfo], out: Path,
             max_photo_size: int) -> tuple[Path, list[str], dict[str, PhotoInfo]]:
     """Folder, names and infos COLMAP should read. When no photo needs a copy this is
@@ -143,7 +155,7 @@ def prepare(images: Path, names: list[str], infos: dict[str, PhotoInfo], out: Pa
         info = infos[n]
         if n in todo:
             im = load_upright(images / n, max_photo_size)
-            im.save(dst, "JPEG", quality=95)
+            im.save(dst, "JPEG", quality=95, exif=upright_exif(im))
             info = PhotoInfo(im.size, 1, info.make, info.model, info.focal35_mm)
         else:
             try:

@@ -95,3 +95,27 @@ def test_deposit_is_rebuilt_with_what_was_exported_since_and_iiif_is_reused(ws):
     assert (ws / "exports" / "iiif" / "manifest.json").stat().st_mtime_ns == stamp  # same options: kept
     assert ws / "exports" / "iiif" / "manifest.json" in written
     assert payload() >= first | {"data/exports/points.e57"}
+
+
+def test_without_images_the_dates_come_from_the_photos_reconstruct_read(ws, tmp_path):
+    """No --images: the EXIF is read from the folder reconstruct recorded (while unchanged),
+    before upright copies in WS/images that carry none."""
+    from heritage3d.core.io import write_json
+    from heritage3d.core.reruns import files_record
+
+    names = sorted(read_views(ws / "dense" / "sparse"))
+    photos, copies = tmp_path / "photos", ws / "images"
+    photos.mkdir()
+    copies.mkdir()
+    for i, name in enumerate(names):
+        exif = Image.Exif()
+        exif[306] = f"2026:06:{i + 1:02d} 09:00:00"
+        Image.open(ws / "dense" / "images" / name).save(photos / name, exif=exif)
+        Image.open(ws / "dense" / "images" / name).save(copies / name)  # no EXIF
+    (ws / "report").mkdir()
+    write_json(ws / "report" / "stages.json", {"stage": "reconstruct", "inputs": {
+        "photos": files_record(photos, [photos / n for n in names])}})
+    export.main(None, ws, formats=["deposit"])
+    meta = json.loads((ws / "exports" / "deposit" / "data" / "metadata.json").read_text())
+    assert [p["source"] for p in meta["capture"]["photos"]] == [str(photos)] * len(names)
+    assert meta["capture"]["dates"] == {"first": "2026:06:01 09:00:00", "last": f"2026:06:{len(names):02d} 09:00:00"}

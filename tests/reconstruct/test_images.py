@@ -53,6 +53,9 @@ def test_exif_orientation_and_focal_reach_the_camera_model(tmp_path):
     up = np.asarray(Image.open(folder / "a_rot.jpg").convert("L"))
     assert up.shape == (400, 300)
     assert up[:40, -30:].mean() > 240 and up[:40, :30].mean() < 130
+    # the copy keeps the photo's EXIF (for the archive's record), less the orientation
+    copy = photos.photo_info(folder / "a_rot.jpg")
+    assert (copy.orientation, copy.make, copy.model, copy.focal35_mm, copy.size) == (1, "Acme", "P1", 26, (300, 400))
     db = tmp_path / "d.db"
     _import(ReconstructConfig(), db, folder, infos, "exif")
     d = pycolmap.Database.open(db)
