@@ -373,17 +373,14 @@ def _check_format(model: Path, manifest) -> None:
 
 @dataclass(frozen=True)
 class IndexedModel:
-    """An indexed model as read back from WS/model (see docs/formats.md)."""
+    """An indexed model as read back from WS/model (docs/formats.md): ``points`` the PLY
+    fields of points.ply (name -> (N,) array), ``labels`` label id -> {name, color},
+    ``parts`` the part table (a row per part instance), ``manifest`` how it was made."""
 
     points: dict
-    """The PLY fields of points.ply: name -> (N,) array (x, y, z, nx, ny, nz, red, green,
-    blue, scalar_label, scalar_part, scalar_confidence, ...)."""
     labels: dict
-    """Label id -> {name, color} (labels.json)."""
     parts: pd.DataFrame
-    """The part table (parts.csv), one row per part instance."""
     manifest: dict
-    """manifest.json: how the model was made (config, frame, sides, statue, views, ...)."""
 
 
 def read_model(model: Path) -> IndexedModel:
