@@ -32,6 +32,18 @@ def _table(rows: list[dict], cols: list[str]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
+def _gallery(folder: Path, pattern: str, here: Path, count: int = 6) -> str | None:
+    """``count`` of the images ``folder/pattern``, spread over the photos, as linked
+    thumbnails (None when there are none)."""
+    files = sorted(folder.glob(pattern)) if folder.is_dir() else []
+    if not files:
+        return None
+    pick = [files[i] for i in sorted({round(k * (len(files) - 1) / (count - 1)) for k in range(count)})]
+    return "".join(f"<a href=\"{_rel(p, here)}\"><img src=\"{_rel(p, here)}\" alt=\"{html.escape(p.name)}\" "
+                   "style=\"height:260px;margin:2px\"></a>" for p in pick) + \
+        f"<p>{len(pick)} of {len(files)} photos; all in {html.escape(_rel(folder, here))}/</p>"
+
+
 def _texture(ws: Workspace) -> str | None:
     """The texture summary of ``report/texture.json``, or None."""
     tex = ws.report / "texture.json"
@@ -88,17 +100,14 @@ def write_report(ws: Workspace, viewer: Path | None = None) -> Path:
         section(title, f"<img src=\"{png}\" alt=\"{title}\">" if p.exists() else None, f"no report/{png}")
 
     sheet = ws.segments / "contact_sheet.png"
-    section("Segmentation contact sheet", f"<a href=\"{_rel(sheet, here)}\"><img src=\"{_rel(sheet, here)}\" "
-                                          "alt=\"contact sheet\"></a>" if sheet.exists() else None,
-            "no segments/contact_sheet.png")
-
-    previews = sorted((ws.model / "views").glob("*_preview.jpg")) if (ws.model / "views").is_dir() else []
-    pick = [previews[i] for i in sorted({round(k * (len(previews) - 1) / 5) for k in range(6)})] if previews else []
-    section("Part labels in the photos", "".join(
-        f"<a href=\"{_rel(p, here)}\"><img src=\"{_rel(p, here)}\" alt=\"{html.escape(p.name)}\" "
-        "style=\"height:260px;margin:2px\"></a>" for p in pick) +
-        f"<p>{len(pick)} of {len(previews)} photos; all in model/views/</p>" if pick else None,
-        "no model/views (fuse with views on)")
+    if sheet.exists():
+        section("Segmentation contact sheet", f"<a href=\"{_rel(sheet, here)}\"><img src=\"{_rel(sheet, here)}\" "
+                                              "alt=\"contact sheet\"></a>", "")
+    for folder, pattern, title, missing in (
+            (ws.segments / "preview", "*.png", "The segmenter's masks", "no segments/preview (run segment)"),
+            (ws.prior / "preview", "*.png", "The pose prior's labels", "no prior/preview (segment with the prior)"),
+            (ws.model / "views", "*_preview.jpg", "Part labels in the photos", "no model/views (fuse with views on)")):
+        section(title, _gallery(folder, pattern, here), missing)
 
     section("Texture", _texture(ws), "no report/texture.json (heritage3d texture -w WS)")
     section("Part table", _parts(ws), "no model/parts.csv (run fuse)")

@@ -24,6 +24,10 @@ def test_report_links_resolve(model_ws, viewer_index, tmp_path):
     for png in ("report/sfm_views.png", "report/depth_coverage.png", "segments/contact_sheet.png"):
         (ws / png).parent.mkdir(exist_ok=True)
         (ws / png).write_bytes(b"\x89PNG")
+    for folder in ("segments/preview", "prior/preview"):  # the per-photo masks that were fused
+        (ws / folder).mkdir(parents=True)
+        for i in range(8):
+            (ws / folder / f"view_{i:03d}.png").write_bytes(b"\x89PNG")
     (ws / "report" / "evaluate.json").write_text("{}")
     (ws / "report" / "texture.json").write_text(json.dumps({
         "faces": 1000, "patches": 7, "views": 2, "masked_views": 2, "unseen_faces": 3,
@@ -45,6 +49,9 @@ def test_report_links_resolve(model_ws, viewer_index, tmp_path):
     shown = [link for link in links if link.endswith("_preview.jpg")]
     assert len(previews) >= 6 and len(set(shown)) == 6  # six photos, spread over the set
     assert f"../model/views/{previews[0].name}" in shown and f"../model/views/{previews[-1].name}" in shown
+    for folder in ("segments", "prior"):
+        shown = {link for link in links if link.startswith(f"../{folder}/preview/")}
+        assert len(shown) == 6 and f"../{folder}/preview/view_007.png" in shown, folder
     assert text.count("<p class=missing>") == 1 and "no exports" in text  # only the exports are absent
 
 
@@ -53,6 +60,6 @@ def test_report_names_what_is_missing(model_ws, tmp_path):
     shutil.copytree(model_ws / "model", ws / "model")
     text = write_report(Workspace(ws)).read_text()
     for what in ("no viewer yet", "no report/sfm.json", "no report/sfm_views.png",
-                 "no segments/contact_sheet.png", "no exports", "no report/texture.json"):
+                 "no segments/preview", "no prior/preview", "no exports", "no report/texture.json"):
         assert what in text, what
     assert "../model/parts.csv" in _links(ws / "report" / "index.html")
