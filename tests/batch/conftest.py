@@ -63,11 +63,18 @@ def tiny_scenes(tmp_path_factory) -> list[Path]:
     return [render(root / f"s{seed}", seed, 8, 256, 192) for seed in (11, 12, 13)]
 
 
-def heritage3d_cli(*args, **kw) -> subprocess.Popen:
-    """The console script in a subprocess (so that SIGTERM hits a real batch process)."""
+def heritage3d_cli(*args, log: Path | None = None, **kw) -> subprocess.Popen:
+    """The console script in a subprocess (so that SIGTERM hits a real batch process), its
+    output piped, or into the file ``log`` for a caller that polls instead of reading (a
+    full pipe would block the batch: COLMAP logs much)."""
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    return subprocess.Popen([sys.executable, "-m", "heritage3d", *map(str, args)], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
+    stdout = open(log, "w") if log is not None else subprocess.PIPE
+    try:
+        return subprocess.Popen([sys.executable, "-m", "heritage3d", *map(str, args)], env=env,
+                                stdout=stdout, stderr=subprocess.STDOUT, text=True, **kw)
+    finally:
+        if log is not None:
+            stdout.close()  # the child holds its own copy
 
 
 def mtimes(folder: Path) -> dict[str, int]:
@@ -82,14 +89,16 @@ def kill_after_first_and_restart(args: list, out: Path, first_id: str, timeout: 
     """Start the batch, SIGTERM it once ``first_id`` is in the catalogue, snapshot the
     mtimes of what is finished, run the batch again to the end. Returns
     ((rc, output) of both runs, snapshot)."""
-    first = heritage3d_cli(*args)
+    log = out.parent / f"{out.name}.first.log"
+    first = heritage3d_cli(*args, log=log)
     done = out / "catalogue" / "statues" / f"{first_id}.parquet"
     deadline = time.time() + timeout
     while not done.exists() and first.poll() is None and time.time() < deadline:
         time.sleep(0.2)
-    assert done.exists(), first.communicate()[0][-3000:]
+    assert done.exists(), log.read_text()[-3000:]
     first.send_signal(signal.SIGTERM)
-    first_out = first.communicate(timeout=120)[0]
+    first.wait(timeout=120)
+    first_out = log.read_text()
     snap = {"first": mtimes(out / "statues" / first_id),
             "catalogue": {t: (out / "catalogue" / t / f"{first_id}.parquet").stat().st_mtime_ns
                           for t in ("statues", "parts", "views")},
