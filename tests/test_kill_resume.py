@@ -263,7 +263,7 @@ def _collection(B, scenes, root: Path) -> tuple[list, Path]:
         rows.append({"statue_id": f"statue_{i}", "images": scene / "images",
                      "annotations": scene / "gt" / "annotations.json"})
     conf = root / "conf.yaml"
-    conf.write_text("fuse: {meshes: false}\n")
+    conf.write_text("pipeline: {fuse: {meshes: false}}\n")
     return B.batch_args(B.write_manifest(root / "collection.csv", rows), out, conf), out
 
 

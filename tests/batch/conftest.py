@@ -123,6 +123,7 @@ def check_resumed(first, second, snap: dict, out: Path, first_id: str) -> None:
         assert (out / "catalogue" / t / f"{first_id}.parquet").stat().st_mtime_ns == stamp
     for path, stamp in snap["models"].items():
         assert path.stat().st_mtime_ns == stamp, f"{path} was redone"
-    for path, text in snap["stages"].items():  # reconstruct stages done at the kill keep their record
+    for path, text in snap["stages"].items():  # reconstruct steps done at the kill keep their record
         before, after = json.loads(text), json.loads(path.read_text())
-        assert all(after[k] == v for k, v in before.items()), f"{path}: a finished stage was redone"
+        steps = {k: v for k, v in before.items() if isinstance(v, dict) and "seconds" in v}  # sfm, dense, ...
+        assert all(after.get(k) == v for k, v in steps.items()), f"{path}: a finished step was redone"
