@@ -54,13 +54,21 @@ def check_iiif(ws: Path) -> dict:
     manifest = json.loads((ws / "exports" / "iiif" / "manifest.json").read_text())
     Manifest(**manifest)  # raises when it is not a valid Presentation 3 manifest
     table = pd.read_csv(ws / "model" / "parts.csv").set_index("part_id")
-    ious, visible_n, missing, extra = [], 0, 0, 0
+    ious, visible_n, missing, extra, statue_n, statue_ious = [], 0, 0, 0, 0, []
+    plinth = [int(k) for k, v in json.loads((ws / "model" / "labels.json").read_text()).items() if v["name"] == "plinth"]
     for canvas in manifest["items"]:
         stem = canvas["label"]["none"][0].rsplit(".", 1)[0]
         labels = cv2.imread(str(ws / "model" / "views" / f"{stem}.png"), cv2.IMREAD_UNCHANGED)
         by_label: dict[int, list] = {}
         for a in canvas["annotations"][0]["items"]:
-            pid = int(next(b["value"] for b in a["body"] if b["purpose"] == "identifying").split("=")[1])
+            ids = [b["value"] for b in a["body"] if b["purpose"] == "identifying"]
+            if not ids:  # the statue's outline
+                statue_n += 1
+                drawn = fill(polygons_of(a["target"]["selector"]["value"]), labels.shape[1], labels.shape[0])
+                truth = (labels != 255) & ~np.isin(labels, plinth)
+                statue_ious.append((drawn & truth).sum() / max((drawn | truth).sum(), 1))
+                continue
+            pid = int(ids[0].split("=")[1])
             by_label.setdefault(int(table.loc[pid, "label_id"]), []).extend(polygons_of(a["target"]["selector"]["value"]))
         visible = {int(v) for v in np.unique(labels) if v not in (0, 255)}
         visible_n += len(visible)
@@ -71,7 +79,8 @@ def check_iiif(ws: Path) -> dict:
             ious.append((drawn & truth).sum() / max((drawn | truth).sum(), 1))
     return {"canvases": len(manifest["items"]), "registered": len(read_views(ws / "dense" / "sparse")),
             "visible": visible_n, "missing": missing, "extra": extra,
-            "iou_min": min(ious) if ious else float("nan"), "iou_median": float(np.median(ious)) if ious else float("nan")}
+            "iou_min": min(ious) if ious else float("nan"), "iou_median": float(np.median(ious)) if ious else float("nan"),
+            "statues": statue_n, "statue_iou_min": min(statue_ious) if statue_ious else float("nan")}
 
 
 def check_e57(ws: Path) -> dict:
@@ -135,7 +144,8 @@ def report(ws: Path, seconds: float) -> list[str]:
         ["IIIF manifest (iiif-prezi3 loads it)",
          f"{i['canvases']} canvases for {i['registered']} registered photos; {i['visible'] - i['missing']} of "
          f"{i['visible']} visible parts annotated, {i['extra']} not visible annotated; polygon IoU against "
-         f"the label maps min {i['iou_min']:.3f}, median {i['iou_median']:.3f}"],
+         f"the label maps min {i['iou_min']:.3f}, median {i['iou_median']:.3f}; the statue outlined on "
+         f"{i['statues']} canvases, IoU min {i['statue_iou_min']:.3f}"],
         ["E57 (pye57; `e57` reads it too)",
          f"{e['scans']} Data3D for {e['parts']} part rows, {e['counts_ok']} with the table's point count; "
          f"`e57` reads {e['e57_points']:,} of {e['points']:,} points; coordinates within "

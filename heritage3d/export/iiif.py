@@ -9,7 +9,10 @@ model's parts on every photo as W3C Web Annotations.
     model.glb              the part meshes and body (linked as ``rendering``)
     parts.csv              the part table (linked as ``seeAlso``)
 
-Each canvas has the photo's size in pixels and an AnnotationPage of part annotations
+Each canvas has the photo's size in pixels and an AnnotationPage: first the statue's
+outline (``<canvas>/statue``: TextualBodies ``tagging`` "statue" and a ``describing``
+sentence; the body and parts, not a plinth, of ``WS/model/views/<stem>.png``; stroked,
+not filled), then the part annotations
 (one per part instance seen in the photo): motivation ``tagging``; TextualBodies: the
 part's instance name (``purpose: tagging``, as in the part table) and its side
 (``tagging``, hands and legs), ``part_id=<id>`` (``identifying``: the row of the part
@@ -34,6 +37,7 @@ from tqdm import tqdm
 from .. import __version__, logger
 from ..core.errors import InputError
 from ..core.io import atomic_dir, read_json
+from ..core.labels import load_schema
 from ..core.workspace import Workspace
 
 if TYPE_CHECKING:
@@ -91,12 +95,13 @@ def raster(polygons: list[np.ndarray], width: int, height: int) -> np.ndarray:
     return out
 
 
-def svg_selector(polygons: list[np.ndarray], color, width: int, height: int) -> str:
-    """An SVG document of one ``<path>``: the polygons, stroked and filled in ``color``."""
+def svg_selector(polygons: list[np.ndarray], color, width: int, height: int, fill: float = 0.35) -> str:
+    """An SVG document of one ``<path>``: the polygons, stroked in ``color`` and filled in
+    it at opacity ``fill``."""
     hexc = "#%02x%02x%02x" % tuple(int(c) for c in color)
     return (f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}">'
             f'<path d="{svg_path(polygons)}" stroke="{hexc}" stroke-width="2" fill="{hexc}" '
-            f'fill-opacity="0.35"/></svg>')
+            f'fill-opacity="{fill:g}"/></svg>')
 
 
 def side_of(label: str) -> str | None:
@@ -167,6 +172,18 @@ def photos(ws: Workspace, images: Path | None) -> dict[str, Path]:
                              ws.model / "views" / f"{Path(name).stem}.png") for name, im in records.items()}
 
 
+def _tagging(aid: str, label: str, bodies: list[tuple[str, str]], canvas_id: str, svg: str) -> dict:
+    """A tagging Web Annotation (dict): TextualBodies ``bodies`` (purpose, value), the
+    canvas region of the SVG selector ``svg`` as target."""
+    return {
+        "id": aid, "type": "Annotation", "motivation": "tagging", "label": {"en": [label]},
+        "body": [{"type": "TextualBody", "purpose": p, "value": v, "format": "text/plain", "language": "en"}
+                 for p, v in bodies],
+        "target": {"type": "SpecificResource", "source": {"id": canvas_id, "type": "Canvas"},
+                   "selector": {"type": "SvgSelector", "value": svg}},
+    }
+
+
 def _annotation(canvas_id: str, row, polygons, color, size) -> dict:
     """The Web Annotation (dict) of one part instance on one canvas."""
     name, label = str(row["name"]), str(row["label"])
@@ -176,14 +193,16 @@ def _annotation(canvas_id: str, row, polygons, color, size) -> dict:
             f"mean vote confidence {confidence:.3f}")
     bodies = [("tagging", name)] + ([("tagging", side)] if side else []) + \
         [("identifying", f"part_id={pid}"), ("assessing", f"confidence={confidence:.4f}"), ("describing", text)]
-    return {
-        "id": f"{canvas_id}/parts/{pid}", "type": "Annotation", "motivation": "tagging",
-        "label": {"en": [label.replace("_", " ")]},
-        "body": [{"type": "TextualBody", "purpose": p, "value": v, "format": "text/plain", "language": "en"}
-                 for p, v in bodies],
-        "target": {"type": "SpecificResource", "source": {"id": canvas_id, "type": "Canvas"},
-                   "selector": {"type": "SvgSelector", "value": svg_selector(polygons, color, *size)}},
-    }
+    return _tagging(f"{canvas_id}/parts/{pid}", label.replace("_", " "), bodies, canvas_id,
+                    svg_selector(polygons, color, *size))
+
+
+def _statue_annotation(canvas_id: str, polygons, color, size) -> dict:
+    """The Web Annotation (dict) of the whole statue on one canvas: its outline, not filled
+    (the parts' annotations lie inside it)."""
+    text = "statue: the whole object as the 3D model sees it in this photo (its body and parts, not a plinth)"
+    return _tagging(f"{canvas_id}/statue", "statue", [("tagging", "statue"), ("describing", text)], canvas_id,
+                    svg_selector(polygons, color, *size, fill=0))
 
 
 def _canvas(manifest, base: str, i: int, name: str, image_url: str, mime: str, size, annotations: list):
@@ -214,6 +233,7 @@ def build(ws: Workspace, model: IndexedModel, parts: set[int] | None, base: str,
 
     base = base.rstrip("/")
     records, by_image = _instances(ws)
+    schema = load_schema((model.manifest.get("config") or {}).get("labels"))
     table = model.parts.set_index("part_id", drop=False)
     colors = {int(k): v["color"] for k, v in model.labels.items()}
     name = ws.root.resolve().name
@@ -231,7 +251,9 @@ def build(ws: Workspace, model: IndexedModel, parts: set[int] | None, base: str,
             dest = tmp / "images" / f"{Path(fname).stem}.jpg"
             cv2.imwrite(str(dest), cv2.imread(str(photo), cv2.IMREAD_COLOR))
         cid = f"{base}/canvas/{i}"
-        annos = []
+        labels = cv2.imread(str(ws.model / "views" / f"{Path(fname).stem}.png"), cv2.IMREAD_UNCHANGED)
+        statue = outlines(schema.statue_mask(labels)) if labels is not None else []
+        annos = [_statue_annotation(cid, statue, schema.statue.color, size)] if statue else []
         for a in sorted(by_image.get(im["id"], []), key=lambda a: a["id"]):
             row = table[table["name"] == a["attributes"]["part"]]
             if row.empty or (parts is not None and int(row.iloc[0]["part_id"]) not in parts):

@@ -65,7 +65,13 @@ def test_every_visible_part_is_annotated_and_its_polygon_matches_the_label_map(w
     for canvas in manifest["items"]:
         stem = canvas["label"]["none"][0].rsplit(".", 1)[0]
         labels = cv2.imread(str(ws / "model" / "views" / f"{stem}.png"), cv2.IMREAD_UNCHANGED)
-        annos = canvas["annotations"][0]["items"]
+        statue, *annos = canvas["annotations"][0]["items"]
+        # first the statue's outline: body and parts, stroked only
+        assert statue["id"] == canvas["id"] + "/statue" and statue["body"][0]["value"] == "statue"
+        assert 'fill-opacity="0"' in statue["target"]["selector"]["value"]
+        drawn, truth = fill(polygons_of(statue["target"]["selector"]["value"]), labels.shape[1], labels.shape[0]), \
+            (labels != 255) & (labels != 7)  # not the plinth
+        assert (drawn & truth).sum() / (drawn | truth).sum() >= 0.99, stem
         by_label: dict[int, list] = {}
         for a in annos:
             assert a["motivation"] == "tagging"
