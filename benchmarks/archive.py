@@ -143,9 +143,10 @@ def report(ws: Path, seconds: float) -> list[str]:
     rows = [
         ["IIIF manifest (iiif-prezi3 loads it)",
          f"{i['canvases']} canvases for {i['registered']} registered photos; {i['visible'] - i['missing']} of "
-         f"{i['visible']} visible parts annotated, {i['extra']} not visible annotated; polygon IoU against "
-         f"the label maps min {i['iou_min']:.3f}, median {i['iou_median']:.3f}; the statue outlined on "
-         f"{i['statues']} canvases, IoU min {i['statue_iou_min']:.3f}"],
+         f"{i['visible']} visible parts annotated, {i['extra']} not visible annotated; "
+         + (f"polygon IoU against the label maps min {i['iou_min']:.3f}, median {i['iou_median']:.3f}"
+            if i["visible"] else "no named part in the model")
+         + f"; the statue outlined on {i['statues']} canvases, IoU min {i['statue_iou_min']:.3f}"],
         ["E57 (pye57; `e57` reads it too)",
          f"{e['scans']} Data3D for {e['parts']} part rows, {e['counts_ok']} with the table's point count; "
          f"`e57` reads {e['e57_points']:,} of {e['points']:,} points; coordinates within "
