@@ -20,15 +20,17 @@ from pathlib import Path
 from _markdown import add_markdown_arg, md_table, write_section
 
 
-def _seconds(argv: list, repeat: int, expect: int) -> float:
-    """The best wall time of ``python -m heritage3d ARGV`` (a fresh process: imports included)."""
+def _seconds(argv: list, repeat: int, expect: int, says: str) -> float:
+    """The best wall time of ``python -m heritage3d ARGV`` (a fresh process: imports
+    included), which must exit ``expect`` with ``says`` in its output (the refusal timed is
+    the one named)."""
     best = float("inf")
     for _ in range(repeat):
         t = time.perf_counter()
         r = subprocess.run([sys.executable, "-m", "heritage3d", *map(str, argv)], capture_output=True, text=True)
         best = min(best, time.perf_counter() - t)
-        if r.returncode != expect:
-            raise SystemExit(f"{argv}: exit {r.returncode}, expected {expect}: {r.stderr[-500:]}")
+        if r.returncode != expect or says not in r.stdout + r.stderr:
+            raise SystemExit(f"{argv}: exit {r.returncode} (expected {expect}, saying {says!r}): {r.stderr[-500:]}")
     return best
 
 
@@ -61,16 +63,19 @@ def main() -> None:
     export.main(None, ws, formats=["ply", "las"])
     cases = [
         ("run --format ply,obj (refused)", ["run", scene / "images", "-w", root / "w1", "--annotations",
-                                            scene / "gt" / "annotations.json", "--format", "ply,obj"], 2),
-        ("run --model bad.pth (refused)", ["run", scene / "images", "-w", root / "w2", "--model", bad], 2),
+                                            scene / "gt" / "annotations.json", "--format", "ply,obj"], 2,
+         "formats: unknown obj"),
+        ("run --model bad.pth (refused)", ["run", scene / "images", "-w", root / "w2", "--model", bad], 2,
+         "not a torch checkpoint"),
         ("batch --scheduler (no answer, --scheduler-timeout 2)",
          ["batch", col.parent, "-o", root / "out", "--scheduler", f"tcp://127.0.0.1:{_free_port()}",
-          "--scheduler-timeout", "2"], 2),
-        ("export -w WS --format ply,las (same options: kept)", ["export", "-w", ws, "--format", "ply,las"], 0),
+          "--scheduler-timeout", "2"], 2, "no Dask scheduler answered within 2 s"),
+        ("export -w WS --format ply,las (same options: kept)", ["export", "-w", ws, "--format", "ply,las"], 0,
+         "points.las"),
     ]
     rows = []
-    for label, argv, expect in cases:
-        rows.append([label, f"{_seconds(argv, args.repeat, expect):.2f}"])
+    for label, argv, expect, says in cases:
+        rows.append([label, f"{_seconds(argv, args.repeat, expect, says):.2f}"])
         print(f"{label}: {rows[-1][1]} s")
     shutil.rmtree(root, ignore_errors=True)
     if args.markdown:

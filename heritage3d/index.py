@@ -275,7 +275,7 @@ def point_fields(cloud: LabelledCloud, part: np.ndarray, sel=slice(None)) -> dic
             "nx": nrm[:, 0], "ny": nrm[:, 1], "nz": nrm[:, 2],
             "scalar_label": cloud.label[sel].astype(np.uint8),
             "scalar_confidence": cloud.confidence[sel].astype(np.float32),
-            "scalar_views": cloud.views[sel], "scalar_part": part[sel].astype(np.int32)}
+            "scalar_views": popcount(cloud.support[sel]).astype(np.uint16), "scalar_part": part[sel].astype(np.int32)}
 
 
 def _versions() -> dict:
@@ -353,7 +353,7 @@ def build_model(cfg: IndexConfig, cloud: LabelledCloud, schema: LabelSchema, out
         # the record is written inside the folder: a model never stands without it
         facts = {**manifest, "software": _versions(), "voxel_size": cloud.voxel_size, "points": int(len(cloud)),
                  "timings_s": {k: round(v, 3) for k, v in timings.items()}}
-        Rerun(record.stage, tmp / "manifest.json", record.output, record.config, record.inputs).save(**facts)
+        record.save(tmp / "manifest.json", **facts)
     return Path(out)
 
 

@@ -12,6 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from heritage3d.testing.sfm import FAST_CLI
+
 HALF_GAP = 0.9  # m: each statue this far from the scene centre, plinths well apart
 ONE_STATUE_SPAN = 2.0  # m: wider than any procedural statue with its plinth and arms; two span over 2.5
 
@@ -74,28 +76,26 @@ def test_the_two_statue_set_shows_both_statues(two_statues):
     assert (x < -0.3).mean() > 0.3 and (x > 0.3).mean() > 0.3 and x.max() - x.min() > 2.5
 
 
-def test_fuse_of_two_statues_refuses_or_indexes_one_and_reports_the_other(two_statues, tmp_path, killer):
-    """Either one line naming the two statues and no model, or the largest statue indexed
-    alone with a warning that another was seen, and the count in the model's manifest."""
+def test_fuse_of_two_statues_indexes_one_and_reports_the_other(two_statues, tmp_path, killer):
+    """The largest statue indexed alone with a warning that another was seen, and both in
+    the model manifest's ``statues`` (the first kept)."""
     import shutil
+
+    from heritage3d.core.io import read_json
 
     scene, gt_ws = two_statues
     ws = tmp_path / "ws"
     shutil.copytree(gt_ws, ws)
     r = killer.run(["fuse", "-w", ws, "--annotations", scene / "gt" / "annotations.json", "--no-views",
                     "--no-meshes"])
-    assert "Traceback" not in r.stderr, r.stderr[-2000:]
-    if r.returncode != 0:  # refused
-        errors = _errors(r.stderr)
-        assert r.returncode == 2 and len(errors) == 1 and "statue" in errors[0], r.stderr[-2000:]
-        assert not (ws / "model").exists()
-        return
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr[-2000:]
     warnings = [line for line in r.stderr.splitlines() if "WARNING" in line and "statue" in line]
     assert warnings, "two statues indexed without a word"
     parts = pd.read_csv(ws / "model" / "parts.csv")
     body = parts[parts["name"] == "body"].iloc[0]
     assert body["aabb_x"] < ONE_STATUE_SPAN, f"the body spans both statues ({body['aabb_x']:.2f} m)"
-    assert "statues" in (ws / "model" / "manifest.json").read_text(), "the manifest does not record the other"
+    statues = read_json(ws / "model" / "manifest.json")["statues"]
+    assert [s["kept"] for s in statues] == [True, False], statues
 
 
 def test_photos_of_an_empty_room_give_no_figure_and_fuse_refuses_them(empty_room, tmp_path, killer):
@@ -116,8 +116,7 @@ def test_photos_of_an_empty_room_give_no_figure_and_fuse_refuses_them(empty_room
 
 # ---- photos of two statues in one folder (slow: a reconstruct of 48 photos) ------------------
 
-RECONSTRUCT = ["--features", "sift", "--max-num-features", "1024", "--neighbors", "5", "--best-k", "3",
-               "--filter-neighbors", "6", "--dense-max-size", "280"]
+RECONSTRUCT = ["--features", "sift", *FAST_CLI]
 
 
 @pytest.fixture(scope="module")

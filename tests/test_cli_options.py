@@ -159,7 +159,7 @@ def test_workspace_is_w_everywhere_no_old_spellings(tmp_path):
     ws = tmp_path / "ws"
     ws.mkdir()
     r = CliRunner().invoke(main, ["export", "-w", str(ws)])
-    assert r.exit_code == 2 and "no indexed model" in r.output.lower() or "manifest" in r.output, r.output
+    assert r.exit_code == 2 and ("no indexed model" in r.output.lower() or "manifest" in r.output), r.output
     (tmp_path / "m.pth").write_bytes(b"")
     for args in (["export", str(ws)], ["adapt", str(ws), "--model", str(tmp_path / "m.pth"), "--out", str(tmp_path / "r")]):
         r = CliRunner().invoke(main, args)

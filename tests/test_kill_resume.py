@@ -25,7 +25,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from heritage3d.core.geometry import relative_rotation_errors
 from heritage3d.core.io import read_json
+from heritage3d.testing.sfm import FAST_CLI
 
 SEED = 30  # the kill points: drawn once from this seed
 
@@ -130,8 +132,7 @@ def test_export_killed_between_its_files_resumes_to_the_uninterrupted_files(fuse
 
 # ---- reconstruct: SfM, dense stereo, depth filter ---------------------------------------------
 
-RECONSTRUCT = ["--features", "sift", "--max-num-features", "1024", "--neighbors", "5", "--best-k", "3",
-               "--filter-neighbors", "6", "--dense-max-size", "280"]
+RECONSTRUCT = ["--features", "sift", *FAST_CLI]
 
 
 @pytest.fixture(scope="module")
@@ -154,18 +155,6 @@ def _after(seconds: float, started):
             t0.append(time.monotonic())
         return bool(t0) and time.monotonic() - t0[0] >= seconds
     return when
-
-
-def _rotation_errors_deg(est: dict, gt: dict) -> np.ndarray:
-    """Angular errors of the relative rotations R_i R_j^T of every pair of views (no
-    alignment needed: a similarity transform cancels in them)."""
-    names = sorted(est)
-    errs = []
-    for i, a in enumerate(names):
-        for b in names[i + 1:]:
-            d = (est[a].R @ est[b].R.T) @ (gt[a].R @ gt[b].R.T).T
-            errs.append(np.degrees(np.arccos(np.clip((np.trace(d) - 1) / 2, -1, 1))))
-    return np.asarray(errs)
 
 
 @pytest.mark.slow
@@ -203,7 +192,7 @@ def test_reconstruct_killed_in_sfm_dense_and_filter_resumes_to_the_uninterrupted
     # SfM: the killed run's cameras are as good as an uninterrupted run's (tests/reconstruct)
     est, gt = read_views(Workspace(ws).sparse), read_views(sfm_scene / "gt" / "sparse")
     assert len(est) >= n - 1, f"{len(est)} of {n} views registered"
-    err = _rotation_errors_deg(est, gt)
+    err = relative_rotation_errors({n: v.R for n, v in est.items()}, {n: v.R for n, v in gt.items()})
     assert np.median(err) < 0.5 and err.max() < 3.0, (np.median(err), err.max())
     # dense and filter: byte for byte the uninterrupted result from the same cameras
     assert _digests(Workspace(ws).dense, temporary=True) == _digests(Workspace(ref).dense, temporary=True)

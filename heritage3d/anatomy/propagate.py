@@ -136,7 +136,7 @@ def _instances(parts: np.ndarray, lab: np.ndarray, image_id: int, first_id: int,
     from ..core.coco import encode_mask
 
     masks = [(int(pid), parts == pid) for pid in np.unique(parts[parts > 0])]
-    statue = schema.statue_mask(lab) if hasattr(schema, "statue_mask") else lab != BACKGROUND
+    statue = schema.statue_mask(lab)
     out = []
     for pid, m in masks + [(None, statue)]:
         if not m.any():

@@ -130,14 +130,19 @@ def grow_statue(xyz: np.ndarray, statue: np.ndarray, floor: np.ndarray, views, v
     return added, info
 
 
-def separate_statues(xyz: np.ndarray, voxel: float, link: float = 4.0, share: float = 0.25) -> list[np.ndarray]:
+def statue_components(xyz: np.ndarray, voxel: float, link: float = 4.0) -> np.ndarray:
+    """(N,) component index of a statue cloud's points (N, 3), linked through cells of
+    ``link`` x the voxel (so that depth holes do not split a statue)."""
+    return _coarse_components(xyz, link * voxel) if len(xyz) else np.zeros(0, np.int64)
+
+
+def separate_statues(xyz: np.ndarray, comp: np.ndarray, share: float = 0.25) -> list[np.ndarray]:
     """The statues of a fused statue cloud (N, 3), largest first, as boolean masks (N,):
-    the 3D components (cells of ``link`` x the voxel, so that depth holes do not split a
-    statue) with at least ``share`` of the largest one's points and half its extent (a
-    loose fragment is neither). One mask of all the points when there is one statue."""
+    the components ``comp`` (:func:`statue_components`) with at least ``share`` of the
+    largest one's points and half its extent (a loose fragment is neither). One mask of
+    all the points when there is one statue."""
     if len(xyz) == 0:
         return [np.zeros(0, bool)]
-    comp = _coarse_components(xyz, link * voxel)
     counts = np.bincount(comp)
     order = np.argsort(-counts)
 
@@ -152,21 +157,20 @@ def separate_statues(xyz: np.ndarray, voxel: float, link: float = 4.0, share: fl
     return [comp == c for c in statues]
 
 
-def loose_specks(xyz: np.ndarray, voxel: float, share: float, gap: float, link: float = 4.0) -> np.ndarray:
-    """(N,) bool: the loose specks of one statue's cloud (N, 3): 3D components (cells of
-    ``link`` x the voxel) with fewer than ``share`` of its points that lie farther than
-    ``gap`` x the largest component's extent from it (stray depth on the ground, a bird).
-    A small piece near the statue (a hand beyond a depth hole) is no speck."""
+def loose_specks(xyz: np.ndarray, comp: np.ndarray, share: float, gap: float) -> np.ndarray:
+    """(N,) bool: the loose specks of one statue's cloud (N, 3): components ``comp``
+    (:func:`statue_components`) with fewer than ``share`` of its points that lie farther
+    than ``gap`` x the largest component's extent from it (stray depth on the ground, a
+    bird). A small piece near the statue (a hand beyond a depth hole) is no speck."""
     from scipy.spatial import cKDTree
 
     out = np.zeros(len(xyz), bool)
     if len(xyz) == 0:
         return out
-    comp = _coarse_components(xyz, link * voxel)
     counts = np.bincount(comp)
     main = comp == np.argmax(counts)
     reach = gap * float(np.linalg.norm(xyz[main].max(0) - xyz[main].min(0)))
-    small = np.flatnonzero(counts < share * len(xyz))
+    small = np.flatnonzero((counts > 0) & (counts < share * len(xyz)))  # ids of a selection may skip
     if not len(small):
         return out
     tree = cKDTree(xyz[main])

@@ -128,7 +128,7 @@ def main(cfg: CaptureConfig | dict | None, source: Path, out: Path, masks: Path 
             for k in chosen:
                 shutil.copy2(src.path / scores[k].name, tmp / scores[k].name)
         names = [scores[k].name for k in chosen]
-        Rerun(rerun.stage, tmp / RECORD, tmp, rerun.config, rerun.inputs).save(selected=names)
+        rerun.save(tmp / RECORD, selected=names)
     logger.info("capture: %d of %d frames selected (%s), %d rejected out of frame, %.1f s",
                 len(names), len(scores), cfg.strategy, info["rejected_out_of_frame"],
                 time.perf_counter() - t0)

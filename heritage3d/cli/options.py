@@ -196,7 +196,3 @@ def workspace_option(help: str = "Workspace folder.", exists: bool = True, lock:
 
         return click.option("-w", "--workspace", "workspace", type=ptype, default=None, help=help)(wrapper)
     return decorate
-
-
-def csv_list(value: str | None) -> list[str] | None:
-    return [v.strip() for v in value.split(",") if v.strip()] if value else None

@@ -131,7 +131,9 @@ class Rerun:
             raise refuse(self.stage, self.output, changed)
         return "same"
 
-    def save(self, **extra) -> None:
-        """Write the record (atomically), with ``extra`` keys (files written, timings)."""
-        write_json(self.path, {"stage": self.stage, "version": __version__,
-                               **record(self.config, self.inputs), **extra})
+    def save(self, path: Path | None = None, /, **extra) -> None:
+        """Write the record (atomically), with ``extra`` keys (files written, timings), to
+        its file or to ``path`` (inside an output written under a temporary name, so that
+        the record appears with it)."""
+        write_json(Path(path) if path is not None else self.path,
+                   {"stage": self.stage, "version": __version__, **record(self.config, self.inputs), **extra})

@@ -249,23 +249,30 @@ def _writer(ws: Workspace, model: IndexedModel, cfg: ExportConfig, sel: np.ndarr
             f[c] = (f[c] * factor).astype(np.float32)
         return [write_ply(ws.exports / "points.ply", f)]
 
+    def folders():  # where the photos are (hashes reconstruct's photos): found once for iiif and deposit
+        if "folders" not in cache:
+            from .iiif import photo_folders
+            cache["folders"] = photo_folders(ws, images)
+        return cache["folders"]
+
     def iiif():
         from .iiif import photos, write_iiif
         ids = None if not parts else set(model.parts.loc[model.parts["name"].isin(parts)
                                                            | model.parts["label"].isin(parts), "part_id"])
-        return write_iiif(ws, model, ids, cfg.iiif_base_url, cache.get("photos") or photos(ws, images),
+        return write_iiif(ws, model, ids, cfg.iiif_base_url, cache.get("photos") or photos(ws, images, folders()),
                           ws.root / files["glb"][0])
 
     def check(todo: list[str]):
         """The errors the formats to write can meet on their inputs, raised before any file is written."""
         if "iiif" in todo:
             from .iiif import photos
-            cache["photos"] = photos(ws, images)
+            cache["photos"] = photos(ws, images, folders())
 
     def deposit():
         from .deposit import write_deposit
         exported = [ws.root / p for fmt, paths in files.items() if fmt != "deposit" for p in paths]
-        return write_deposit(ws, model, exported, {k: v for k, v in cfg.to_dict().items() if k != "formats"}, images)
+        return write_deposit(ws, model, exported, {k: v for k, v in cfg.to_dict().items() if k != "formats"}, images,
+                             folders())
 
     def e57():
         from .e57 import write_e57

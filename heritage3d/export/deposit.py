@@ -54,15 +54,16 @@ def photo_record(path: Path) -> dict:
                 "focal_length_mm": float(focal) if focal else None}
 
 
-def _capture(ws: Workspace, photos: Path | None, sfm: dict) -> dict:
-    """The capture section: photos (EXIF), cameras and dates."""
+def _capture(ws: Workspace, photos: Path | None, sfm: dict, folders: list | None = None) -> dict:
+    """The capture section: photos (EXIF), cameras and dates; ``folders``: those of
+    :func:`.iiif.photo_folders`, when already found."""
     from ..core.colmap_io import read_views
     from .iiif import photo_folders
 
     names = sorted(read_views(ws.sparse)) if (ws.sparse / "images.bin").exists() or \
         (ws.sparse / "images.txt").exists() else []
     # the photos as taken (their EXIF) where they are found, else the copies
-    folders = [f for f in photo_folders(ws, photos) if f[0].is_dir()]
+    folders = [f for f in (photo_folders(ws, photos) if folders is None else folders) if f[0].is_dir()]
     folders = sorted(folders, key=lambda f: f[0] == ws.photo_copies) + [(ws.images, None)]  # originals first
     records = []
     for name in sorted(set(names) | set(image_names(Path(photos)) if photos else [])):
@@ -76,7 +77,8 @@ def _capture(ws: Workspace, photos: Path | None, sfm: dict) -> dict:
             "cameras": sfm.get("cameras"), "camera_mode": (sfm.get("sfm") or {}).get("camera_mode")}
 
 
-def metadata(ws: Workspace, model: IndexedModel, export_conf: dict, photos: Path | None) -> dict:
+def metadata(ws: Workspace, model: IndexedModel, export_conf: dict, photos: Path | None,
+             folders: list | None = None) -> dict:
     """metadata.json of the deposit (capture, processing, accuracy, parts); see docs/formats.md."""
     rep = lambda n: read_json(ws.report / n) if (ws.report / n).exists() else None  # noqa: E731
     sfm, manifest = rep("sfm.json") or {}, model.manifest
@@ -87,7 +89,7 @@ def metadata(ws: Workspace, model: IndexedModel, export_conf: dict, photos: Path
         "format": "heritage3d deposit 1",
         "title": f"{ws.root.resolve().name}: semantically indexed 3D model of a statue",
         "created": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
-        "capture": _capture(ws, photos, sfm),
+        "capture": _capture(ws, photos, sfm, folders),
         "processing": {"software": {"heritage3d": __version__, **(manifest.get("software") or {})},
                        "options": {"fusion": manifest.get("parameters"), "export": export_conf,
                                    "reconstruct": (sfm.get("sfm") or {}).get("chosen")},
@@ -140,14 +142,14 @@ def _payload(ws: Workspace, files: list[Path], meta: dict, tmp: Path) -> list[Pa
 
 
 def write_deposit(ws: Workspace, model: IndexedModel, export_files: list[Path], export_conf: dict,
-                  photos: Path | None) -> list[Path]:
+                  photos: Path | None, folders: list | None = None) -> list[Path]:
     """Write WS/exports/deposit/ (a BagIt bag of ``export_files`` and the metadata) and
     WS/exports/deposit.zip (the bag, its folder at the top); returns their files."""
     import bagit
 
     files = sorted({p for p in export_files if p.is_file()} |
                    {ws.exports / n for n in TEXTURE_FILES if (ws.exports / n).is_file()})
-    meta = metadata(ws, model, export_conf, photos)
+    meta = metadata(ws, model, export_conf, photos, folders)
     out = ws.exports / "deposit"
     with atomic_dir(out, overwrite=True) as tmp:
         payload = _payload(ws, files, meta, tmp)

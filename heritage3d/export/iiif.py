@@ -162,12 +162,12 @@ def _instances(ws: Workspace) -> tuple[dict, dict]:
     return images, by_image
 
 
-def photos(ws: Workspace, images: Path | None) -> dict[str, Path]:
+def photos(ws: Workspace, images: Path | None, folders: list | None = None) -> dict[str, Path]:
     """Image name -> the photo to show for it on its canvas, for every photo the labels were
-    propagated to; InputErrors (no labels, no photo of the label map's size) before anything
-    is written."""
+    propagated to (from ``folders``, default :func:`photo_folders`); InputErrors (no
+    labels, no photo of the label map's size) before anything is written."""
     records, _ = _instances(ws)
-    folders = photo_folders(ws, images)
+    folders = photo_folders(ws, images) if folders is None else folders
     return {name: find_photo(folders, name, (int(im["width"]), int(im["height"])),
                              ws.model / "views" / f"{Path(name).stem}.png") for name, im in records.items()}
 

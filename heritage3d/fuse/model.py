@@ -42,17 +42,18 @@ def one_statue(cloud: LabelledCloud, cfg: IndexConfig) -> tuple[LabelledCloud, l
     (points, centre, kept), and the specks' point count: a model is one statue, so another
     one in the photos is left out with a warning (its frame, sides and parts would mix
     with the first's)."""
-    from ..anatomy.statue import loose_specks, separate_statues
+    from ..anatomy.statue import loose_specks, separate_statues, statue_components
 
-    masks = separate_statues(cloud.xyz, cloud.voxel_size)
+    comp = statue_components(cloud.xyz, cloud.voxel_size)
+    masks = separate_statues(cloud.xyz, comp)
     seen = [{"points": int(m.sum()), "centre": [round(float(x), 4) for x in cloud.xyz[m].mean(0)], "kept": i == 0}
             for i, m in enumerate(masks) if m.any()]
     if len(masks) > 1:
         logger.warning("fuse: %d statues in the photos; the largest (%d points) is indexed, the other(s) "
                        "(%s points) left out: fuse each statue's photos on their own", len(masks),
                        seen[0]["points"], ", ".join(str(s["points"]) for s in seen[1:]))
-    cloud = cloud.select(masks[0])
-    specks = loose_specks(cloud.xyz, cloud.voxel_size, cfg.min_part_share, cfg.loose_gap)
+    cloud, comp = cloud.select(masks[0]), comp[masks[0]]  # one statue's components are its own
+    specks = loose_specks(cloud.xyz, comp, cfg.min_part_share, cfg.loose_gap)
     return cloud.select(~specks), seen, int(specks.sum())
 
 

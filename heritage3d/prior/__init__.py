@@ -153,9 +153,8 @@ def main(cfg: PriorConfig | dict | None, images: Path, out: Path, image_names: l
         redo = _second_pass(tmp, images, names, records, poses, views, cfg, schema, ids) if views else 0
         found = sum(r["found"] is not None for r in records)
         elapsed = time.perf_counter() - t0
-        Rerun(rerun.stage, tmp / "segments.json", tmp, rerun.config, rerun.inputs).save(
-            model=MODEL, schema=schema.to_dict(), label_ids=ids.tolist(), images=records,
-            found=found, searched_again=redo, seconds=round(elapsed, 2))
+        rerun.save(tmp / "segments.json", model=MODEL, schema=schema.to_dict(), label_ids=ids.tolist(),
+                   images=records, found=found, searched_again=redo, seconds=round(elapsed, 2))
     logger.info("prior: a figure or face in %d of %d photos (%d searched again where SfM puts the figure) "
                 "in %.1f s", found, len(names), redo, elapsed)
     if found == 0:

@@ -223,11 +223,10 @@ def _sfm(cfg: ReconstructConfig, images: Path, ws: Workspace, steps: Steps, list
     from .sfm.mapper import run_sfm
     t0 = time.perf_counter()
     names, infos = listing
-    mask_dir = Path(cfg.mask_dir) if cfg.mask_dir else None
-    if cfg.mask_background:
+    mask_dir = _mask_source(cfg, ws)
+    if cfg.mask_background:  # the statue masks, turned into keypoint masks
         from ..capture.masks import statue_masks
-        mask_dir = statue_masks(_mask_source(cfg, ws), ws.keypoint_masks, cfg.mask_margin, images=images,
-                                overwrite=True)
+        mask_dir = statue_masks(mask_dir, ws.keypoint_masks, cfg.mask_margin, images=images, overwrite=True)
     tmp = ws.sfm_work
     shutil.rmtree(tmp, ignore_errors=True)
     try:

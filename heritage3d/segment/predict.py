@@ -286,12 +286,12 @@ def main(cfg: PredictConfig | dict | None, model: Path, images: Path, out: Path,
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
-    net, schema, arch = load_model(model_path, load_schema(cfg.labels) if cfg.labels else None, device)
     rerun = Rerun.of("segment", out / "segments.json", out, cfg,
                      {"photos": files_record(images, [images / n for n in names]), "model": file_record(model_path)})
-    if rerun.plan(cfg.overwrite) == "same":
+    if rerun.plan(cfg.overwrite) == "same":  # before the model is loaded: a skip needs none
         logger.info("segment: %s was made with these options and inputs; nothing to do", out)
         return out
+    net, schema, arch = load_model(model_path, load_schema(cfg.labels) if cfg.labels else None, device)
     zoom = zoom_labels(net.train_args, schema, cfg.zoom, cfg.head_zoom)
     label_ids = np.array([BACKGROUND, BODY, *schema.part_ids], np.int32)
     t0 = time.perf_counter()
@@ -307,8 +307,9 @@ def main(cfg: PredictConfig | dict | None, model: Path, images: Path, out: Path,
             cv2.imwrite(str(tmp / "contact_sheet.png"), contact_sheet(thumbs)[..., ::-1])
         write_json(tmp / "instances.json", results)
         write_json(tmp / "images.json", records)
-        Rerun(rerun.stage, tmp / "segments.json", tmp, rerun.config, rerun.inputs).save(
-            model=str(model_path.resolve()), arch=arch, schema=schema.to_dict(), label_ids=label_ids.tolist(),
+        rerun.save(
+            tmp / "segments.json", model=str(model_path.resolve()), arch=arch, schema=schema.to_dict(),
+            label_ids=label_ids.tolist(),
             score_threshold=cfg.score_threshold, prob_threshold=cfg.prob_threshold,
             mask_threshold=cfg.mask_threshold, zoom=zoom[0] is not None, head_zoom=zoom[1] is not None,
             device=str(device), images=[{**r, "probs": f"probs/{Path(r['file_name']).stem}.npz",

@@ -165,8 +165,7 @@ def main(cfg: SynthConfig | dict | None, out: Path, overwrite: bool = False) -> 
         else:
             records = _render_photos(conf, tmp, schema, scans, factors, backdrops, images, anns)
         write_json(tmp / "gt" / "annotations.json", coco_dataset(images, anns, schema))
-        Rerun(rerun.stage, tmp / "gt" / "scene.json", tmp, rerun.config, rerun.inputs).save(
-            scenes=records, labels=schema.to_dict(), statue_version=STATUE_VERSION)
+        rerun.save(tmp / "gt" / "scene.json", scenes=records, labels=schema.to_dict(), statue_version=STATUE_VERSION)
     logger.info("synth: %d images in %.1f s", len(images), time.perf_counter() - t0)
     return out
 

@@ -7,6 +7,11 @@ from pathlib import Path
 
 from ..core.workspace import Workspace
 
+# reconstruct's options for the small ring scenes of the tests (fewer features, neighbours
+# and dense pixels): seconds instead of minutes, still the full pipeline
+FAST_CLI = ["--max-num-features", "1024", "--neighbors", "5", "--best-k", "3", "--filter-neighbors", "6",
+            "--dense-max-size", "280"]
+
 
 @contextlib.contextmanager
 def mapped_models(models: dict):

@@ -78,13 +78,12 @@ def _photo(src: Path, dst: Path, size: int) -> bool:
     return bool(cv2.imwrite(str(dst), img, [cv2.IMWRITE_JPEG_QUALITY, 85]))
 
 
-def _points(model: IndexedModel, cfg: ViewerConfig, buffers: dict) -> tuple[dict, dict]:
-    """The decimated points into ``buffers`` (pos, rgb, conf); returns (the header's
-    ``points`` entry, part id -> label id)."""
+def _points(model: IndexedModel, xyz: np.ndarray, cfg: ViewerConfig, buffers: dict) -> tuple[dict, dict]:
+    """The decimated points of ``model`` (positions ``xyz`` (N, 3)) into ``buffers`` (pos,
+    rgb, conf); returns (the header's ``points`` entry, part id -> label id)."""
     from . import data
 
     pts, parts = model.points, model.parts
-    xyz = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64)
     part = pts["scalar_part"].astype(np.int64)
     keep = data.decimate(part, cfg.points)
     # contiguous per part, in random order within a part: any prefix of a part's range is a
@@ -163,7 +162,7 @@ def build(cfg: ViewerConfig, ws: Workspace, tmp: Path) -> dict:
     if len(xyz) == 0:
         raise InputError(f"{ws.model / 'points.ply'}: the model has no points")
     buffers: dict[str, object] = {}
-    points, label_of = _points(model, cfg, buffers)
+    points, label_of = _points(model, xyz, cfg, buffers)
     rows = [{k: data.clean(v) for k, v in r.items()} for r in model.parts.to_dict("records")]
     meshes = _meshes(ws, rows, buffers)
     views = read_views(ws.sparse) if (ws.sparse / "images.bin").exists() \
@@ -238,7 +237,7 @@ def main(cfg: ViewerConfig | dict | None, workspace: Path, out: Path | None = No
                 shutil.copyfile(ASSETS / name, tmp / name)
             shutil.copytree(ASSETS / "vendor" / "three", tmp / "three")
             # the record inside the folder: it appears with the viewer, all at once
-            Rerun(rerun.stage, tmp / RECORD, out, rerun.config, rerun.inputs).save(stats=stats)
+            rerun.save(tmp / RECORD, stats=stats)
         logger.info("view: wrote %s (%.1f s)", out / "index.html", stats["seconds"])
     if report:  # rewritten each time: it shows the other stages' reports as they are now
         from .report import write_report

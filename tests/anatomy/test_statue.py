@@ -47,31 +47,34 @@ def _column(rng, centre, n, height=1.8, radius=0.25):
 
 
 def test_separate_statues_finds_two_apart_and_keeps_one_with_its_fragments():
-    from heritage3d.anatomy.statue import separate_statues
+    from heritage3d.anatomy.statue import separate_statues, statue_components
 
     rng, voxel = np.random.default_rng(0), 0.02
     one, other = _column(rng, (-0.9, 0), 20000), _column(rng, (0.9, 0), 15000)
-    masks = separate_statues(np.vstack([one, other]), voxel)
+    xyz = np.vstack([one, other])
+    masks = separate_statues(xyz, statue_components(xyz, voxel))
     assert len(masks) == 2 and masks[0][:20000].all() and not masks[0][20000:].any()  # largest first
     assert masks[1][20000:].all()
     speck = rng.normal([0.9, 0, 0.5], 0.02, (800, 3))  # a loose fragment: neither large nor tall
     gap = one.copy()
     gap[gap[:, 2] > 1.0, 2] += 3 * voxel  # a depth hole across the statue, under link x voxel
-    masks = separate_statues(np.vstack([gap, speck]), voxel)
+    xyz = np.vstack([gap, speck])
+    masks = separate_statues(xyz, statue_components(xyz, voxel))
     assert len(masks) == 1 and masks[0].all()
 
 
 def test_loose_specks_far_from_the_statue_go_a_near_piece_stays():
     """Pieces under ``share`` of the points: one 0.5 m below the 1.8 m column (28 % of its
-    extent) is a speck at gap 0.05; one 3 cm beside it (beyond the 4-voxel link, under 5 %)
+    extent) is a speck at gap 0.05; one 5 cm beside it (beyond the 4-voxel link, under 5 %)
     is not; at gap 0.5 neither is."""
-    from heritage3d.anatomy.statue import loose_specks
+    from heritage3d.anatomy.statue import loose_specks, statue_components
 
     rng, voxel = np.random.default_rng(1), 0.005
     column = _column(rng, (0, 0), 20000)
     far = rng.normal([0, 0, -0.5], 0.01, (40, 3))
     near = rng.normal([0.3, 0, 1.0], 0.003, (40, 3))  # 5 cm off the column's surface
     xyz = np.vstack([column, far, near])
-    specks = loose_specks(xyz, voxel, share=0.005, gap=0.05)
+    comp = statue_components(xyz, voxel)
+    specks = loose_specks(xyz, comp, share=0.005, gap=0.05)
     assert specks[20000:20040].all() and not specks[:20000].any() and not specks[20040:].any()
-    assert not loose_specks(xyz, voxel, share=0.005, gap=0.5).any()
+    assert not loose_specks(xyz, comp, share=0.005, gap=0.5).any()

@@ -12,6 +12,7 @@ import pytest
 
 from heritage3d import export
 from heritage3d.core.colmap_io import read_views
+from heritage3d.core.labels import load_schema
 from heritage3d.export.iiif import outlines, raster
 from heritage3d.testing.svg import fill, polygons_of
 
@@ -70,7 +71,7 @@ def test_every_visible_part_is_annotated_and_its_polygon_matches_the_label_map(w
         assert statue["id"] == canvas["id"] + "/statue" and statue["body"][0]["value"] == "statue"
         assert 'fill-opacity="0"' in statue["target"]["selector"]["value"]
         drawn, truth = fill(polygons_of(statue["target"]["selector"]["value"]), labels.shape[1], labels.shape[0]), \
-            (labels != 255) & (labels != 7)  # not the plinth
+            load_schema().statue_mask(labels)  # body and parts, not the plinth
         assert (drawn & truth).sum() / (drawn | truth).sum() >= 0.99, stem
         by_label: dict[int, list] = {}
         for a in annos:

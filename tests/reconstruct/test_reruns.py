@@ -14,11 +14,10 @@ from heritage3d.core.io import write_json
 from heritage3d.core.workspace import Workspace
 from heritage3d.reconstruct import main
 from heritage3d.reconstruct.sfm import mapper as sfm
+from heritage3d.testing.sfm import FAST_CLI
 
 from .conftest import FAST
 
-FAST_CLI = ["--max-num-features", "1024", "--neighbors", "5", "--best-k", "3", "--filter-neighbors", "6",
-            "--dense-max-size", "280"]  # conftest.FAST as options
 
 
 class Reached(Exception):

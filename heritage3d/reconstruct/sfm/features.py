@@ -143,7 +143,7 @@ def extract(method: str, overrides: dict | None, folder: Path, names: list[str],
     from ..images import load_upright
     opts = options(method, overrides)
     if method == "sift":
-        raise ValueError("sift features are extracted by pycolmap (mapper._sift)")
+        raise ValueError("sift features are extracted by pycolmap (sfm.database.sift)")
     t = time.perf_counter()
     net = _Extractor(method, opts)
     out = {}

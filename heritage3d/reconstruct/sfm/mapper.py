@@ -173,6 +173,10 @@ class _Job:
     template: Path
     mask_dir: Path | None
 
+    def db(self, label: str) -> Path:
+        """The database of attempt ``label`` (sift, a learned method, union)."""
+        return self.out / label / "database.db"
+
 
 def run_sfm(cfg: ReconstructConfig, images: Path, names: list[str], infos: dict, out: Path,
             mask_dir: Path | None = None) -> dict:
@@ -192,7 +196,7 @@ def run_sfm(cfg: ReconstructConfig, images: Path, names: list[str], infos: dict,
     prepare_s = time.perf_counter() - t0
     attempts, models, lasts = _attempts(cfg, job)
     label = choose(attempts, models, cfg.max_disagreement_deg,
-                   {a["settings"]: out / a["settings"] / "database.db" for a in attempts})
+                   {a["settings"]: job.db(a["settings"]) for a in attempts})
     rec = models[label]
     n_best = rec.num_reg_images() if rec else 0
     if rec is None or n_best < cfg.min_registered:
@@ -233,11 +237,11 @@ def _attempt(cfg: ReconstructConfig, job: _Job, label: str) -> tuple[pycolmap.Re
     work = job.out / label
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
-    db = work / "database.db"
+    db = job.db(label)
     t = time.perf_counter()
     if label == "union":
         learned = cfg.learned_features
-        times = database.union(job.out / "sift" / "database.db", job.out / learned / "database.db", db)
+        times = database.union(job.db("sift"), job.db(learned), db)
     else:
         shutil.copy(job.template, db)
         args = (db, job.folder, job.names, job.mask_dir)
@@ -267,7 +271,7 @@ def _finish(cfg: ReconstructConfig, job: _Job, label: str, rec: pycolmap.Reconst
                     "mean reprojection error %.3f px", len(rounds), sum(r["dropped_observations"] for r in rounds),
                     rounds[0]["observations"], rounds[-1]["threshold_px"], rounds[-1]["mean_reprojection_error"])
     refine_s = time.perf_counter() - t
-    db = job.out / label / "database.db"
+    db = job.db(label)
     registered = {img.name for img in rec.images.values() if img.has_pose}
     unregistered = [n for n in job.names if n not in registered]
     why = why_out(db, registered, unregistered, last.get("rejected", {}))
