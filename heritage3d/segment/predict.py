@@ -286,12 +286,12 @@ def main(cfg: PredictConfig | dict | None, model: Path, images: Path, out: Path,
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
+    net, schema, arch = load_model(model_path, load_schema(cfg.labels) if cfg.labels else None, device)
     rerun = Rerun.of("segment", out / "segments.json", out, cfg,
                      {"photos": files_record(images, [images / n for n in names]), "model": file_record(model_path)})
-    if rerun.plan(cfg.overwrite) == "same":  # before the model is loaded: a skip needs none
+    if rerun.plan(cfg.overwrite) == "same":
         logger.info("segment: %s was made with these options and inputs; nothing to do", out)
         return out
-    net, schema, arch = load_model(model_path, load_schema(cfg.labels) if cfg.labels else None, device)
     zoom = zoom_labels(net.train_args, schema, cfg.zoom, cfg.head_zoom)
     label_ids = np.array([BACKGROUND, BODY, *schema.part_ids], np.int32)
     t0 = time.perf_counter()
